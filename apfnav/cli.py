@@ -1,0 +1,65 @@
+"""The ``apfnav`` command: one entry point for every process of the stack.
+
+``apfnav NAME ...`` and ``python -m services.NAME ...`` run the same code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+#: command -> (module with add_arguments(parser) and main(args) -> int, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("apfnav.services.launcher.service", "run a scenario end to end (router + sim + apf + lyapunov)"),
+    "router": ("apfnav.services.router.service", "the Zenoh router every service connects to"),
+    "sim": ("apfnav.services.sim.service", "the Waffle Pi simulator (owns sim time, publishes odom)"),
+    "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
+    "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
+    "goal": ("apfnav.services.launcher.goal", "publish a new goal"),
+}
+
+
+def _module(name: str):  # noqa: ANN202 - a module object
+    return importlib.import_module(COMMANDS[name][0])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="apfnav", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (_, help_text) in COMMANDS.items():
+        module = _module(name)
+        module.add_arguments(sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def run_command(name: str, argv: Sequence[str] | None = None) -> int:
+    """Run one command with its own argument parser (``python -m services.NAME``)."""
+    module = _module(name)
+    parser = argparse.ArgumentParser(prog=f"apfnav {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    return _main(module, parser, argv)
+
+
+def _main(module, parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:  # noqa: ANN001
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits 2 on bad flags, 0 on --help
+        return int(exc.code or 0)
+    return module.main(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in COMMANDS:
+        return run_command(argv[0], argv[1:])
+    try:
+        build_parser().parse_args(argv)  # no valid command: prints the usage, or --help
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Shared pieces of apfnav: messages, keys, Zenoh session setup, scenarios, clock."""

@@ -1,0 +1,74 @@
+"""Encoding and guarded decoding of messages; the only place payloads become objects.
+
+One :class:`Codec` per message type is built once and reused (msgspec's
+performance advice). :meth:`Codec.decode` raises only :class:`MessageRejected`,
+whatever the bytes, so a shell can count and drop bad input with one ``except``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Generic, TypeVar
+
+import msgspec
+
+T = TypeVar("T")
+
+#: Ordinary messages are ~100-300 bytes; anything far larger is garbage or an attack.
+DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
+#: An obstacle map of 10^5 circles is ~2.7 MB of MessagePack.
+OBSTACLE_MAP_MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
+
+_ENCODER = msgspec.msgpack.Encoder()
+
+
+class MessageRejected(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+def encode(message: msgspec.Struct) -> bytes:
+    """MessagePack bytes of a message (its tag included)."""
+    return _ENCODER.encode(message)
+
+
+class Codec(Generic[T]):
+    """Decoder for one message type with a payload size limit."""
+
+    def __init__(self, message_type: type[T], max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> None:
+        self.message_type = message_type
+        self.max_payload_bytes = max_payload_bytes
+        self._decoder = msgspec.msgpack.Decoder(message_type)
+
+    def decode(self, payload: bytes) -> T:
+        """Decode ``payload``; raise :class:`MessageRejected` naming what is wrong."""
+        if len(payload) > self.max_payload_bytes:
+            raise MessageRejected(
+                f"{self.message_type.__name__}: payload of {len(payload)} bytes exceeds "
+                f"the {self.max_payload_bytes}-byte limit"
+            )
+        try:
+            return self._decoder.decode(payload)
+        except (msgspec.DecodeError, ValueError, TypeError, OverflowError, RecursionError) as exc:
+            raise MessageRejected(f"{self.message_type.__name__}: {exc}") from None
+
+
+class RateLimitedLog:
+    """Log at most one line per ``interval_s`` per key, counting what it suppressed."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 2.0) -> None:
+        self._logger = logger
+        self._interval_s = interval_s
+        self._last_logged: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warning(self, key: str, message: str) -> None:
+        now = time.monotonic()
+        last = self._last_logged.get(key)
+        if last is not None and now - last < self._interval_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        suppressed = self._suppressed.pop(key, 0)
+        self._last_logged[key] = now
+        suffix = f" ({suppressed} similar suppressed)" if suppressed else ""
+        self._logger.warning("%s%s", message, suffix)

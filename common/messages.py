@@ -1,0 +1,181 @@
+"""The wire contract: every message apfnav puts on Zenoh.
+
+Each message is a tagged msgspec Struct encoded as MessagePack (a map, so a
+subscriber in another language can read it by field name). The tag (field
+``type``) makes a Twist put on ``robot/odom`` a validation error instead of a
+misread Odometry. Numbers carry bounds, so NaN, infinity and absurd values are
+rejected by the decoder itself. Schema evolution follows msgspec's rules: new
+fields are added with defaults, a field's type never changes, so an older
+service ignores what it does not know and a newer one fills in defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import msgspec
+
+# Bounds are generous physical limits; their job is to reject NaN/inf (which
+# fail every comparison) and garbage, not to enforce robot limits.
+Stamp = Annotated[float, msgspec.Meta(ge=0.0, le=1e9, description="sim time, s")]
+Metres = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+PositiveMetres = Annotated[float, msgspec.Meta(gt=0.0, le=1e6)]
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=1e12)]
+Radians = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
+Speed = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3, description="m/s or rad/s")]
+Force = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12, description="N")]
+Count = Annotated[int, msgspec.Meta(ge=0)]
+ShortText = Annotated[str, msgspec.Meta(max_length=512)]
+ServiceName = Annotated[str, msgspec.Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
+
+
+class Odometry(msgspec.Struct, tag=True, frozen=True):
+    """Robot pose and velocity at sim time ``stamp`` (published by the sim)."""
+
+    stamp: Stamp
+    x: Metres
+    y: Metres
+    theta: Radians
+    v: Speed = 0.0
+    omega: Speed = 0.0
+
+
+class DesiredPose(msgspec.Struct, tag=True, frozen=True):
+    """The APF's target one control period ahead, answering the odometry at ``stamp``.
+
+    The forces are carried for display and monitoring only.
+    """
+
+    stamp: Stamp
+    x: Metres
+    y: Metres
+    theta: Radians
+    f_att_x: Force = 0.0
+    f_att_y: Force = 0.0
+    f_rep_x: Force = 0.0
+    f_rep_y: Force = 0.0
+    f_x: Force = 0.0
+    f_y: Force = 0.0
+    goal_distance_m: NonNegative = 0.0
+    stalled: bool = False
+
+
+TwistState = Literal["tracking", "goal_reached", "stalled", "waiting", "stopped"]
+
+
+class Twist(msgspec.Struct, tag=True, frozen=True):
+    """Velocity command answering the odometry at ``stamp`` (published by the controller).
+
+    ``d``, ``alpha``, ``psi`` and ``lyapunov_v`` are the controller's error state
+    and Lyapunov value at this step, so stability can be monitored.
+    """
+
+    stamp: Stamp
+    v: Speed
+    omega: Speed
+    d: NonNegative = 0.0
+    alpha: Radians = 0.0
+    psi: Radians = 0.0
+    lyapunov_v: NonNegative = 0.0
+    state: TwistState = "tracking"
+
+
+class Goal(msgspec.Struct, tag=True, frozen=True):
+    """Where to go; ``theta`` is an optional final heading."""
+
+    x: Metres
+    y: Metres
+    theta: Radians | None = None
+    tolerance_m: PositiveMetres = 0.05
+
+
+class Workspace(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Axis-aligned workspace bounds, metres."""
+
+    x_min: Metres
+    x_max: Metres
+    y_min: Metres
+    y_max: Metres
+
+    def __post_init__(self) -> None:
+        if not (self.x_min < self.x_max and self.y_min < self.y_max):
+            raise ValueError("workspace needs x_min < x_max and y_min < y_max")
+
+
+class ObstacleMap(msgspec.Struct, tag=True, frozen=True):
+    """Circle obstacles as parallel arrays (compact for 10^5 circles) plus the bounds."""
+
+    workspace: Workspace
+    xs: list[Metres] = []
+    ys: list[Metres] = []
+    radii: list[PositiveMetres] = []
+
+    def __post_init__(self) -> None:
+        if not (len(self.xs) == len(self.ys) == len(self.radii)):
+            raise ValueError("obstacle arrays xs, ys, radii differ in length")
+
+
+ServiceState = Literal["starting", "waiting", "running", "stopped", "finished", "error"]
+
+
+class Status(msgspec.Struct, tag=True, frozen=True):
+    """A service's health, published at 1 Hz and on change on ``<ns>/status/<service>``."""
+
+    service: ServiceName
+    state: ServiceState
+    received: Count = 0
+    rejected: Count = 0
+    published: Count = 0
+    last_error: ShortText = ""
+    last_stamp: Stamp = 0.0
+    detail: ShortText = ""
+
+
+class LatencyPercentiles(msgspec.Struct, frozen=True):
+    p50: float
+    p99: float
+    max: float
+
+
+Outcome = Literal["reached", "stalled", "collision", "timeout", "error"]
+
+
+class RunSummary(msgspec.Struct, tag=True, frozen=True):
+    """The end-of-run record of design.md, published by the sim on ``<ns>/run/summary``."""
+
+    scenario: str
+    outcome: Outcome
+    time_to_goal_s: float | None
+    sim_time_s: float
+    path_length_m: float
+    min_clearance_m: float | None
+    final_position_error_m: float
+    final_heading_rad: float
+    final_x: float
+    final_y: float
+    collisions: int
+    stalls: int
+    steps: int
+    wall_time_s: float
+    steps_per_s: float
+    loop_latency_us: LatencyPercentiles | None
+    clock: Literal["realtime", "lockstep"] = "realtime"
+    speed: float = 1.0
+    lockstep_timeouts: int = 0
+    overruns: int = 0
+    detail: str = ""
+
+
+def summary_to_builtins(summary: RunSummary) -> dict:
+    """The summary as plain JSON-ready data, without the wire tag."""
+    data = msgspec.to_builtins(summary)
+    data.pop("type", None)
+    return data
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """Map inf/NaN (an empty minimum, say) to None so the summary stays valid JSON."""
+    if value is None or not math.isfinite(value):
+        return None
+    return value

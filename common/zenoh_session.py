@@ -1,0 +1,177 @@
+"""The one place a Zenoh config is built, from the same flags on every command.
+
+Modelled on zenoh-python's examples' ``common.py``: ``--mode``, ``--connect``,
+``--listen``, ``--config FILE``, ``--cfg KEY:JSON5`` and ``--scouting``.
+
+Topology (design.md): one router per deployment is the rendezvous point.
+Services are ``peer`` sessions with gossip scouting, so after meeting through
+the router they link to each other directly; ``--mode client`` routes all
+traffic through the router. Multicast scouting is off unless ``--scouting``
+is given, whatever a config file says, and every listener defaults to
+127.0.0.1 rather than zenoh's all-interfaces default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from .keys import DEFAULT_NAMESPACE, validate_namespace
+
+DEFAULT_ROUTER_PORT = 7447
+DEFAULT_ROUTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
+#: Environment variable naming the router endpoint(s), comma-separated (used by compose).
+ROUTER_ENV = "APFNAV_ROUTER"
+NAMESPACE_ENV = "APFNAV_NS"
+MODES = ("peer", "client", "router")
+
+
+class ConfigError(ValueError):
+    """A connection flag or config file that cannot be used."""
+
+
+@dataclass(frozen=True)
+class ConnectionOptions:
+    """Everything that decides how a process joins the Zenoh network."""
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: Path | None = None
+    multicast_scouting: bool = False
+    gossip: bool = True
+    extra: tuple[tuple[str, str], ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"--mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+        for endpoint in (*self.connect, *self.listen):
+            _check_endpoint(endpoint)
+
+
+def _check_endpoint(endpoint: str) -> None:
+    proto, sep, address = endpoint.partition("/")
+    if not sep or not proto or not address or ":" not in address:
+        raise ConfigError(f"endpoint {endpoint!r} is not of the form PROTO/HOST:PORT (e.g. {DEFAULT_ROUTER_ENDPOINT})")
+
+
+def add_connection_args(parser: argparse.ArgumentParser, *, default_mode: str = "peer") -> None:
+    """Add the shared Zenoh connection flags (and ``--ns``) to ``parser``."""
+    group = parser.add_argument_group("zenoh connection")
+    group.add_argument("--mode", choices=MODES, default=default_mode, help=f"session mode (default {default_mode})")
+    group.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, repeatable (default ${ROUTER_ENV} or {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    group.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable (default: loopback only)",
+    )
+    group.add_argument("--config", type=Path, metavar="FILE", help="zenoh JSON5 config file applied first")
+    group.add_argument(
+        "--cfg",
+        action="append",
+        default=[],
+        metavar="KEY:JSON5",
+        help="any zenoh config key, e.g. --cfg 'transport/unicast/max_links:2'",
+    )
+    group.add_argument(
+        "--scouting",
+        action="store_true",
+        help="turn multicast scouting on (off by default: it sends UDP to 224.0.0.224)",
+    )
+    group.add_argument("--no-gossip", action="store_true", help="turn gossip scouting off")
+    group.add_argument(
+        "--ns",
+        default=os.environ.get(NAMESPACE_ENV, DEFAULT_NAMESPACE),
+        help=f"key namespace prefix (default ${NAMESPACE_ENV} or {DEFAULT_NAMESPACE!r})",
+    )
+
+
+def options_from_args(args: argparse.Namespace) -> ConnectionOptions:
+    """The :class:`ConnectionOptions` the shared flags describe."""
+    validate_namespace(args.ns)
+    extra = []
+    for item in args.cfg:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ConfigError(f"--cfg {item!r} is not KEY:JSON5")
+        extra.append((key, value))
+    connect = tuple(args.connect)
+    if not connect and args.mode != "router":
+        env = os.environ.get(ROUTER_ENV, "")
+        connect = tuple(e.strip() for e in env.split(",") if e.strip()) or (DEFAULT_ROUTER_ENDPOINT,)
+    return ConnectionOptions(
+        mode=args.mode,
+        connect=connect,
+        listen=tuple(args.listen),
+        config_file=args.config,
+        multicast_scouting=args.scouting,
+        gossip=not args.no_gossip,
+        extra=tuple(extra),
+    )
+
+
+def _default_listen(mode: str) -> tuple[str, ...]:
+    if mode == "router":
+        return (DEFAULT_ROUTER_ENDPOINT,)
+    if mode == "peer":
+        # Port 0: the OS picks one; gossip tells the other peers which.
+        return ("tcp/127.0.0.1:0",)
+    return ()
+
+
+def build_config(options: ConnectionOptions) -> zenoh.Config:
+    """A :class:`zenoh.Config` for ``options`` (the only Zenoh config builder in apfnav)."""
+    if options.config_file is not None:
+        try:
+            config = zenoh.Config.from_file(str(options.config_file))
+        except Exception as exc:  # zenoh raises its own ZError for unreadable or invalid files
+            raise ConfigError(f"zenoh config {options.config_file}: {exc}") from None
+    else:
+        config = zenoh.Config()
+    listen = options.listen or _default_listen(options.mode)
+    settings: list[tuple[str, str]] = [
+        ("mode", json.dumps(options.mode)),
+        ("scouting/gossip/enabled", json.dumps(options.gossip)),
+        ("listen/endpoints", json.dumps(list(listen))),
+        # Keep retrying a router that is not up yet (or restarts) instead of failing open().
+        # open() waits for the router (retrying quickly) rather than failing, so
+        # services may start in any order; lost links are re-established the same way.
+        ("connect/exit_on_failure", "false"),
+        ("connect/timeout_ms", "-1"),
+        ("connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}'),
+    ]
+    if options.connect:
+        settings.append(("connect/endpoints", json.dumps(list(options.connect))))
+    settings.extend(options.extra)
+    # Last, so neither a config file nor --cfg can turn multicast on behind --scouting's back.
+    settings.append(("scouting/multicast/enabled", json.dumps(options.multicast_scouting)))
+    for key, value in settings:
+        try:
+            config.insert_json5(key, value)
+        except Exception as exc:
+            raise ConfigError(f"zenoh config key {key!r} = {value}: {exc}") from None
+    return config
+
+
+def open_session(options: ConnectionOptions) -> zenoh.Session:
+    """Open a Zenoh session for ``options``; use it as a context manager."""
+    zenoh.try_init_log_from_env()
+    try:
+        return zenoh.open(build_config(options))
+    except Exception as exc:
+        raise ConfigError(f"cannot open zenoh session ({options.mode}): {exc}") from None

@@ -1,0 +1,1 @@
+"""apfnav's processes: each is a pure core plus a thin Zenoh shell."""

@@ -1,0 +1,261 @@
+"""Artificial potential field → desired pose: the APF's pure core (no I/O, no clock).
+
+Equations are design.md's corrected forms (not the source paper's). With
+p = (x, y), goal g, ρ = ‖p − g‖, body radius r_b and circle i (centre c_i,
+radius r_i):
+
+(A1) clearance d_i = max(‖p − c_i‖ − r_i − r_b, d_min), normal n_i = (p − c_i)/‖p − c_i‖
+(A2) F_att = −k_att (p − g)                          from U_att = ½ k_att ρ²
+(A3) F_rep,i = f(ρ) k_rep (1/d_i − 1/q*) d_i⁻² n_i   for d_i < q*, from U_rep,i = ½ k_rep (1/d_i − 1/q*)²
+(A4) Ge–Cui goal-distance factor f(ρ) = min(1, ρ/ρ_ref)^n on U_rep, adding
+     F_gc = ½ k_rep Σ(1/d_i − 1/q*)² f′(ρ) (g − p)/ρ       (f ≡ 1, F_gc = 0 when off)
+(A5) goal-side vortex λ ‖F_rep,i‖ s_i R₉₀ n_i, s_i = ±1 so the tangent points towards the goal
+(A6) φ_des = atan2(F_y, F_x)
+(A7) point-mass step (paper eqs. 21–27, corrected): V = |v_odom| F/‖F‖ + (F/m) τ, ‖V‖ ≤ v_cap,
+     p_des = p_odom + V τ
+
+Without (A5) the field is conservative: F = −∇U with U = U_att + f(ρ) Σ U_rep,i.
+All obstacles are evaluated in one pass of numpy over preallocated buffers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgspec
+import numpy as np
+
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry
+
+
+class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """APF gains (design.md's, tuned for 50 Hz, τ = 0.02 s) and the remedies' switches."""
+
+    k_att: float = 20.0
+    k_rep: float = 0.2
+    q_star_m: float = 0.5
+    mass_kg: float = 1.8
+    v_cap_mps: float = 0.325
+    robot_radius_m: float = 0.22
+    #: Clearances are clamped here so the field stays finite in contact.
+    min_clearance_m: float = 1e-3
+    #: Ge & Cui (2000) goal-distance factor (A4): makes a goal near an obstacle reachable.
+    goal_factor: bool = True
+    goal_factor_n: float = 2.0
+    goal_factor_rho_ref_m: float = 1.0
+    #: Goal-side vortex gain λ (A5); 0 turns it off.
+    vortex_gain: float = 0.3
+    #: τ used when consecutive odom stamps do not give one (first message, restart).
+    nominal_period_s: float = 0.02
+    #: τ is never taken larger than this many nominal periods (a gap after a restart).
+    max_period_factor: float = 5.0
+    #: Stall: best goal distance improves by < ``stall_progress_m`` in ``stall_window_s``.
+    stall_detection: bool = True
+    stall_window_s: float = 8.0
+    stall_progress_m: float = 0.02
+    goal_tolerance_m: float = 0.05
+
+    def without_remedies(self) -> ApfConfig:
+        """The plain Khatib field (no Ge–Cui factor, no vortex)."""
+        return msgspec.structs.replace(self, goal_factor=False, vortex_gain=0.0)
+
+
+@dataclass(frozen=True)
+class Forces:
+    """The field at one point, newtons (unit mass-free gains as in design.md)."""
+
+    attractive: tuple[float, float]
+    repulsive: tuple[float, float]  # A3 + A4 + A5 together
+    net: tuple[float, float]
+
+
+class StallDetector:
+    """Local-minimum detector: too little progress towards the goal for too long.
+
+    Stalled when, outside the goal tolerance, the best distance to the goal has
+    improved by less than ``progress_m`` during the last ``window_s`` of sim time.
+    """
+
+    def __init__(self, window_s: float, progress_m: float, tolerance_m: float) -> None:
+        self.window_s = window_s
+        self.progress_m = progress_m
+        self.tolerance_m = tolerance_m
+        self.reset()
+
+    def reset(self) -> None:
+        self._best_m = math.inf
+        self._best_at_s = 0.0
+        self.stalled = False
+
+    def update(self, stamp_s: float, goal_distance_m: float) -> bool:
+        if goal_distance_m <= self.tolerance_m:
+            self._best_m, self._best_at_s = goal_distance_m, stamp_s
+            return self.stalled
+        if goal_distance_m < self._best_m - self.progress_m or not math.isfinite(self._best_m):
+            self._best_m, self._best_at_s = goal_distance_m, stamp_s
+        elif stamp_s - self._best_at_s >= self.window_s:
+            self.stalled = True
+        return self.stalled
+
+
+class ApfPlanner:
+    """The potential field over a set of circles, and the point-mass step to a desired pose."""
+
+    def __init__(self, config: ApfConfig | None = None) -> None:
+        self.config = config or ApfConfig()
+        self.goal: Goal | None = None
+        self.set_obstacles(np.empty(0), np.empty(0), np.empty(0))
+        self._stall = StallDetector(
+            self.config.stall_window_s, self.config.stall_progress_m, self.config.goal_tolerance_m
+        )
+        self._last_stamp: float | None = None
+        self._last_answer: DesiredPose | None = None
+
+    # -- world ---------------------------------------------------------------
+    def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
+        """Replace the obstacle set; buffers for one evaluation are allocated here, once."""
+        n = len(xs)
+        self._cx = np.ascontiguousarray(xs, dtype=float)
+        self._cy = np.ascontiguousarray(ys, dtype=float)
+        # Radius grown by the body: the clearance is measured from the body's surface.
+        self._grown = np.ascontiguousarray(radii, dtype=float) + self.config.robot_radius_m
+        self._dx = np.empty(n)
+        self._dy = np.empty(n)
+        self._dist = np.empty(n)
+
+    def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
+        self.set_obstacles(np.asarray(obstacle_map.xs), np.asarray(obstacle_map.ys), np.asarray(obstacle_map.radii))
+
+    @property
+    def obstacle_count(self) -> int:
+        return len(self._cx)
+
+    def set_goal(self, goal: Goal) -> None:
+        if self.goal != goal:
+            self.goal = goal
+            self._stall = StallDetector(self.config.stall_window_s, self.config.stall_progress_m, goal.tolerance_m)
+            self._last_answer = None
+
+    # -- field ---------------------------------------------------------------
+    def _active(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(clearance d_i, n_x, n_y, dist) of the obstacles within q* (A1), one numpy pass."""
+        np.subtract(x, self._cx, out=self._dx)
+        np.subtract(y, self._cy, out=self._dy)
+        np.hypot(self._dx, self._dy, out=self._dist)
+        # Select by centre distance first so the rest works on the few obstacles that matter.
+        idx = np.flatnonzero(self._dist < self._grown + self.config.q_star_m)
+        dist = self._dist[idx]
+        d = np.maximum(dist - self._grown[idx], self.config.min_clearance_m)
+        safe = np.maximum(dist, 1e-12)
+        return d, self._dx[idx] / safe, self._dy[idx] / safe, dist
+
+    def _goal_factor(self, rho: float) -> tuple[float, float]:
+        """(f(ρ), f′(ρ)) of (A4); (1, 0) when the remedy is off."""
+        cfg = self.config
+        if not cfg.goal_factor or rho >= cfg.goal_factor_rho_ref_m:
+            return 1.0, 0.0
+        ratio = rho / cfg.goal_factor_rho_ref_m
+        n = cfg.goal_factor_n
+        return ratio**n, n * ratio ** (n - 1.0) / cfg.goal_factor_rho_ref_m
+
+    def potential(self, x: float, y: float) -> float:
+        """U(p) = ½ k_att ρ² + f(ρ) Σ_i ½ k_rep (1/d_i − 1/q*)² (the field (A2)–(A4) is −∇U)."""
+        cfg = self.config
+        gx, gy = self._goal_xy()
+        rho = math.hypot(x - gx, y - gy)
+        d, _, _, _ = self._active(x, y)
+        d = d[d < cfg.q_star_m]
+        u_rep = 0.5 * cfg.k_rep * float(np.sum((1.0 / d - 1.0 / cfg.q_star_m) ** 2))
+        return 0.5 * cfg.k_att * rho * rho + self._goal_factor(rho)[0] * u_rep
+
+    def forces(self, x: float, y: float) -> Forces:
+        """The field at (x, y): (A2) attractive, (A3)–(A5) repulsive, and their sum."""
+        cfg = self.config
+        gx, gy = self._goal_xy()
+        ex, ey = x - gx, y - gy
+        rho = math.hypot(ex, ey)
+        f_att = (-cfg.k_att * ex, -cfg.k_att * ey)
+        rep_x = rep_y = 0.0
+        d, nx, ny, _ = self._active(x, y)
+        if d.size:
+            inside = d < cfg.q_star_m
+            d, nx, ny = d[inside], nx[inside], ny[inside]
+        if d.size:
+            f, f_prime = self._goal_factor(rho)
+            slack = 1.0 / d - 1.0 / cfg.q_star_m
+            mag = f * cfg.k_rep * slack / (d * d)  # ‖F_rep,i‖ of (A3)
+            rep_x = float(np.dot(mag, nx))
+            rep_y = float(np.dot(mag, ny))
+            if f_prime and rho > 0.0:
+                # (A4): −U_rep ∇f, pulling towards the goal.
+                pull = 0.5 * cfg.k_rep * float(np.dot(slack, slack)) * f_prime / rho
+                rep_x -= pull * ex
+                rep_y -= pull * ey
+            if cfg.vortex_gain:
+                # (A5): tangent t_i = s_i (−n_y, n_x) with s_i = sign(t_i · (g − p)), ties → +1 (CCW).
+                side = np.where(-ny * -ex + nx * -ey >= 0.0, 1.0, -1.0)
+                weight = cfg.vortex_gain * mag * side
+                rep_x += float(np.dot(weight, -ny))
+                rep_y += float(np.dot(weight, nx))
+        return Forces(attractive=f_att, repulsive=(rep_x, rep_y), net=(f_att[0] + rep_x, f_att[1] + rep_y))
+
+    def _goal_xy(self) -> tuple[float, float]:
+        if self.goal is None:
+            raise RuntimeError("ApfPlanner has no goal yet: call set_goal first")
+        return self.goal.x, self.goal.y
+
+    # -- step ----------------------------------------------------------------
+    def period_from_stamps(self, stamp_s: float) -> float:
+        """τ: the difference of consecutive odom stamps, or the nominal period when there is none."""
+        cfg = self.config
+        if self._last_stamp is None or stamp_s <= self._last_stamp:
+            return cfg.nominal_period_s
+        return min(stamp_s - self._last_stamp, cfg.max_period_factor * cfg.nominal_period_s)
+
+    def step(self, odom: Odometry) -> DesiredPose:
+        """The desired pose answering ``odom`` (A6, A7); a repeated stamp gets the same answer.
+
+        Answering a re-sent odometry from the cache keeps lockstep runs deterministic
+        (the sim re-sends odom k when its answer is late).
+        """
+        last = self._last_answer
+        if last is not None and odom.stamp == last.stamp:
+            return last
+        if self._last_stamp is not None and odom.stamp < self._last_stamp:
+            self._stall.reset()  # time went backwards: a new sim run
+        cfg = self.config
+        tau = self.period_from_stamps(odom.stamp)
+        self._last_stamp = odom.stamp
+        forces = self.forces(odom.x, odom.y)
+        fx, fy = forces.net
+        f_norm = math.hypot(fx, fy)
+        gx, gy = self._goal_xy()
+        goal_distance = math.hypot(odom.x - gx, odom.y - gy)
+        stalled = cfg.stall_detection and self._stall.update(odom.stamp, goal_distance)
+        if stalled or f_norm < 1e-12:
+            x_des, y_des, theta_des = odom.x, odom.y, odom.theta
+        else:
+            speed = abs(odom.v)
+            vx = speed * fx / f_norm + fx / cfg.mass_kg * tau
+            vy = speed * fy / f_norm + fy / cfg.mass_kg * tau
+            v_norm = math.hypot(vx, vy)
+            if v_norm > cfg.v_cap_mps:
+                vx, vy = vx * cfg.v_cap_mps / v_norm, vy * cfg.v_cap_mps / v_norm
+            x_des, y_des, theta_des = odom.x + vx * tau, odom.y + vy * tau, math.atan2(fy, fx)
+        answer = DesiredPose(
+            stamp=odom.stamp,
+            x=x_des,
+            y=y_des,
+            theta=theta_des,
+            f_att_x=forces.attractive[0],
+            f_att_y=forces.attractive[1],
+            f_rep_x=forces.repulsive[0],
+            f_rep_y=forces.repulsive[1],
+            f_x=fx,
+            f_y=fy,
+            goal_distance_m=goal_distance,
+            stalled=stalled,
+        )
+        self._last_answer = answer
+        return answer

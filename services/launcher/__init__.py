@@ -1,0 +1,1 @@
+"""``apfnav run``: one scenario end to end in separate processes."""

@@ -1,0 +1,1 @@
+"""Lyapunov motion controller: desired pose → cmd_vel, with the goal checker."""

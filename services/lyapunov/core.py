@@ -1,0 +1,149 @@
+"""Desired pose → velocity command: the Lyapunov controller's pure core (no I/O, no clock).
+
+Aicardi et al. (1995) with design.md's corrected signs. With Δ = p_des − p:
+
+(L1) d = ‖Δ‖, β = atan2(Δ_y, Δ_x), α = wrap(β − φ), ψ = wrap(β − φ_des)
+(L2) error kinematics ḋ = −v cos α, α̇ = −ω + (v/d) sin α, ψ̇ = (v/d) sin α
+(L3) v = k1 d cos α,  ω = k2 α + k1 cos α (sin α / α)(α + q2 ψ)
+(L4) V = ½ (q1 d² + α² + q2 ψ²),  V̇ = −q1 k1 d² cos² α − k2 α² ≤ 0
+(L5) saturation by one common factor s = min(1, v_max/|v|, ω_max/|ω|): V̇ scales by s ≥ 0,
+     so it stays ≤ 0 (clipping v and ω separately would not).
+
+Stability in practice: k1 τ < 1, k2/k1 > 0.2172; for a fixed target at rate 1/τ, k1² q2 τ < k2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgspec
+
+from apfnav.common.geometry import wrap_angle
+from apfnav.common.messages import DesiredPose, Goal, Odometry, Twist, TwistState
+
+
+class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Controller gains (design.md) and the goal checker's thresholds."""
+
+    k1: float = 40.0
+    k2: float = 10.0
+    q1: float = 1.0
+    q2: float = 1.0
+    v_max_mps: float = 0.26
+    omega_max_rad_s: float = 1.82
+    #: Below this |v| (and |ω| below ``rest_omega_rad_s``) the robot counts as at rest.
+    rest_speed_mps: float = 0.005
+    rest_omega_rad_s: float = 0.05
+    #: Final-heading alignment (only when the goal has a heading): proportional gain and tolerance.
+    k_heading: float = 2.0
+    heading_tolerance_rad: float = 0.05
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One evaluation of (L1)–(L5)."""
+
+    v: float
+    omega: float
+    d: float
+    alpha: float
+    psi: float
+    lyapunov_v: float
+
+
+def lyapunov_value(d: float, alpha: float, psi: float, q1: float = 1.0, q2: float = 1.0) -> float:
+    """(L4) V = ½ (q1 d² + α² + q2 ψ²)."""
+    return 0.5 * (q1 * d * d + alpha * alpha + q2 * psi * psi)
+
+
+def error_state(x: float, y: float, theta: float, x_des: float, y_des: float, theta_des: float) -> tuple[float, float, float]:
+    """(L1): (d, α, ψ) of the robot at (x, y, θ) relative to the target pose."""
+    dx, dy = x_des - x, y_des - y
+    d = math.hypot(dx, dy)
+    beta = math.atan2(dy, dx)
+    return d, wrap_angle(beta - theta), wrap_angle(beta - theta_des)
+
+
+def control_law(
+    x: float, y: float, theta: float, x_des: float, y_des: float, theta_des: float, config: LyapunovConfig
+) -> ControlOutput:
+    """(L1), (L3)–(L5): the saturated command driving (x, y, θ) to the target pose."""
+    d, alpha, psi = error_state(x, y, theta, x_des, y_des, theta_des)
+    if d < 1e-9:
+        # On the target α is undefined; stand still (V's d-term is already zero).
+        return ControlOutput(0.0, 0.0, d, 0.0, 0.0, lyapunov_value(0.0, 0.0, 0.0, config.q1, config.q2))
+    k1, k2, q2 = config.k1, config.k2, config.q2
+    cos_a = math.cos(alpha)
+    sinc_a = math.sin(alpha) / alpha if abs(alpha) > 1e-9 else 1.0
+    v = k1 * d * cos_a
+    omega = k2 * alpha + k1 * cos_a * sinc_a * (alpha + q2 * psi)
+    scale = 1.0
+    if abs(v) > config.v_max_mps:
+        scale = config.v_max_mps / abs(v)
+    if abs(omega) * scale > config.omega_max_rad_s:
+        scale = config.omega_max_rad_s / abs(omega)
+    return ControlOutput(v * scale, omega * scale, d, alpha, psi, lyapunov_value(d, alpha, psi, config.q1, q2))
+
+
+class Controller:
+    """Tracks the APF's desired poses and decides when the goal is reached.
+
+    States: ``waiting`` (no goal), ``tracking``, ``goal_reached`` (latched: the
+    robot was at rest within the tolerance, and aligned when the goal has a
+    heading), ``stalled`` (the planner reported a local minimum).
+    """
+
+    def __init__(self, config: LyapunovConfig | None = None) -> None:
+        self.config = config or LyapunovConfig()
+        self.goal: Goal | None = None
+        self.state: TwistState = "waiting"
+        self._aligning = False  # at rest within the tolerance, turning to the goal's heading
+
+    def set_goal(self, goal: Goal) -> None:
+        if goal != self.goal:
+            self.goal = goal
+            self.state = "tracking"
+            self._aligning = False
+
+    def _at_rest(self, odom: Odometry) -> bool:
+        return abs(odom.v) < self.config.rest_speed_mps and abs(odom.omega) < self.config.rest_omega_rad_s
+
+    def command(self, odom: Odometry, desired: DesiredPose) -> Twist:
+        """The Twist answering ``odom`` (whose stamp ``desired`` answers too)."""
+        cfg = self.config
+        out = control_law(odom.x, odom.y, odom.theta, desired.x, desired.y, desired.theta, cfg)
+        goal = self.goal
+        if goal is None:
+            return self._twist(odom, 0.0, 0.0, out, "waiting")
+        if self.state == "goal_reached":
+            return self._twist(odom, 0.0, 0.0, out, "goal_reached")
+        if desired.stalled:
+            self.state = "stalled"
+            return self._twist(odom, 0.0, 0.0, out, "stalled")
+        self.state = "tracking"
+        within = math.hypot(odom.x - goal.x, odom.y - goal.y) <= goal.tolerance_m
+        if within and (self._aligning or self._at_rest(odom)):
+            heading_error = 0.0 if goal.theta is None else wrap_angle(goal.theta - odom.theta)
+            if abs(heading_error) <= cfg.heading_tolerance_rad and self._at_rest(odom):
+                self.state = "goal_reached"
+                return self._twist(odom, 0.0, 0.0, out, "goal_reached")
+            # Turn in place to the final heading (the position is already within tolerance).
+            self._aligning = True
+            omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * heading_error))
+            return self._twist(odom, 0.0, omega, out, "tracking")
+        self._aligning = False
+        return self._twist(odom, out.v, out.omega, out, "tracking")
+
+    @staticmethod
+    def _twist(odom: Odometry, v: float, omega: float, out: ControlOutput, state: TwistState) -> Twist:
+        return Twist(
+            stamp=odom.stamp,
+            v=v,
+            omega=omega,
+            d=out.d,
+            alpha=out.alpha,
+            psi=out.psi,
+            lyapunov_v=out.lyapunov_v,
+            state=state,
+        )

@@ -1,0 +1,1 @@
+"""The Zenoh router (rendezvous point of a deployment)."""

@@ -1,0 +1,1 @@
+"""Waffle Pi simulator: kinematics, world, collisions; owns sim time."""

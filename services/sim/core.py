@@ -1,0 +1,242 @@
+"""Waffle Pi kinematics, world and run bookkeeping: the sim's pure core (no I/O, no clock).
+
+The plant is the unicycle ẋ = v cos φ, ẏ = v sin φ, φ̇ = ω, integrated exactly
+under a zero-order hold of (v, ω) over each period (:func:`arc_step`). Commands
+are limited to the Waffle Pi's 0.26 m/s and 1.82 rad/s and, optionally, to an
+acceleration limit (1.0 m/s² linear, as in the TurtleBot3 Gazebo diff drive).
+A command older than ``cmd_timeout_s`` of sim time is replaced by a stop, like
+the firmware's 500 ms motor timeout.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+
+from apfnav.common.messages import LatencyPercentiles, Odometry, Outcome, RunSummary, Twist
+from apfnav.common.scenario import Scenario
+
+
+class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Sim parameters; defaults are the TurtleBot3 Waffle Pi's."""
+
+    rate_hz: float = 50.0
+    v_max_mps: float = 0.26
+    omega_max_rad_s: float = 1.82
+    #: Linear acceleration limit (None: unlimited).
+    linear_accel_max_mps2: float | None = 1.0
+    #: Angular acceleration limit (None: unlimited).
+    angular_accel_max_rad_s2: float | None = None
+    #: Sim seconds without a valid cmd_vel before the robot is stopped.
+    cmd_timeout_s: float = 0.5
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def _sinc(x: float) -> float:
+    """sin(x)/x, with its Taylor series near 0 to avoid 0/0."""
+    if abs(x) < 1e-4:
+        return 1.0 - x * x / 6.0
+    return math.sin(x) / x
+
+
+def arc_step(x: float, y: float, theta: float, v: float, omega: float, dt: float) -> tuple[float, float, float]:
+    """Exact zero-order-hold step of the unicycle over ``dt``.
+
+    Along the arc the robot covers the chord 2(v/ω) sin(ωdt/2) = v·dt·sinc(ωdt/2)
+    in the direction θ + ωdt/2, so the formula holds for ω = 0 without a branch.
+    """
+    half = 0.5 * omega * dt
+    chord = v * dt * _sinc(half)
+    heading = theta + half
+    return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt
+
+
+def _limit(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def _slew(target: float, current: float, max_change: float | None) -> float:
+    if max_change is None:
+        return target
+    return current + _limit(target - current, max_change)
+
+
+@dataclass
+class RobotState:
+    x: float
+    y: float
+    theta: float
+    v: float = 0.0
+    omega: float = 0.0
+
+
+@dataclass
+class StepResult:
+    """What one step did."""
+
+    collided: bool
+    obstacle_clearance_m: float  # smallest body-to-circle clearance after the step (inf: none)
+    wall_clearance_m: float
+
+
+class WaffleSim:
+    """The world of one scenario and the robot in it, advanced one period per :meth:`step`."""
+
+    def __init__(self, scenario: Scenario, config: SimConfig | None = None) -> None:
+        self.scenario = scenario
+        self.config = config or SimConfig()
+        s = scenario.start
+        self.state = RobotState(s.x, s.y, s.theta)
+        self.step_index = 0
+        self._cx = np.array([c.x for c in scenario.obstacles], dtype=float)
+        self._cy = np.array([c.y for c in scenario.obstacles], dtype=float)
+        self._cr = np.array([c.radius for c in scenario.obstacles], dtype=float)
+        self._last_command: Twist | None = None
+        self._last_command_at_s = -math.inf
+        self.collisions = 0
+
+    @property
+    def stamp(self) -> float:
+        """Sim time of the current state; k·dt exactly, so repeated runs stamp identically."""
+        return self.step_index * self.config.period_s
+
+    def odometry(self) -> Odometry:
+        st = self.state
+        return Odometry(stamp=self.stamp, x=st.x, y=st.y, theta=st.theta, v=st.v, omega=st.omega)
+
+    def accept_command(self, command: Twist) -> None:
+        """Take a validated cmd_vel as the command in force from now (sim time)."""
+        self._last_command = command
+        self._last_command_at_s = self.stamp
+
+    def command_in_force(self) -> tuple[float, float]:
+        """(v, ω) to apply this step: the last command, or a stop once it is older than the timeout."""
+        if self._last_command is None or self.stamp - self._last_command_at_s > self.config.cmd_timeout_s + 1e-9:
+            return 0.0, 0.0
+        return self._last_command.v, self._last_command.omega
+
+    def clearances(self, x: float, y: float) -> tuple[float, float]:
+        """(smallest body-to-circle clearance, smallest body-to-wall clearance) at (x, y), metres."""
+        r = self.scenario.robot_radius
+        if self._cx.size:
+            obstacle = float(np.min(np.hypot(self._cx - x, self._cy - y) - self._cr)) - r
+        else:
+            obstacle = math.inf
+        ws = self.scenario.workspace
+        wall = min(x - ws.x_min, ws.x_max - x, y - ws.y_min, ws.y_max - y) - r
+        return obstacle, wall
+
+    def step(self) -> StepResult:
+        """Advance one period under the command in force; a collision stops the robot at contact."""
+        cfg, st = self.config, self.state
+        dt = cfg.period_s
+        v_cmd, omega_cmd = self.command_in_force()
+        v_cmd = _limit(v_cmd, cfg.v_max_mps)
+        omega_cmd = _limit(omega_cmd, cfg.omega_max_rad_s)
+        lin = None if cfg.linear_accel_max_mps2 is None else cfg.linear_accel_max_mps2 * dt
+        ang = None if cfg.angular_accel_max_rad_s2 is None else cfg.angular_accel_max_rad_s2 * dt
+        v = _slew(v_cmd, st.v, lin)
+        omega = _slew(omega_cmd, st.omega, ang)
+        x, y, theta = arc_step(st.x, st.y, st.theta, v, omega, dt)
+        obstacle, wall = self.clearances(x, y)
+        collided = obstacle < 0.0 or wall < 0.0
+        self.step_index += 1
+        if collided:
+            # The body stops at contact: keep the last free pose, zero the speed.
+            self.collisions += 1
+            st.v = st.omega = 0.0
+            self._last_command = None
+        else:
+            st.x, st.y, st.theta, st.v, st.omega = x, y, theta, v, omega
+        return StepResult(collided=collided, obstacle_clearance_m=obstacle, wall_clearance_m=wall)
+
+
+def percentiles_us(samples_s: list[float]) -> LatencyPercentiles | None:
+    """p50/p99/max of latency samples given in seconds, reported in microseconds."""
+    if not samples_s:
+        return None
+    arr = np.asarray(samples_s) * 1e6
+    p50, p99 = np.percentile(arr, [50, 99])
+    return LatencyPercentiles(p50=round(float(p50), 1), p99=round(float(p99), 1), max=round(float(arr.max()), 1))
+
+
+@dataclass
+class RunRecorder:
+    """Accumulates the run summary of design.md from the sim's ground truth, step by step."""
+
+    scenario: Scenario
+    goal_tolerance_m: float
+    path_length_m: float = 0.0
+    min_clearance_m: float = math.inf
+    time_to_goal_s: float | None = None
+    stalls: int = 0
+    latencies_s: list[float] = field(default_factory=list)
+    outcome: Outcome | None = None
+    detail: str = ""
+
+    def goal_distance(self, x: float, y: float) -> float:
+        return math.hypot(x - self.scenario.goal.x, y - self.scenario.goal.y)
+
+    def record_step(self, before: RobotState, after: RobotState, result: StepResult, stamp: float) -> None:
+        self.path_length_m += math.hypot(after.x - before.x, after.y - before.y)
+        self.min_clearance_m = min(self.min_clearance_m, result.obstacle_clearance_m)
+        if self.time_to_goal_s is None and self.goal_distance(after.x, after.y) <= self.goal_tolerance_m:
+            self.time_to_goal_s = stamp
+        if result.collided and self.outcome is None:
+            self.finish("collision", f"body touched {'a wall' if result.wall_clearance_m < 0 else 'an obstacle'}")
+
+    def record_command(self, command: Twist) -> None:
+        """Let the controller's state end the run (reached or stalled)."""
+        if self.outcome is not None:
+            return
+        if command.state == "goal_reached":
+            self.finish("reached", "controller reports the robot at rest within the goal tolerance")
+        elif command.state == "stalled":
+            self.stalls += 1
+            self.finish("stalled", "planner reports a local minimum (no progress)")
+
+    def finish(self, outcome: Outcome, detail: str) -> None:
+        if self.outcome is None:
+            self.outcome, self.detail = outcome, detail
+
+    def summary(
+        self,
+        sim: WaffleSim,
+        *,
+        wall_time_s: float,
+        steps_per_s: float,
+        clock: str,
+        speed: float,
+        lockstep_timeouts: int = 0,
+        overruns: int = 0,
+    ) -> RunSummary:
+        st = sim.state
+        return RunSummary(
+            scenario=self.scenario.name,
+            outcome=self.outcome or "error",
+            time_to_goal_s=None if self.time_to_goal_s is None else round(self.time_to_goal_s, 6),
+            sim_time_s=round(sim.stamp, 6),
+            path_length_m=self.path_length_m,
+            min_clearance_m=self.min_clearance_m if math.isfinite(self.min_clearance_m) else None,
+            final_position_error_m=self.goal_distance(st.x, st.y),
+            final_heading_rad=st.theta,
+            final_x=st.x,
+            final_y=st.y,
+            collisions=sim.collisions,
+            stalls=self.stalls,
+            steps=sim.step_index,
+            wall_time_s=round(wall_time_s, 3),
+            steps_per_s=round(steps_per_s, 1),
+            loop_latency_us=percentiles_us(self.latencies_s),
+            clock=clock,  # type: ignore[arg-type]
+            speed=speed,
+            lockstep_timeouts=lockstep_timeouts,
+            overruns=overruns,
+            detail=self.detail,
+        )

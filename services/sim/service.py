@@ -1,0 +1,261 @@
+"""The sim's Zenoh shell: owns sim time, publishes odometry and the map, applies cmd_vel.
+
+Clock modes (design.md):
+
+- real time: one step per ``period / speed`` on absolute monotonic deadlines;
+  the newest valid cmd_vel is applied at each step (the firmware's behaviour).
+- lockstep: publish odom k, wait for the cmd_vel answering k (re-sending odom k
+  after ``--lockstep-timeout-s`` of wall time), apply it, step. Deterministic.
+
+Before the clock starts the sim primes the graph: it re-sends odom 0 until a
+cmd_vel answers it, so sim time is not spent while the other processes start.
+The episode ends on reached/stalled (from the controller's command state), a
+collision, or the scenario's time limit; the summary is put on
+``<ns>/run/summary`` and written to ``--summary``. Exit status 0 if reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from apfnav.common.codec import Codec, MessageRejected, encode
+from apfnav.common.keys import Keys
+from apfnav.common.messages import RunSummary, Twist, summary_to_builtins
+from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
+from apfnav.common.clock import RealTimePacer
+from apfnav.common.service import ServiceShell
+from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
+from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim
+
+SERVICE = "sim"
+TWIST = Codec(Twist)
+
+
+class CommandInbox:
+    """cmd_vel as it arrives on the Zenoh thread, handed to the stepping thread.
+
+    Only a command answering an odometry the sim has published, and not older
+    than the last one taken, is accepted: a stale, future or backward stamp is
+    rejected (and never moves the robot).
+    """
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._latest: Twist | None = None
+        self._published_at: dict[float, float] = {}  # odom stamp -> wall time it was put
+        self.latencies_s: list[float] = []
+        self._newest_published = -1.0
+        self._taken_stamp = -1.0
+
+    def odom_published(self, stamp: float, wall_s: float) -> None:
+        with self._cond:
+            self._published_at.setdefault(stamp, wall_s)
+            self._newest_published = max(self._newest_published, stamp)
+            if len(self._published_at) > 64:
+                for old in sorted(self._published_at)[:-32]:
+                    del self._published_at[old]
+
+    def offer(self, command: Twist) -> None:
+        now = time.perf_counter()
+        with self._cond:
+            if command.stamp > self._newest_published:
+                raise MessageRejected(f"cmd_vel stamp {command.stamp} answers no odometry published yet")
+            if command.stamp < self._taken_stamp:
+                raise MessageRejected(f"cmd_vel stamp {command.stamp} is older than the command in force")
+            if command.stamp == self._taken_stamp:
+                return  # a repeated answer to a re-sent odometry: already applied
+            published = self._published_at.pop(command.stamp, None)
+            if published is not None:
+                self.latencies_s.append(now - published)
+            if self._latest is None or command.stamp >= self._latest.stamp:
+                self._latest = command
+            self._cond.notify_all()
+
+    def take_latest(self) -> Twist | None:
+        """The newest accepted command not yet taken (real-time mode)."""
+        with self._cond:
+            command, self._latest = self._latest, None
+            if command is not None:
+                self._taken_stamp = command.stamp
+            return command
+
+    def wait_for(self, stamp: float, timeout_s: float) -> Twist | None:
+        """The command answering ``stamp`` (lockstep), or None after ``timeout_s``."""
+        deadline = time.perf_counter() + timeout_s
+        with self._cond:
+            while self._latest is None or self._latest.stamp != stamp:
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+            command, self._latest = self._latest, None
+            self._taken_stamp = command.stamp
+            return command
+
+
+class SimService:
+    """Runs one episode of a scenario over Zenoh."""
+
+    def __init__(self, shell: ServiceShell, scenario: Scenario, config: SimConfig, args: argparse.Namespace) -> None:
+        self.shell = shell
+        self.scenario = scenario
+        self.sim = WaffleSim(scenario, config)
+        self.recorder = RunRecorder(scenario, scenario.goal_tolerance_m)
+        self.lockstep: bool = args.lockstep
+        self.speed: float = args.speed
+        self.lockstep_timeout_s: float = args.lockstep_timeout_s
+        self.inbox = CommandInbox()
+        self.lockstep_timeouts = 0
+        keys = shell.keys
+        self._map_payload = encode(scenario.obstacle_map())
+        self._odom = shell.publisher(keys.odom)
+        shell.serve(keys.obstacles, lambda: self._map_payload)
+        shell.session.put(keys.obstacles, self._map_payload)
+        self._summary_pub = shell.publisher(keys.run_summary, express=False)
+        shell.subscribe(keys.cmd_vel, TWIST, self.inbox.offer)
+
+    def _publish_odom(self) -> None:
+        odom = self.sim.odometry()
+        self.inbox.odom_published(odom.stamp, time.perf_counter())
+        self._odom.put(odom)
+        self.shell.note_stamp(odom.stamp)
+
+    def _step(self, command: Twist | None) -> None:
+        if command is not None:
+            self.recorder.record_command(command)
+            if self.recorder.outcome is not None:
+                return
+            self.sim.accept_command(command)
+        before = replace(self.sim.state)
+        result = self.sim.step()
+        self.recorder.record_step(before, self.sim.state, result, self.sim.stamp)
+        if self.recorder.outcome is None and self.sim.stamp >= self.scenario.time_limit_s - 1e-9:
+            self.recorder.finish("timeout", f"time limit of {self.scenario.time_limit_s} s of sim time")
+
+    def prime(self) -> bool:
+        """Re-send odom 0 until the graph answers it; False if stopped first."""
+        self.shell.set_state("waiting", "waiting for a cmd_vel answering odom 0")
+        while not self.shell.stop_event.is_set():
+            self._publish_odom()
+            command = self.inbox.wait_for(self.sim.stamp, 0.2)
+            if command is not None:
+                self.first_command = command
+                return True
+        return False
+
+    def run(self) -> RunSummary:
+        shell = self.shell
+        if not self.prime():
+            self.recorder.finish("error", "stopped before the graph answered")
+            return self._summary(0.0, 0)
+        shell.set_state("running", "lockstep" if self.lockstep else f"real time x{self.speed:g}")
+        started = time.perf_counter()
+        # The answer to odom 0 arrived while priming; lockstep applies it exactly like any other.
+        command: Twist | None = self.first_command
+        self.inbox.latencies_s.clear()  # priming round trips include start-up
+        pacer = None if self.lockstep else RealTimePacer(self.sim.config.period_s, self.speed)
+        while not shell.stop_event.is_set():
+            self._step(command)
+            if self.recorder.outcome is not None:
+                break
+            self._publish_odom()
+            if pacer is not None:
+                pacer.wait_next()
+                command = self.inbox.take_latest()
+            else:
+                command = self.inbox.wait_for(self.sim.stamp, self.lockstep_timeout_s)
+                while command is None and not shell.stop_event.is_set():
+                    self.lockstep_timeouts += 1
+                    shell.log.warning("no cmd_vel for odom %.2f within %.2fs: re-sending", self.sim.stamp,
+                                      self.lockstep_timeout_s)
+                    self._publish_odom()
+                    command = self.inbox.wait_for(self.sim.stamp, self.lockstep_timeout_s)
+        if self.recorder.outcome is None:
+            self.recorder.finish("error", "stopped by signal")
+        wall = time.perf_counter() - started
+        overruns = pacer.overruns if pacer is not None else 0
+        return self._summary(wall, overruns)
+
+    def _summary(self, wall_s: float, overruns: int) -> RunSummary:
+        self.recorder.latencies_s = list(self.inbox.latencies_s)
+        return self.recorder.summary(
+            self.sim,
+            wall_time_s=wall_s,
+            steps_per_s=self.sim.step_index / wall_s if wall_s > 0 else 0.0,
+            clock="lockstep" if self.lockstep else "realtime",
+            speed=0.0 if self.lockstep else self.speed,
+            lockstep_timeouts=self.lockstep_timeouts,
+            overruns=overruns,
+        )
+
+    def stop_robot(self) -> None:
+        """Zero the robot's speed in the published state (the episode is over)."""
+        st = self.sim.state
+        st.v = st.omega = 0.0
+        self._publish_odom()
+
+    def publish_summary(self, summary: RunSummary) -> None:
+        self._summary_pub.put(summary)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="scenario file or shipped name")
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
+    clock.add_argument("--speed", type=_positive_float, default=1.0, help="real-time factor (default 1.0)")
+    parser.add_argument("--rate-hz", type=_positive_float, default=50.0, help="odometry/step rate (default 50)")
+    parser.add_argument("--lockstep-timeout-s", type=_positive_float, default=0.5,
+                        help="wall seconds to wait for a cmd_vel before re-sending odom (default 0.5)")
+    parser.add_argument("--cmd-timeout-s", type=_positive_float, default=0.5,
+                        help="sim seconds without cmd_vel before the robot stops (default 0.5)")
+    parser.add_argument("--no-accel-limit", action="store_true", help="remove the 1.0 m/s² linear limit")
+    parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
+    add_connection_args(parser)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+        options = options_from_args(args)
+        keys = Keys(args.ns)
+    except (ScenarioError, ConfigError, ValueError) as exc:
+        print(f"apfnav sim: {exc}", file=sys.stderr)
+        return 2
+    config = SimConfig(
+        rate_hz=args.rate_hz,
+        cmd_timeout_s=args.cmd_timeout_s,
+        linear_accel_max_mps2=None if args.no_accel_limit else 1.0,
+    )
+    with ServiceShell(SERVICE, options, keys) as shell:
+        shell.install_signal_handlers()
+        service = SimService(shell, scenario, config, args)
+        shell.start_status()
+        summary = service.run()
+        service.stop_robot()
+        service.publish_summary(summary)
+        shell.set_state("finished", f"outcome {summary.outcome}")
+        data = summary_to_builtins(summary)
+        if args.summary is not None:
+            args.summary.parent.mkdir(parents=True, exist_ok=True)
+            tmp = args.summary.with_name(args.summary.name + ".tmp")
+            tmp.write_text(json.dumps(data, indent=2) + "\n")
+            tmp.replace(args.summary)
+        shell.log.info("episode over: %s", json.dumps(data))
+        time.sleep(0.2)  # let the summary and final odometry leave before the session closes
+    return 0 if summary.outcome == "reached" else 1
