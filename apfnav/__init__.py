@@ -11,6 +11,6 @@ from pathlib import Path
 
 _here = Path(__file__).resolve().parent
 if not (_here / "common").is_dir() and (_here.parent / "common" / "__init__.py").is_file():
-    __path__.append(str(_here.parent))  # noqa: F821 - __path__ is defined for packages
+    __path__.append(str(_here.parent))
 
 __version__ = "0.1.0"

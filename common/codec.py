@@ -1,7 +1,7 @@
 """Encoding and guarded decoding of messages; the only place payloads become objects.
 
 One :class:`Codec` per message type is built once and reused (msgspec's
-performance advice). :meth:`Codec.decode` raises only :class:`MessageRejected`,
+performance advice). :meth:`Codec.decode` raises only :class:`InvalidMessageError`,
 whatever the bytes, so a shell can count and drop bad input with one ``except``.
 """
 
@@ -13,7 +13,14 @@ from typing import Generic, TypeVar
 
 import msgspec
 
+from .messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Status, Twist
+
 T = TypeVar("T")
+
+#: Every tagged message. Decoding against the union makes the tag mandatory and
+#: lets a wrong-type error name both types (msgspec accepts a missing tag when
+#: decoding a single tagged Struct).
+AnyMessage = Odometry | DesiredPose | Twist | Goal | ObstacleMap | Status | RunSummary
 
 #: Ordinary messages are ~100-300 bytes; anything far larger is garbage or an attack.
 DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
@@ -23,7 +30,7 @@ OBSTACLE_MAP_MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
 _ENCODER = msgspec.msgpack.Encoder()
 
 
-class MessageRejected(ValueError):
+class InvalidMessageError(ValueError):
     """A payload that is not a valid message of the expected type."""
 
 
@@ -38,19 +45,24 @@ class Codec(Generic[T]):
     def __init__(self, message_type: type[T], max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> None:
         self.message_type = message_type
         self.max_payload_bytes = max_payload_bytes
-        self._decoder = msgspec.msgpack.Decoder(message_type)
+        self._decoder = msgspec.msgpack.Decoder(AnyMessage)
 
     def decode(self, payload: bytes) -> T:
-        """Decode ``payload``; raise :class:`MessageRejected` naming what is wrong."""
+        """Decode ``payload``; raise :class:`InvalidMessageError` naming what is wrong."""
         if len(payload) > self.max_payload_bytes:
-            raise MessageRejected(
+            raise InvalidMessageError(
                 f"{self.message_type.__name__}: payload of {len(payload)} bytes exceeds "
                 f"the {self.max_payload_bytes}-byte limit"
             )
         try:
-            return self._decoder.decode(payload)
+            message = self._decoder.decode(payload)
         except (msgspec.DecodeError, ValueError, TypeError, OverflowError, RecursionError) as exc:
-            raise MessageRejected(f"{self.message_type.__name__}: {exc}") from None
+            raise InvalidMessageError(f"{self.message_type.__name__}: {exc}") from None
+        if type(message) is not self.message_type:
+            raise InvalidMessageError(
+                f"expected {self.message_type.__name__}, got {type(message).__name__} - at `$.type`"
+            )
+        return message
 
 
 class RateLimitedLog:

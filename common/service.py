@@ -21,7 +21,7 @@ from typing import TypeVar
 import msgspec
 import zenoh
 
-from .codec import Codec, MessageRejected, RateLimitedLog, encode
+from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
 from .messages import ServiceState, Status
 from .zenoh_session import ConnectionOptions, open_session
@@ -176,12 +176,12 @@ class ServiceShell:
                 self.received += 1
             try:
                 message = codec.decode(sample.payload.to_bytes())
-            except MessageRejected as exc:
+            except InvalidMessageError as exc:
                 self.reject(key, str(exc))
                 return
             try:
                 handler(message)
-            except MessageRejected as exc:  # valid encoding, invalid meaning (e.g. a backward stamp)
+            except InvalidMessageError as exc:  # valid encoding, invalid meaning (e.g. a backward stamp)
                 self.reject(key, str(exc))
             except Exception as exc:  # never let one message kill the callback thread
                 self.log.exception("handler for %s failed", key)
@@ -199,7 +199,7 @@ class ServiceShell:
                     continue
                 try:
                     return codec.decode(reply.ok.payload.to_bytes())
-                except MessageRejected as exc:
+                except InvalidMessageError as exc:
                     self.reject(key, f"query reply: {exc}")
         except Exception as exc:
             self.log.warning("query %s failed: %s", key, exc)

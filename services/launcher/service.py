@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from apfnav.common.codec import Codec, MessageRejected
+from apfnav.common.codec import Codec, InvalidMessageError
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Odometry
 from apfnav.common.processes import ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
@@ -35,8 +35,12 @@ ODOM = Codec(Odometry)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
-                        help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})")
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})",
+    )
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
     clock.add_argument("--speed", type=_positive_float, default=1.0, help="real-time factor (default 1.0)")
@@ -45,10 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", metavar="ENDPOINT", help="use this running router instead of starting one")
     parser.add_argument("--mode", choices=("peer", "client"), default="peer", help="services' session mode")
     parser.add_argument("--ns", default="robot", help="key namespace (default robot)")
-    parser.add_argument("--no-remedies", action="store_true",
-                        help="plain Khatib field: no Ge-Cui factor, no vortex")
-    parser.add_argument("--wall-timeout-s", type=_positive_float,
-                        help="give up after this many wall seconds (default: from the time limit and speed)")
+    parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
+    parser.add_argument(
+        "--wall-timeout-s",
+        type=_positive_float,
+        help="give up after this many wall seconds (default: from the time limit and speed)",
+    )
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     parser.add_argument("--verbose", "-v", action="store_true", help="services log at INFO")
 
@@ -63,7 +69,7 @@ class Progress:
     def on_sample(self, sample) -> None:  # noqa: ANN001 - zenoh.Sample
         try:
             self.latest = ODOM.decode(sample.payload.to_bytes())
-        except MessageRejected:
+        except InvalidMessageError:
             pass  # the services count bad input; the progress line only needs good odometry
 
     def line(self) -> str | None:
@@ -72,15 +78,28 @@ class Progress:
             return None
         goal = self.scenario.goal
         distance = math.hypot(odom.x - goal.x, odom.y - goal.y)
-        return f"t={odom.stamp:7.2f}s  distance to goal {distance:6.3f} m  v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
+        return (
+            f"t={odom.stamp:7.2f}s  distance to goal {distance:6.3f} m  "
+            f"v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
+        )
 
 
 def _error_summary(scenario: Scenario, detail: str, wall_s: float) -> dict:
     return {
-        "scenario": scenario.name, "outcome": "error", "time_to_goal_s": None, "sim_time_s": 0.0,
-        "path_length_m": 0.0, "min_clearance_m": None, "final_position_error_m": None,
-        "final_heading_rad": None, "collisions": 0, "stalls": 0, "wall_time_s": round(wall_s, 3),
-        "steps_per_s": 0.0, "loop_latency_us": None, "detail": detail,
+        "scenario": scenario.name,
+        "outcome": "error",
+        "time_to_goal_s": None,
+        "sim_time_s": 0.0,
+        "path_length_m": 0.0,
+        "min_clearance_m": None,
+        "final_position_error_m": None,
+        "final_heading_rad": None,
+        "collisions": 0,
+        "stalls": 0,
+        "wall_time_s": round(wall_s, 3),
+        "steps_per_s": 0.0,
+        "loop_latency_us": None,
+        "detail": detail,
     }
 
 
@@ -122,9 +141,7 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     env = dict(os.environ)
     env.setdefault(LOG_LEVEL_ENV, "INFO" if args.verbose else "WARNING")
-    wall_timeout = args.wall_timeout_s or (
-        scenario.time_limit_s / (args.speed if not args.lockstep else 20.0) + 60.0
-    )
+    wall_timeout = args.wall_timeout_s or (scenario.time_limit_s / (args.speed if not args.lockstep else 20.0) + 60.0)
     summary: dict | None = None
     with tempfile.TemporaryDirectory(prefix="apfnav-run-") as tmp, ProcessGroup(env=env) as group:
         summary_path = Path(tmp) / "summary.json"
@@ -174,8 +191,9 @@ def main(args: argparse.Namespace) -> int:
             summary = json.loads(summary_path.read_text())
         group.stop_all()
     if summary is None or summary.get("outcome") == "error" and stop_reason:
-        summary = _error_summary(scenario, stop_reason or "the sim ended without a summary",
-                                 time.perf_counter() - started)
+        summary = _error_summary(
+            scenario, stop_reason or "the sim ended without a summary", time.perf_counter() - started
+        )
     if args.summary is not None:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2) + "\n")
@@ -184,4 +202,3 @@ def main(args: argparse.Namespace) -> int:
     else:
         _print_summary(summary)
     return EXIT_REACHED if summary["outcome"] == "reached" else EXIT_OTHER
-

@@ -33,7 +33,7 @@ class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     v_max_mps: float = 0.26
     omega_max_rad_s: float = 1.82
     #: Below this |v| (and |ω| below ``rest_omega_rad_s``) the robot counts as at rest.
-    rest_speed_mps: float = 0.005
+    rest_speed_mps: float = 0.002
     rest_omega_rad_s: float = 0.05
     #: Final-heading alignment (only when the goal has a heading): proportional gain and tolerance.
     k_heading: float = 2.0
@@ -57,7 +57,9 @@ def lyapunov_value(d: float, alpha: float, psi: float, q1: float = 1.0, q2: floa
     return 0.5 * (q1 * d * d + alpha * alpha + q2 * psi * psi)
 
 
-def error_state(x: float, y: float, theta: float, x_des: float, y_des: float, theta_des: float) -> tuple[float, float, float]:
+def error_state(
+    x: float, y: float, theta: float, x_des: float, y_des: float, theta_des: float
+) -> tuple[float, float, float]:
     """(L1): (d, α, ψ) of the robot at (x, y, θ) relative to the target pose."""
     dx, dy = x_des - x, y_des - y
     d = math.hypot(dx, dy)

@@ -117,7 +117,7 @@ class WaffleSim:
 
     def command_in_force(self) -> tuple[float, float]:
         """(v, ω) to apply this step: the last command, or a stop once it is older than the timeout."""
-        if self._last_command is None or self.stamp - self._last_command_at_s > self.config.cmd_timeout_s + 1e-9:
+        if self._last_command is None or self.stamp - self._last_command_at_s >= self.config.cmd_timeout_s - 1e-9:
             return 0.0, 0.0
         return self._last_command.v, self._last_command.omega
 

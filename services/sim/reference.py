@@ -58,8 +58,9 @@ def run_in_process(
         if recorder.outcome is None and sim.stamp >= scenario.time_limit_s:
             recorder.finish("timeout", f"time limit of {scenario.time_limit_s} s of sim time")
     wall = time.perf_counter() - started
-    return recorder.summary(sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0,
-                            clock="lockstep", speed=0.0)
+    return recorder.summary(
+        sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0, clock="lockstep", speed=0.0
+    )
 
 
 def replace_config(config: ApfConfig, **changes: float) -> ApfConfig:

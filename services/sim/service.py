@@ -24,11 +24,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from apfnav.common.codec import Codec, MessageRejected, encode
+from apfnav.common.clock import RealTimePacer
+from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_builtins
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
-from apfnav.common.clock import RealTimePacer
 from apfnav.common.service import ServiceShell
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim
@@ -65,9 +65,9 @@ class CommandInbox:
         now = time.perf_counter()
         with self._cond:
             if command.stamp > self._newest_published:
-                raise MessageRejected(f"cmd_vel stamp {command.stamp} answers no odometry published yet")
+                raise InvalidMessageError(f"cmd_vel stamp {command.stamp} answers no odometry published yet")
             if command.stamp < self._taken_stamp:
-                raise MessageRejected(f"cmd_vel stamp {command.stamp} is older than the command in force")
+                raise InvalidMessageError(f"cmd_vel stamp {command.stamp} is older than the command in force")
             if command.stamp == self._taken_stamp:
                 return  # a repeated answer to a re-sent odometry: already applied
             published = self._published_at.pop(command.stamp, None)
@@ -172,8 +172,9 @@ class SimService:
                 command = self.inbox.wait_for(self.sim.stamp, self.lockstep_timeout_s)
                 while command is None and not shell.stop_event.is_set():
                     self.lockstep_timeouts += 1
-                    shell.log.warning("no cmd_vel for odom %.2f within %.2fs: re-sending", self.sim.stamp,
-                                      self.lockstep_timeout_s)
+                    shell.log.warning(
+                        "no cmd_vel for odom %.2f within %.2fs: re-sending", self.sim.stamp, self.lockstep_timeout_s
+                    )
                     self._publish_odom()
                     command = self.inbox.wait_for(self.sim.stamp, self.lockstep_timeout_s)
         if self.recorder.outcome is None:
@@ -210,10 +211,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
     clock.add_argument("--speed", type=_positive_float, default=1.0, help="real-time factor (default 1.0)")
     parser.add_argument("--rate-hz", type=_positive_float, default=50.0, help="odometry/step rate (default 50)")
-    parser.add_argument("--lockstep-timeout-s", type=_positive_float, default=0.5,
-                        help="wall seconds to wait for a cmd_vel before re-sending odom (default 0.5)")
-    parser.add_argument("--cmd-timeout-s", type=_positive_float, default=0.5,
-                        help="sim seconds without cmd_vel before the robot stops (default 0.5)")
+    parser.add_argument(
+        "--lockstep-timeout-s",
+        type=_positive_float,
+        default=0.5,
+        help="wall seconds to wait for a cmd_vel before re-sending odom (default 0.5)",
+    )
+    parser.add_argument(
+        "--cmd-timeout-s",
+        type=_positive_float,
+        default=0.5,
+        help="sim seconds without cmd_vel before the robot stops (default 0.5)",
+    )
     parser.add_argument("--no-accel-limit", action="store_true", help="remove the 1.0 m/s² linear limit")
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     add_connection_args(parser)

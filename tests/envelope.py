@@ -1,0 +1,27 @@
+"""Checking a run summary against a scenario's expected envelope (shared by the tests)."""
+
+from apfnav.common.scenario import Scenario
+
+
+def envelope_violations(summary: dict, scenario: Scenario) -> list[str]:
+    """Every way ``summary`` misses ``scenario.expected`` (empty: it meets it)."""
+    expected = scenario.expected
+    assert expected is not None, f"{scenario.name} has no [expected] section"
+    problems = []
+    if summary["outcome"] != expected.outcome:
+        problems.append(f"outcome {summary['outcome']} != {expected.outcome} ({summary.get('detail')})")
+    if summary["collisions"]:
+        problems.append(f"{summary['collisions']} collisions")
+    if expected.outcome == "reached":
+        ttg = summary["time_to_goal_s"]
+        if ttg is None or (expected.max_time_s is not None and ttg > expected.max_time_s):
+            problems.append(f"time to goal {ttg} > {expected.max_time_s}")
+        if summary["final_position_error_m"] is None or summary["final_position_error_m"] > expected.goal_tolerance_m:
+            problems.append(f"final error {summary['final_position_error_m']} > {expected.goal_tolerance_m}")
+    elif expected.max_time_s is not None and summary["sim_time_s"] > expected.max_time_s:
+        problems.append(f"{expected.outcome} reported at {summary['sim_time_s']} s > {expected.max_time_s}")
+    if expected.min_clearance_m is not None and (
+        summary["min_clearance_m"] is None or summary["min_clearance_m"] < expected.min_clearance_m
+    ):
+        problems.append(f"clearance {summary['min_clearance_m']} < {expected.min_clearance_m}")
+    return problems

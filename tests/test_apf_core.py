@@ -1,0 +1,166 @@
+"""The APF core: the field is −∇U, the remedies do what design.md says, the step is eqs. 21–27."""
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from apfnav.common.messages import Goal, Odometry
+from apfnav.services.apf.core import ApfConfig, ApfPlanner, StallDetector
+
+GOAL = Goal(x=4.0, y=4.5)
+circles = st.lists(st.tuples(st.floats(0.0, 5.0), st.floats(0.0, 5.0), st.floats(0.05, 0.6)), min_size=1, max_size=8)
+
+
+def planner_with(obstacles, config=None, goal=GOAL):
+    planner = ApfPlanner(config or ApfConfig())
+    xs, ys, rs = (np.array(v, dtype=float) for v in zip(*obstacles, strict=True)) if obstacles else (np.empty(0),) * 3
+    planner.set_obstacles(xs, ys, rs)
+    planner.set_goal(goal)
+    return planner
+
+
+def numerical_gradient(planner, x, y, h=1e-6):
+    return (
+        (planner.potential(x + h, y) - planner.potential(x - h, y)) / (2 * h),
+        (planner.potential(x, y + h) - planner.potential(x, y - h)) / (2 * h),
+    )
+
+
+@settings(max_examples=300, deadline=None)
+@given(obstacles=circles, x=st.floats(0.0, 5.5), y=st.floats(0.0, 5.0), goal_factor=st.booleans())
+def test_force_is_minus_gradient_of_the_potential(obstacles, x, y, goal_factor):
+    config = msgspec.structs.replace(ApfConfig(), vortex_gain=0.0, goal_factor=goal_factor)
+    planner = planner_with(obstacles, config)
+    r_b = config.robot_radius_m
+    clearances = [math.hypot(x - cx, y - cy) - r - r_b for cx, cy, r in obstacles]
+    assume(min(clearances) > 0.02)  # away from the 1 mm clamp, where U is not smooth
+    rho = math.hypot(x - GOAL.x, y - GOAL.y)
+    assume(rho > 1e-3 and abs(rho - config.goal_factor_rho_ref_m) > 1e-4)  # f(ρ) has a kink at ρ_ref
+    gx, gy = numerical_gradient(planner, x, y)
+    fx, fy = planner.forces(x, y).net
+    scale = 1.0 + math.hypot(fx, fy)
+    assert math.hypot(fx + gx, fy + gy) <= 1e-4 * scale
+
+
+def loop_reference_forces(obstacles, x, y, config, goal=GOAL):
+    """design.md's equations one obstacle at a time: an independent check of the numpy code."""
+    ex, ey = x - goal.x, y - goal.y
+    rho = math.hypot(ex, ey)
+    f, f_prime = 1.0, 0.0
+    if config.goal_factor and rho < config.goal_factor_rho_ref_m:
+        f = (rho / config.goal_factor_rho_ref_m) ** config.goal_factor_n
+        f_prime = config.goal_factor_n * rho ** (config.goal_factor_n - 1) / config.goal_factor_rho_ref_m**2
+    fx, fy = -config.k_att * ex, -config.k_att * ey
+    for cx, cy, r in obstacles:
+        dist = math.hypot(x - cx, y - cy)
+        d = max(dist - r - config.robot_radius_m, config.min_clearance_m)
+        if d >= config.q_star_m:
+            continue
+        nx, ny = (x - cx) / dist, (y - cy) / dist
+        mag = f * config.k_rep * (1 / d - 1 / config.q_star_m) / d**2
+        fx, fy = fx + mag * nx, fy + mag * ny
+        pull = 0.5 * config.k_rep * (1 / d - 1 / config.q_star_m) ** 2 * f_prime
+        fx, fy = fx + pull * (-ex) / rho, fy + pull * (-ey) / rho
+        tx, ty = -ny, nx
+        if tx * -ex + ty * -ey < 0:
+            tx, ty = -tx, -ty
+        fx, fy = fx + config.vortex_gain * mag * tx, fy + config.vortex_gain * mag * ty
+    return fx, fy
+
+
+@settings(max_examples=200, deadline=None)
+@given(obstacles=circles, x=st.floats(0.0, 5.5), y=st.floats(0.0, 5.0))
+def test_vectorised_field_matches_the_equations_obstacle_by_obstacle(obstacles, x, y):
+    assume(all(math.hypot(x - cx, y - cy) > 1e-6 for cx, cy, _ in obstacles))
+    assume(math.hypot(x - GOAL.x, y - GOAL.y) > 1e-6)
+    config = ApfConfig()
+    fx, fy = planner_with(obstacles, config).forces(x, y).net
+    rx, ry = loop_reference_forces(obstacles, x, y, config)
+    assert fx == pytest.approx(rx, rel=1e-9, abs=1e-9)
+    assert fy == pytest.approx(ry, rel=1e-9, abs=1e-9)
+
+
+def test_vortex_is_tangential_and_turns_towards_the_goal_side():
+    # Obstacle at the origin, robot to its left (-x), goal up and to the right.
+    config = msgspec.structs.replace(ApfConfig(), goal_factor=False)
+    plain = planner_with([(0.0, 0.0, 0.3)], config.without_remedies(), Goal(x=2.0, y=2.0))
+    vortex = planner_with([(0.0, 0.0, 0.3)], config, Goal(x=2.0, y=2.0))
+    x, y = -0.7, 0.0
+    px, py = plain.forces(x, y).repulsive
+    vx, vy = vortex.forces(x, y).repulsive
+    tangential = (vx - px, vy - py)
+    assert abs(tangential[0]) < 1e-12  # normal is along x: the vortex adds only y
+    assert tangential[1] > 0  # towards the goal's side (+y)
+    assert math.hypot(*tangential) == pytest.approx(0.3 * math.hypot(px, py))
+
+
+def test_goal_factor_removes_the_repulsion_at_the_goal():
+    goal = Goal(x=3.8, y=3.0)  # 0.1 m body clearance from the obstacle, inside q*
+    plain = planner_with([(3.0, 3.0, 0.5)], ApfConfig().without_remedies(), goal)
+    remedied = planner_with([(3.0, 3.0, 0.5)], ApfConfig(vortex_gain=0.0), goal)
+    assert math.hypot(*plain.forces(goal.x, goal.y).net) > 1.0  # plain Khatib pushes the robot off its goal
+    assert math.hypot(*remedied.forces(goal.x, goal.y).net) < 1e-9
+
+
+@pytest.mark.parametrize("angle", np.linspace(-math.pi + 0.1, math.pi - 0.1, 9))
+def test_desired_heading_is_atan2_of_the_force_in_every_quadrant(angle):
+    planner = planner_with([], ApfConfig(), Goal(x=math.cos(angle), y=math.sin(angle)))
+    desired = planner.step(Odometry(stamp=0.0, x=0.0, y=0.0, theta=0.0))
+    assert desired.theta == pytest.approx(angle)
+
+
+def test_point_mass_step_follows_equations_21_to_27_and_is_capped():
+    config = ApfConfig()
+    planner = planner_with([], config, Goal(x=10.0, y=0.0))
+    first = planner.step(Odometry(stamp=0.0, x=0.0, y=0.0, theta=0.0, v=0.0))
+    # V = 0·F̂ + (F/m)τ with F = 200 N: 200/1.8·0.02 = 2.2 m/s, capped at v_cap.
+    assert first.x == pytest.approx(config.v_cap_mps * config.nominal_period_s)
+    slow = planner_with([], config, Goal(x=0.1, y=0.0))
+    step = slow.step(Odometry(stamp=0.0, x=0.0, y=0.0, theta=0.0, v=0.05))
+    expected_speed = 0.05 + 20 * 0.1 / 1.8 * 0.02
+    assert step.x == pytest.approx(expected_speed * 0.02)
+
+
+def test_period_comes_from_odometry_stamps_not_the_wall_clock():
+    planner = planner_with([], ApfConfig(), Goal(x=0.1, y=0.0))
+    planner.step(Odometry(stamp=1.00, x=0.0, y=0.0, theta=0.0))
+    assert planner.period_from_stamps(1.04) == pytest.approx(0.04)
+    assert planner.period_from_stamps(5.00) == pytest.approx(0.1)  # a gap is capped at 5 periods
+    assert planner.period_from_stamps(0.50) == pytest.approx(0.02)  # backwards: nominal
+
+
+def test_a_resent_odometry_gets_the_identical_answer():
+    planner = planner_with([(2.5, 2.75, 0.5)])
+    odom = Odometry(stamp=0.0, x=1.0, y=1.0, theta=0.0)
+    first = planner.step(odom)
+    again = planner.step(odom)
+    assert again is first
+
+
+def test_hundred_thousand_obstacles_evaluate_in_one_pass():
+    rng = np.random.default_rng(1)
+    n = 100_000
+    planner = ApfPlanner()
+    planner.set_obstacles(rng.uniform(0, 100, n), rng.uniform(0, 100, n), rng.uniform(0.05, 0.2, n))
+    planner.set_goal(Goal(x=50.0, y=50.0))
+    fx, fy = planner.forces(10.0, 10.0).net
+    assert math.isfinite(fx) and math.isfinite(fy)
+
+
+def test_stall_is_reported_after_the_window_without_progress_and_not_before():
+    detector = StallDetector(window_s=8.0, progress_m=0.02, tolerance_m=0.05)
+    t, distance = 0.0, 2.0
+    while t < 7.9:
+        assert not detector.update(t, distance)
+        t += 0.02
+        distance -= 0.00002  # 0.8 cm in 8 s: less than the 2 cm that counts as progress
+    assert detector.update(8.02, distance)
+
+
+def test_steady_progress_is_not_a_stall():
+    detector = StallDetector(window_s=8.0, progress_m=0.02, tolerance_m=0.05)
+    assert not any(detector.update(k * 0.02, 3.0 - 0.005 * k) for k in range(590))

@@ -1,0 +1,110 @@
+"""The controller: V never increases, saturation keeps the direction, the goal checker latches."""
+
+import math
+
+import msgspec
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from apfnav.common.messages import DesiredPose, Goal, Odometry
+from apfnav.services.lyapunov.core import Controller, LyapunovConfig, control_law, error_state, lyapunov_value
+from apfnav.services.sim.core import arc_step
+
+# Gains that satisfy design.md's conditions for driving to a fixed pose at rate 1/τ:
+# k1·τ < 1, k2/k1 > 0.2172, k1²·q2·τ < k2.
+FIXED_POSE_CASES = [
+    (LyapunovConfig(), 0.001),  # production gains, fine step: 1600·0.001 = 1.6 < 10
+    (msgspec.structs.replace(LyapunovConfig(), k1=2.0, k2=3.0), 0.02),  # 4·0.02 = 0.08 < 3
+]
+
+
+@pytest.mark.parametrize(("config", "tau"), FIXED_POSE_CASES, ids=["production-1ms", "gentle-20ms"])
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-2.0, 2.0),
+    y=st.floats(-2.0, 2.0),
+    theta=st.floats(-math.pi, math.pi),
+    theta_des=st.floats(-math.pi, math.pi),
+)
+def test_lyapunov_value_never_increases_driving_to_a_fixed_pose(config, tau, x, y, theta, theta_des):
+    target = (0.0, 0.0, theta_des)
+    if math.hypot(x, y) < 0.05:
+        x += 0.1
+    previous = math.inf
+    for _ in range(int(3.0 / tau)):
+        out = control_law(x, y, theta, *target, config)
+        d, alpha, psi = error_state(x, y, theta, *target)
+        value = lyapunov_value(d, alpha, psi, config.q1, config.q2)
+        assert value <= previous + 1e-9 * (1 + previous)
+        # Saturated by one factor: the command's direction in (v, ω) is kept.
+        assert abs(out.v) <= config.v_max_mps + 1e-12 and abs(out.omega) <= config.omega_max_rad_s + 1e-12
+        previous = value
+        if d < 1e-4:
+            break
+        x, y, theta = arc_step(x, y, theta, out.v, out.omega, tau)
+
+
+def test_saturation_scales_v_and_omega_by_one_common_factor():
+    config = LyapunovConfig()
+    unsaturated = msgspec.structs.replace(config, v_max_mps=1e9, omega_max_rad_s=1e9)
+    raw = control_law(0.0, 0.0, 0.3, 1.0, 0.5, 1.0, unsaturated)
+    sat = control_law(0.0, 0.0, 0.3, 1.0, 0.5, 1.0, config)
+    scale = min(1.0, config.v_max_mps / abs(raw.v), config.omega_max_rad_s / abs(raw.omega))
+    assert scale < 1.0
+    assert sat.v == pytest.approx(raw.v * scale)
+    assert sat.omega == pytest.approx(raw.omega * scale)
+
+
+def test_control_law_at_alpha_zero_uses_the_limit_of_sin_alpha_over_alpha():
+    out = control_law(0.0, 0.0, 0.0, 0.001, 0.0, 0.5, LyapunovConfig())
+    # α = 0, ψ = β − φ_des = −0.5: ω = k1·1·1·(0 + q2·(−0.5)) = −20, then saturated with v.
+    assert out.alpha == 0.0
+    assert out.omega < 0
+    assert out.v > 0
+
+
+def odom(x, y, theta=0.0, v=0.0, omega=0.0, stamp=0.0):
+    return Odometry(stamp=stamp, x=x, y=y, theta=theta, v=v, omega=omega)
+
+
+def desired_at(o, stalled=False):
+    return DesiredPose(stamp=o.stamp, x=o.x, y=o.y, theta=o.theta, stalled=stalled)
+
+
+def test_goal_is_reached_only_at_rest_within_tolerance_and_then_latched():
+    controller = Controller()
+    controller.set_goal(Goal(x=1.0, y=1.0, tolerance_m=0.05))
+    moving = odom(1.01, 1.0, v=0.05)
+    assert controller.command(moving, desired_at(moving)).state == "tracking"
+    far = odom(1.2, 1.0)
+    assert controller.command(far, desired_at(far)).state == "tracking"
+    resting = odom(1.01, 1.0)
+    reached = controller.command(resting, desired_at(resting))
+    assert (reached.state, reached.v, reached.omega) == ("goal_reached", 0.0, 0.0)
+    drifted = odom(1.3, 1.0, v=0.1)
+    assert controller.command(drifted, desired_at(drifted)).state == "goal_reached"
+
+
+def test_a_final_heading_is_turned_to_in_place_before_the_goal_counts_as_reached():
+    controller = Controller()
+    controller.set_goal(Goal(x=1.0, y=1.0, theta=1.0))
+    resting = odom(1.0, 1.0, theta=0.0)
+    turning = controller.command(resting, desired_at(resting))
+    assert turning.state == "tracking" and turning.v == 0.0 and turning.omega > 0
+    aligned = odom(1.0, 1.0, theta=1.0)
+    assert controller.command(aligned, desired_at(aligned)).state == "goal_reached"
+
+
+def test_a_stalled_planner_stops_the_robot():
+    controller = Controller()
+    controller.set_goal(Goal(x=3.0, y=1.0))
+    o = odom(1.0, 1.0, v=0.2)
+    twist = controller.command(o, DesiredPose(stamp=0.0, x=1.1, y=1.0, theta=0.0, stalled=True))
+    assert (twist.state, twist.v, twist.omega) == ("stalled", 0.0, 0.0)
+
+
+def test_without_a_goal_the_controller_commands_nothing():
+    o = odom(0.0, 0.0)
+    twist = Controller().command(o, DesiredPose(stamp=0.0, x=1.0, y=0.0, theta=0.0))
+    assert (twist.state, twist.v, twist.omega) == ("waiting", 0.0, 0.0)

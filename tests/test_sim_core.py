@@ -1,0 +1,94 @@
+"""The sim core: exact arc integration, Waffle Pi limits, watchdog, collisions."""
+
+import math
+
+import msgspec
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from apfnav.common.messages import Twist
+from apfnav.common.scenario import load_scenario
+from apfnav.services.sim.core import SimConfig, WaffleSim, arc_step
+
+
+@given(
+    theta=st.floats(-math.pi, math.pi),
+    v=st.floats(-0.5, 0.5),
+    omega=st.floats(-2.0, 2.0).filter(lambda w: abs(w) > 1e-3),
+    dt=st.floats(0.001, 1.0),
+)
+def test_arc_step_matches_the_closed_form_circle(theta, v, omega, dt):
+    x, y, th = arc_step(0.0, 0.0, theta, v, omega, dt)
+    # Closed form: x = (v/ω)(sin(θ+ωt) − sin θ), y = −(v/ω)(cos(θ+ωt) − cos θ).
+    assert x == pytest.approx(v / omega * (math.sin(theta + omega * dt) - math.sin(theta)), abs=1e-12)
+    assert y == pytest.approx(-v / omega * (math.cos(theta + omega * dt) - math.cos(theta)), abs=1e-12)
+    assert th == pytest.approx(theta + omega * dt)
+
+
+@given(theta=st.floats(-math.pi, math.pi), v=st.floats(-0.5, 0.5), omega=st.floats(-1e-7, 1e-7))
+def test_arc_step_is_a_straight_line_when_not_turning(theta, v, omega):
+    x, y, _ = arc_step(1.0, 2.0, theta, v, omega, 0.5)
+    # A heading change of ω·dt ≤ 5e-8 rad moves the end point sideways by < 1e-8 m.
+    assert x == pytest.approx(1.0 + 0.5 * v * math.cos(theta), abs=2e-8)
+    assert y == pytest.approx(2.0 + 0.5 * v * math.sin(theta), abs=2e-8)
+
+
+@given(v=st.floats(-0.5, 0.5), omega=st.floats(-2.0, 2.0), dt=st.floats(0.001, 0.5))
+def test_two_half_steps_equal_one_step(v, omega, dt):
+    half = arc_step(*arc_step(0.3, -0.2, 0.7, v, omega, dt / 2), v, omega, dt / 2)
+    assert half == pytest.approx(arc_step(0.3, -0.2, 0.7, v, omega, dt), abs=1e-12)
+
+
+def sim_for(name="paper_no_obstacle", **config):
+    return WaffleSim(load_scenario(name), SimConfig(**config))
+
+
+def test_commands_are_limited_to_the_waffle_pi_maxima():
+    sim = sim_for(linear_accel_max_mps2=None)
+    sim.accept_command(Twist(stamp=0.0, v=5.0, omega=-9.0))
+    sim.step()
+    assert (sim.state.v, sim.state.omega) == (0.26, -1.82)
+
+
+def test_linear_acceleration_is_limited():
+    sim = sim_for(linear_accel_max_mps2=1.0)
+    sim.accept_command(Twist(stamp=0.0, v=0.26, omega=0.0))
+    speeds = []
+    for _ in range(20):
+        sim.step()
+        speeds.append(sim.state.v)
+    assert speeds[0] == pytest.approx(0.02)
+    assert speeds[12] == pytest.approx(0.26)
+
+
+def test_watchdog_stops_the_robot_after_half_a_second_without_commands():
+    sim = sim_for(linear_accel_max_mps2=None)
+    sim.accept_command(Twist(stamp=0.0, v=0.2, omega=0.0))
+    for _ in range(25):  # 0.5 s: the command is still in force
+        sim.step()
+    assert sim.state.v == 0.2
+    sim.step()
+    assert sim.state.v == 0.0
+
+
+def test_a_collision_stops_the_robot_at_contact_and_is_counted():
+    scenario = load_scenario("paper_obstacle")
+    start = msgspec.structs.replace(scenario.start, x=1.7, y=2.75, theta=0.0)  # facing the sphere
+    sim = WaffleSim(msgspec.structs.replace(scenario, start=start), SimConfig(linear_accel_max_mps2=None))
+    collided = False
+    for _ in range(200):
+        sim.accept_command(Twist(stamp=sim.stamp, v=0.26, omega=0.0))
+        collided = sim.step().collided
+        if collided:
+            break
+    assert collided and sim.collisions == 1
+    assert sim.state.v == 0.0
+    assert sim.clearances(sim.state.x, sim.state.y)[0] >= 0.0  # stopped outside the obstacle
+
+
+def test_stamps_are_exact_multiples_of_the_period():
+    sim = sim_for()
+    for _ in range(1000):
+        sim.step()
+    assert sim.stamp == 1000 * 0.02
