@@ -89,6 +89,7 @@ class ProcessGroup:
     """Processes started together and stopped together, newest first."""
 
     env: dict[str, str] | None = None
+    cwd: str | None = None
     stdout: IO | int | None = None
     stderr: IO | int | None = None
     processes: list[ManagedProcess] = field(default_factory=list)
@@ -97,6 +98,7 @@ class ProcessGroup:
         popen = subprocess.Popen(
             list(argv),
             env=self.env,
+            cwd=self.cwd,
             stdin=subprocess.DEVNULL,
             stdout=self.stdout,
             stderr=self.stderr,
