@@ -32,7 +32,9 @@ def test_every_scenario_meets_its_envelope(env, name, clock):
     rc, summary, stderr = run_launcher(env, name, *clock)
     assert envelope_violations(summary, scenario) == [], stderr[-2000:]
     assert rc == (0 if scenario.expected.outcome == "reached" else 1)
-    assert summary["loop_latency_us"]["p50"] > 0 and summary["loop_latency_us"]["p99"] >= summary["loop_latency_us"]["p50"]
+    assert (
+        summary["loop_latency_us"]["p50"] > 0 and summary["loop_latency_us"]["p99"] >= summary["loop_latency_us"]["p50"]
+    )
 
 
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)

@@ -1,0 +1,63 @@
+"""The built wheel works from outside the repository, under the apfnav namespace only."""
+
+import json
+import subprocess
+import sys
+import zipfile
+
+import pytest
+
+from tests.integration.conftest import REPO
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def installed_wheel(tmp_path_factory):
+    dist = tmp_path_factory.mktemp("dist")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(REPO)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = dist.glob("apfnav-*.whl")
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        check=True,
+        capture_output=True,
+    )
+    return wheel, target
+
+
+def test_wheel_puts_everything_under_the_apfnav_namespace(installed_wheel):
+    wheel, _ = installed_wheel
+    names = zipfile.ZipFile(wheel).namelist()
+    top_level = {n.split("/")[0] for n in names if not n.startswith("apfnav-")}
+    assert top_level == {"apfnav"}
+    assert "apfnav/common/scenarios/paper_obstacle.toml" in names
+    assert "apfnav/services/sim/core.py" in names
+
+
+def test_installed_wheel_runs_a_scenario_from_another_directory(installed_wheel, env, tmp_path):
+    _, target = installed_wheel
+    run_env = env | {"PYTHONPATH": str(target)}
+    where = subprocess.run(
+        [sys.executable, "-c", "import apfnav.common.messages as m, apfnav; print(m.__file__); print(apfnav.__file__)"],
+        env=run_env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert all(line.startswith(str(target)) for line in where.stdout.split())
+    done = subprocess.run(
+        [str(target / "bin" / "apfnav"), "run", "paper_no_obstacle", "--lockstep", "--json", "--quiet"],
+        env=run_env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(done.stdout.splitlines()[-1])["outcome"] == "reached"
