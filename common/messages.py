@@ -61,7 +61,9 @@ class DesiredPose(msgspec.Struct, tag=True, frozen=True):
     stalled: bool = False
 
 
-TwistState = Literal["tracking", "goal_reached", "stalled", "waiting", "stopped"]
+#: ``holding``: the controller stops the robot because its planner is gone (or the
+#: collision monitor vetoed the motion, with the reason in its status).
+TwistState = Literal["tracking", "goal_reached", "stalled", "waiting", "holding"]
 
 
 class Twist(msgspec.Struct, tag=True, frozen=True):
@@ -79,6 +81,8 @@ class Twist(msgspec.Struct, tag=True, frozen=True):
     psi: Radians = 0.0
     lyapunov_v: NonNegative = 0.0
     state: TwistState = "tracking"
+    #: The collision monitor zeroed v: something closer than the stop distance lies ahead.
+    safety_stop: bool = False
 
 
 class Goal(msgspec.Struct, tag=True, frozen=True):
@@ -116,7 +120,7 @@ class ObstacleMap(msgspec.Struct, tag=True, frozen=True):
             raise ValueError("obstacle arrays xs, ys, radii differ in length")
 
 
-ServiceState = Literal["starting", "waiting", "running", "stopped", "finished", "error"]
+ServiceState = Literal["starting", "waiting", "running", "holding", "stalled", "stopped", "finished", "error"]
 
 
 class Status(msgspec.Struct, tag=True, frozen=True):

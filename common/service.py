@@ -10,12 +10,14 @@ the service cleanly (so ``docker compose down`` and the launcher are quick).
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
+import sys
 import threading
-import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TypeVar
 
 import msgspec
@@ -23,8 +25,9 @@ import zenoh
 
 from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
-from .messages import ServiceState, Status
-from .zenoh_session import ConnectionOptions, open_session
+from .messages import Goal, ServiceState, Status
+from .scenario import WAFFLE_PI_RADIUS_M, Scenario, ScenarioError, load_scenario
+from .zenoh_session import ConfigError, ConnectionOptions, open_session, options_from_args
 
 T = TypeVar("T")
 
@@ -215,29 +218,77 @@ class ServiceShell:
 
         self._entities.append(self.session.declare_queryable(key, _on_query))
 
-    def wait_for_alive(self, services: list[str], timeout_s: float | None = None) -> bool:
-        """Block until every named service's liveliness token is present (or stop/timeout)."""
-        present: set[str] = set()
-        cond = threading.Condition()
+    def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
+        """Call ``callback(service, alive)`` as liveliness tokens appear (with history) and vanish."""
         prefix = self.keys.alive("")
 
         def _on_token(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr).removeprefix(prefix)
-            with cond:
-                if sample.kind == zenoh.SampleKind.PUT:
-                    present.add(name)
-                else:
-                    present.discard(name)
-                cond.notify_all()
+            try:
+                callback(str(sample.key_expr).removeprefix(prefix), sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                self.log.exception("liveliness handler failed")
 
-        sub = self.session.liveliness().declare_subscriber(self.keys.all_alive, _on_token, history=True)
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        try:
-            with cond:
-                while not set(services) <= present and not self.stop_event.is_set():
-                    if deadline is not None and time.monotonic() >= deadline:
-                        return False
-                    cond.wait(0.1)
-            return set(services) <= present
-        finally:
-            sub.undeclare()
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(self.keys.all_alive, _on_token, history=True)
+        )
+
+    def fetch_in_background(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> threading.Thread:
+        """Query ``key`` until a valid answer arrives (the publisher may start later), then handle it."""
+
+        def _fetch() -> None:
+            while not self.stop_event.is_set():
+                value = self.query_latest(key, codec, timeout_s=1.0)
+                if value is not None:
+                    handler(value)
+                    return
+                self.stop_event.wait(0.2)
+
+        thread = threading.Thread(target=_fetch, name=f"{self.name}-fetch", daemon=True)
+        thread.start()
+        return thread
+
+
+@dataclass(frozen=True)
+class ServiceSetup:
+    """What a planning/control service is started with, resolved and validated once."""
+
+    options: ConnectionOptions
+    keys: Keys
+    scenario: Scenario | None
+    robot_radius_m: float
+    goal_tolerance_m: float
+
+    @property
+    def goal(self) -> Goal | None:
+        return self.scenario.goal_message() if self.scenario else None
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--scenario`` (goal, tolerance and body radius from a scenario) and ``--robot-radius``."""
+    parser.add_argument("--scenario", help="take the goal and robot radius from this scenario (file or name)")
+    parser.add_argument("--robot-radius", type=float, help="body radius, m (default: the scenario's, or 0.22)")
+
+
+def run_service(name: str, args: argparse.Namespace, build: Callable[[ServiceShell, ServiceSetup], object]) -> int:
+    """Resolve flags (exit 2 on bad input), open the shell, ``build`` the service, run until a signal."""
+    try:
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        radius = args.robot_radius or (scenario.robot_radius if scenario else WAFFLE_PI_RADIUS_M)
+        if not 0.0 < radius < 100.0:
+            raise ValueError(f"--robot-radius {radius} must be in (0, 100) m")
+        setup = ServiceSetup(
+            options=options_from_args(args),
+            keys=Keys(args.ns),
+            scenario=scenario,
+            robot_radius_m=radius,
+            goal_tolerance_m=scenario.goal_tolerance_m if scenario else 0.05,
+        )
+    except (ScenarioError, ConfigError, ValueError) as exc:
+        print(f"apfnav {name}: {exc}", file=sys.stderr)
+        return 2
+    with ServiceShell(name, setup.options, setup.keys) as shell:
+        shell.install_signal_handlers()
+        build(shell, setup)
+        shell.start_status()
+        shell.stop_event.wait()
+    return 0

@@ -108,3 +108,35 @@ def test_without_a_goal_the_controller_commands_nothing():
     o = odom(0.0, 0.0)
     twist = Controller().command(o, DesiredPose(stamp=0.0, x=1.0, y=0.0, theta=0.0))
     assert (twist.state, twist.v, twist.omega) == ("waiting", 0.0, 0.0)
+
+
+def monitor_with_one_circle():
+    from apfnav.common.messages import ObstacleMap, Workspace
+    from apfnav.services.lyapunov.core import CollisionMonitor
+
+    monitor = CollisionMonitor(stop_distance_m=0.05, robot_radius_m=0.2)
+    monitor.set_obstacle_map(ObstacleMap(workspace=Workspace(0.0, 10.0, 0.0, 10.0), xs=[5.0], ys=[5.0], radii=[0.5]))
+    return monitor
+
+
+def test_collision_monitor_refuses_to_drive_into_a_close_obstacle_but_lets_the_robot_back_off():
+    monitor = monitor_with_one_circle()
+    x = 5.0 - 0.5 - 0.2 - 0.04  # 4 cm clearance, facing the circle (+x)
+    assert monitor.blocks(x, 5.0, 0.0, 0.2)
+    assert not monitor.blocks(x, 5.0, 0.0, -0.2)  # reversing away
+    assert not monitor.blocks(x, 5.0, math.pi, 0.2)  # facing away
+    assert not monitor.blocks(x - 0.02, 5.0, 0.0, 0.2)  # 6 cm: outside the stop zone
+
+
+def test_collision_monitor_also_guards_the_walls():
+    monitor = monitor_with_one_circle()
+    assert monitor.blocks(0.23, 2.0, math.pi, 0.1)  # 3 cm from the x_min wall, driving towards it
+    assert not monitor.blocks(0.23, 2.0, 0.0, 0.1)
+
+
+def test_controller_zeroes_v_but_keeps_turning_when_the_monitor_vetoes():
+    controller = Controller(monitor=monitor_with_one_circle())
+    controller.set_goal(Goal(x=9.0, y=5.0))
+    o = odom(5.0 - 0.74, 5.0, theta=0.0)
+    twist = controller.command(o, DesiredPose(stamp=0.0, x=o.x + 0.01, y=5.003, theta=0.3))
+    assert twist.safety_stop and twist.v == 0.0 and twist.omega != 0.0 and twist.state == "tracking"

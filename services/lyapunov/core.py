@@ -18,9 +18,10 @@ import math
 from dataclasses import dataclass
 
 import msgspec
+import numpy as np
 
 from apfnav.common.geometry import wrap_angle
-from apfnav.common.messages import DesiredPose, Goal, Odometry, Twist, TwistState
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState, Workspace
 
 
 class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -88,6 +89,52 @@ def control_law(
     return ControlOutput(v * scale, omega * scale, d, alpha, psi, lyapunov_value(d, alpha, psi, config.q1, q2))
 
 
+#: The collision monitor's default stop zone around the body, m.
+DEFAULT_STOP_DISTANCE_M = 0.05
+
+
+class CollisionMonitor:
+    """A stop zone around the body: no motion towards anything closer than ``stop_distance_m``.
+
+    Whatever the planner asks, a forward (or backward) speed that moves the body
+    towards a circle or wall whose clearance is below the stop distance is
+    zeroed; turning in place and moving away stay allowed, so the robot can
+    always leave the zone.
+    """
+
+    def __init__(self, stop_distance_m: float = DEFAULT_STOP_DISTANCE_M, robot_radius_m: float = 0.22) -> None:
+        self.stop_distance_m = stop_distance_m
+        self.robot_radius_m = robot_radius_m
+        self._cx = self._cy = self._grown = np.empty(0)
+        self._workspace: Workspace | None = None
+
+    def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
+        self._cx = np.asarray(obstacle_map.xs, dtype=float)
+        self._cy = np.asarray(obstacle_map.ys, dtype=float)
+        self._grown = np.asarray(obstacle_map.radii, dtype=float) + self.robot_radius_m
+        self._workspace = obstacle_map.workspace
+
+    def blocks(self, x: float, y: float, theta: float, v: float) -> bool:
+        """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone."""
+        if v == 0.0 or self.stop_distance_m <= 0.0:
+            return False
+        ux, uy = math.copysign(1.0, v) * math.cos(theta), math.copysign(1.0, v) * math.sin(theta)
+        if self._cx.size:
+            dx, dy = self._cx - x, self._cy - y
+            near = np.hypot(dx, dy) - self._grown < self.stop_distance_m
+            if np.any(near & (dx * ux + dy * uy > 0.0)):
+                return True
+        ws, r, stop = self._workspace, self.robot_radius_m, self.stop_distance_m
+        if ws is None:
+            return False
+        return bool(
+            (x - r - ws.x_min < stop and ux < 0.0)
+            or (ws.x_max - x - r < stop and ux > 0.0)
+            or (y - r - ws.y_min < stop and uy < 0.0)
+            or (ws.y_max - y - r < stop and uy > 0.0)
+        )
+
+
 class Controller:
     """Tracks the APF's desired poses and decides when the goal is reached.
 
@@ -96,8 +143,9 @@ class Controller:
     heading), ``stalled`` (the planner reported a local minimum).
     """
 
-    def __init__(self, config: LyapunovConfig | None = None) -> None:
+    def __init__(self, config: LyapunovConfig | None = None, monitor: CollisionMonitor | None = None) -> None:
         self.config = config or LyapunovConfig()
+        self.monitor = monitor or CollisionMonitor(stop_distance_m=0.0)
         self.goal: Goal | None = None
         self.state: TwistState = "waiting"
         self._aligning = False  # at rest within the tolerance, turning to the goal's heading
@@ -135,10 +183,18 @@ class Controller:
             omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * heading_error))
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
+        if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v):
+            return self._twist(odom, 0.0, out.omega, out, "tracking", safety_stop=True)
         return self._twist(odom, out.v, out.omega, out, "tracking")
 
+    def hold(self, odom: Odometry) -> Twist:
+        """A stop answering ``odom`` while there is no planner to follow."""
+        return Twist(stamp=odom.stamp, v=0.0, omega=0.0, state="holding")
+
     @staticmethod
-    def _twist(odom: Odometry, v: float, omega: float, out: ControlOutput, state: TwistState) -> Twist:
+    def _twist(
+        odom: Odometry, v: float, omega: float, out: ControlOutput, state: TwistState, safety_stop: bool = False
+    ) -> Twist:
         return Twist(
             stamp=odom.stamp,
             v=v,
@@ -148,4 +204,5 @@ class Controller:
             psi=out.psi,
             lyapunov_v=out.lyapunov_v,
             state=state,
+            safety_stop=safety_stop,
         )

@@ -3,44 +3,53 @@
 A desired pose answers odometry k; the command is computed from that same
 odometry k (kept in a short buffer by stamp), so the result does not depend on
 which of the two messages arrived first, which keeps lockstep deterministic.
+While the planner is gone (its liveliness token vanished) every odometry is
+answered with a stop (state ``holding``), so the robot halts at once instead
+of waiting for the sim's command timeout. The collision monitor gets the map
+the same way the planner does.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 from collections import OrderedDict
 
-from apfnav.common.codec import Codec
-from apfnav.common.keys import Keys
-from apfnav.common.messages import DesiredPose, Goal, Odometry, Twist
-from apfnav.common.scenario import ScenarioError, load_scenario
-from apfnav.common.service import ServiceShell
-from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
-from apfnav.services.lyapunov.core import Controller, LyapunovConfig
+from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist
+from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
+from apfnav.common.zenoh_session import add_connection_args
+from apfnav.services.lyapunov.core import DEFAULT_STOP_DISTANCE_M, CollisionMonitor, Controller, LyapunovConfig
 
 SERVICE = "lyapunov"
 ODOM = Codec(Odometry)
 DESIRED = Codec(DesiredPose)
 GOAL = Codec(Goal)
+OBSTACLES = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
 #: Odometry kept for matching: far more than the few in flight at once.
 ODOM_BUFFER = 64
 
 
 class LyapunovService:
-    def __init__(self, shell: ServiceShell, controller: Controller, goal: Goal | None) -> None:
+    def __init__(self, shell: ServiceShell, controller: Controller, goal: Goal | None, planner: str) -> None:
         self.shell = shell
         self.controller = controller
+        self.planner = planner
         self._lock = threading.Lock()
         self._odoms: OrderedDict[float, Odometry] = OrderedDict()
-        self._pending: dict[float, DesiredPose] = {}
+        self._pending: OrderedDict[float, DesiredPose] = OrderedDict()
         self._last_answer: Twist | None = None
+        self._planner_alive = False
         keys = shell.keys
         self._cmd = shell.publisher(keys.cmd_vel)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
         if goal is not None:
             self.on_goal(goal)
+        else:
+            shell.set_state("waiting", "waiting for a goal")
+        shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
+        shell.fetch_in_background(keys.obstacles, OBSTACLES, self.on_obstacles)
+        shell.watch_alive(self.on_alive)
         shell.subscribe(keys.odom, ODOM, self.on_odom)
         shell.subscribe(keys.desired_pose, DESIRED, self.on_desired)
 
@@ -50,24 +59,40 @@ class LyapunovService:
             self._last_answer = None
         self.shell.set_state("running", f"goal ({goal.x:.2f}, {goal.y:.2f})")
 
+    def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
+        with self._lock:
+            self.controller.monitor.set_obstacle_map(obstacle_map)
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        if service != self.planner:
+            return
+        with self._lock:
+            self._planner_alive = alive
+        if not alive:
+            self.shell.set_state("holding", f"planner {service} is gone: holding the robot")
+        elif self.controller.goal is not None:
+            self.shell.set_state("running", "planner back")
+
     def on_odom(self, odom: Odometry) -> None:
         with self._lock:
-            if odom.stamp in self._odoms and self._odoms[odom.stamp] != odom:
-                self._odoms.clear()  # same stamp, other pose: the sim restarted
             self._odoms[odom.stamp] = odom
             while len(self._odoms) > ODOM_BUFFER:
                 self._odoms.popitem(last=False)
             desired = self._pending.pop(odom.stamp, None)
+            hold = desired is None and not self._planner_alive
         if desired is not None:
             self._answer(odom, desired)
+        elif hold:
+            self._cmd.put(self.controller.hold(odom))
 
     def on_desired(self, desired: DesiredPose) -> None:
         with self._lock:
+            self._planner_alive = True  # a desired pose is proof of life, even before its token is seen
             odom = self._odoms.get(desired.stamp)
             if odom is None:
                 self._pending[desired.stamp] = desired
-                if len(self._pending) > ODOM_BUFFER:
-                    self._pending.pop(min(self._pending))
+                while len(self._pending) > ODOM_BUFFER:
+                    self._pending.popitem(last=False)
                 return
         self._answer(odom, desired)
 
@@ -84,24 +109,32 @@ class LyapunovService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", help="take the goal from this scenario (file or name)")
+    add_scenario_arguments(parser)
+    parser.add_argument(
+        "--stop-distance",
+        type=_distance,
+        default=DEFAULT_STOP_DISTANCE_M,
+        metavar="M",
+        help="collision monitor: refuse to drive towards anything closer than this (default 0.05)",
+    )
+    parser.add_argument("--planner", default="apf", help="service whose liveliness the controller follows")
     add_connection_args(parser)
 
 
-def main(args: argparse.Namespace) -> int:
+def _distance(text: str) -> float:
     try:
-        scenario = load_scenario(args.scenario) if args.scenario else None
-        options = options_from_args(args)
-        keys = Keys(args.ns)
-    except (ScenarioError, ConfigError, ValueError) as exc:
-        print(f"apfnav lyapunov: {exc}", file=sys.stderr)
-        return 2
-    controller = Controller(LyapunovConfig())
-    with ServiceShell(SERVICE, options, keys) as shell:
-        shell.install_signal_handlers()
-        LyapunovService(shell, controller, scenario.goal_message() if scenario else None)
-        if scenario is None:
-            shell.set_state("waiting", "waiting for a goal")
-        shell.start_status()
-        shell.stop_event.wait()
-    return 0
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 10.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 10) m")
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    def build(shell: ServiceShell, setup: ServiceSetup) -> LyapunovService:
+        monitor = CollisionMonitor(stop_distance_m=args.stop_distance, robot_radius_m=setup.robot_radius_m)
+        controller = Controller(LyapunovConfig(), monitor)
+        return LyapunovService(shell, controller, setup.goal, args.planner)
+
+    return run_service(SERVICE, args, build)

@@ -115,6 +115,10 @@ class WaffleSim:
         self._last_command = command
         self._last_command_at_s = self.stamp
 
+    def drop_command(self) -> None:
+        """Forget the command in force (its controller is gone): the robot decelerates to a stop."""
+        self._last_command = None
+
     def command_in_force(self) -> tuple[float, float]:
         """(v, ω) to apply this step: the last command, or a stop once it is older than the timeout."""
         if self._last_command is None or self.stamp - self._last_command_at_s >= self.config.cmd_timeout_s - 1e-9:

@@ -12,10 +12,12 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
+import msgspec
+
 from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist
 from apfnav.common.scenario import Scenario
 from apfnav.services.apf.core import ApfConfig, ApfPlanner
-from apfnav.services.lyapunov.core import Controller, LyapunovConfig
+from apfnav.services.lyapunov.core import CollisionMonitor, Controller, LyapunovConfig
 from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim
 
 StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
@@ -33,12 +35,16 @@ def run_in_process(
     sim = WaffleSim(scenario, sim_config)
     apf_config = apf_config or ApfConfig()
     planner = ApfPlanner(
-        replace_config(apf_config, robot_radius_m=scenario.robot_radius, goal_tolerance_m=scenario.goal_tolerance_m)
+        msgspec.structs.replace(
+            apf_config, robot_radius_m=scenario.robot_radius, goal_tolerance_m=scenario.goal_tolerance_m
+        )
     )
     planner.set_obstacle_map(scenario.obstacle_map())
     goal = scenario.goal_message()
     planner.set_goal(goal)
-    controller = Controller(lyapunov_config)
+    monitor = CollisionMonitor(robot_radius_m=scenario.robot_radius)
+    monitor.set_obstacle_map(scenario.obstacle_map())
+    controller = Controller(lyapunov_config, monitor)
     controller.set_goal(goal)
     recorder = RunRecorder(scenario, scenario.goal_tolerance_m)
     started = time.perf_counter()
@@ -61,10 +67,3 @@ def run_in_process(
     return recorder.summary(
         sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0, clock="lockstep", speed=0.0
     )
-
-
-def replace_config(config: ApfConfig, **changes: float) -> ApfConfig:
-    """A copy of ``config`` with ``changes`` (msgspec Structs are frozen)."""
-    import msgspec
-
-    return msgspec.structs.replace(config, **changes)

@@ -35,6 +35,8 @@ from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim
 
 SERVICE = "sim"
 TWIST = Codec(Twist)
+#: Command states that mean the graph is not whole yet (no planner, no goal).
+NOT_AN_ANSWER = frozenset({"holding", "waiting"})
 
 
 class CommandInbox:
@@ -48,53 +50,58 @@ class CommandInbox:
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._latest: Twist | None = None
-        self._published_at: dict[float, float] = {}  # odom stamp -> wall time it was put
+        self._published_at: dict[float, float] = {}  # recent odom stamp -> wall time first put
+        self._measured: set[float] = set()
         self.latencies_s: list[float] = []
-        self._newest_published = -1.0
         self._taken_stamp = -1.0
+        self.controller_alive = True
 
     def odom_published(self, stamp: float, wall_s: float) -> None:
         with self._cond:
             self._published_at.setdefault(stamp, wall_s)
-            self._newest_published = max(self._newest_published, stamp)
             if len(self._published_at) > 64:
                 for old in sorted(self._published_at)[:-32]:
                     del self._published_at[old]
+                    self._measured.discard(old)
 
     def offer(self, command: Twist) -> None:
         now = time.perf_counter()
         with self._cond:
-            if command.stamp > self._newest_published:
-                raise InvalidMessageError(f"cmd_vel stamp {command.stamp} answers no odometry published yet")
+            published = self._published_at.get(command.stamp)
+            if published is None:
+                raise InvalidMessageError(f"cmd_vel stamp {command.stamp} answers no recent odometry")
             if command.stamp < self._taken_stamp:
                 raise InvalidMessageError(f"cmd_vel stamp {command.stamp} is older than the command in force")
-            if command.stamp == self._taken_stamp:
-                return  # a repeated answer to a re-sent odometry: already applied
-            published = self._published_at.pop(command.stamp, None)
-            if published is not None:
+            if command.stamp not in self._measured:
+                self._measured.add(command.stamp)
                 self.latencies_s.append(now - published)
             if self._latest is None or command.stamp >= self._latest.stamp:
                 self._latest = command
             self._cond.notify_all()
 
     def take_latest(self) -> Twist | None:
-        """The newest accepted command not yet taken (real-time mode)."""
+        """The newest accepted command answering a newer odometry than the last taken (real time)."""
         with self._cond:
-            command, self._latest = self._latest, None
-            if command is not None:
-                self._taken_stamp = command.stamp
+            command = self._latest
+            if command is None or command.stamp <= self._taken_stamp:
+                return None
+            self._taken_stamp = command.stamp
             return command
 
     def wait_for(self, stamp: float, timeout_s: float) -> Twist | None:
-        """The command answering ``stamp`` (lockstep), or None after ``timeout_s``."""
+        """The command answering ``stamp`` from a complete graph (lockstep), or None after ``timeout_s``.
+
+        A ``holding`` or ``waiting`` answer (the controller has no planner or no goal)
+        does not count: in lockstep, sim time stands still until the graph is whole.
+        """
         deadline = time.perf_counter() + timeout_s
         with self._cond:
-            while self._latest is None or self._latest.stamp != stamp:
+            while self._latest is None or self._latest.stamp != stamp or self._latest.state in NOT_AN_ANSWER:
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0:
                     return None
                 self._cond.wait(remaining)
-            command, self._latest = self._latest, None
+            command = self._latest
             self._taken_stamp = command.stamp
             return command
 
@@ -119,6 +126,18 @@ class SimService:
         shell.session.put(keys.obstacles, self._map_payload)
         self._summary_pub = shell.publisher(keys.run_summary, express=False)
         shell.subscribe(keys.cmd_vel, TWIST, self.inbox.offer)
+        self.controller: str = args.controller
+        self._controller_alive = threading.Event()
+        shell.watch_alive(self._on_alive)
+
+    def _on_alive(self, service: str, alive: bool) -> None:
+        if service != self.controller:
+            return
+        if alive:
+            self._controller_alive.set()
+        else:
+            self._controller_alive.clear()
+            self.shell.log.warning("controller %s is gone: stopping the robot", service)
 
     def _publish_odom(self) -> None:
         odom = self.sim.odometry()
@@ -127,6 +146,10 @@ class SimService:
         self.shell.note_stamp(odom.stamp)
 
     def _step(self, command: Twist | None) -> None:
+        if not self._controller_alive.is_set():
+            # Whatever was last commanded came from a controller that no longer exists.
+            self.sim.drop_command()
+            command = None
         if command is not None:
             self.recorder.record_command(command)
             if self.recorder.outcome is not None:
@@ -224,6 +247,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="sim seconds without cmd_vel before the robot stops (default 0.5)",
     )
     parser.add_argument("--no-accel-limit", action="store_true", help="remove the 1.0 m/s² linear limit")
+    parser.add_argument(
+        "--angular-accel-limit",
+        type=_positive_float,
+        metavar="RAD_S2",
+        help="angular acceleration limit (default: none)",
+    )
+    parser.add_argument(
+        "--controller",
+        default="lyapunov",
+        help="service whose liveliness the robot's motion depends on (default lyapunov)",
+    )
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     add_connection_args(parser)
 
@@ -250,6 +284,7 @@ def main(args: argparse.Namespace) -> int:
         rate_hz=args.rate_hz,
         cmd_timeout_s=args.cmd_timeout_s,
         linear_accel_max_mps2=None if args.no_accel_limit else 1.0,
+        angular_accel_max_rad_s2=args.angular_accel_limit,
     )
     with ServiceShell(SERVICE, options, keys) as shell:
         shell.install_signal_handlers()

@@ -1,6 +1,7 @@
 """The built wheel works from outside the repository, under the apfnav namespace only."""
 
 import json
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -14,9 +15,12 @@ pytestmark = pytest.mark.integration
 
 @pytest.fixture(scope="module")
 def installed_wheel(tmp_path_factory):
+    # Build from a copy: setuptools writes build/ and *.egg-info/ into the source tree.
+    source = tmp_path_factory.mktemp("src") / "apfnav"
+    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "__pycache__"))
     dist = tmp_path_factory.mktemp("dist")
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(REPO)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(source)],
         check=True,
         capture_output=True,
     )
