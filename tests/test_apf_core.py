@@ -164,3 +164,15 @@ def test_stall_is_reported_after_the_window_without_progress_and_not_before():
 def test_steady_progress_is_not_a_stall():
     detector = StallDetector(window_s=8.0, progress_m=0.02, tolerance_m=0.05)
     assert not any(detector.update(k * 0.02, 3.0 - 0.005 * k) for k in range(590))
+
+
+def test_backward_odometry_stamps_are_refused_but_a_restart_at_zero_is_accepted():
+    from apfnav.common.codec import InvalidMessageError
+
+    planner = planner_with([(2.5, 2.75, 0.5)])
+    planner.step(Odometry(stamp=10.0, x=1.0, y=1.0, theta=0.0))
+    with pytest.raises(InvalidMessageError, match="older"):
+        planner.step(Odometry(stamp=9.98, x=1.0, y=1.0, theta=0.0))
+    restarted = planner.step(Odometry(stamp=0.0, x=1.0, y=1.0, theta=0.0))
+    assert restarted.stamp == 0.0
+    assert planner.period_from_stamps(0.02) == pytest.approx(0.02)

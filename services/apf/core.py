@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
+from apfnav.common.codec import InvalidMessageError
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry
 
 
@@ -217,13 +218,20 @@ class ApfPlanner:
         """The desired pose answering ``odom`` (A6, A7); a repeated stamp gets the same answer.
 
         Answering a re-sent odometry from the cache keeps lockstep runs deterministic
-        (the sim re-sends odom k when its answer is late).
+        (the sim re-sends odom k when its answer is late). A stamp older than the last
+        one is refused (:class:`InvalidMessageError`), except 0: a restarted sim.
         """
         last = self._last_answer
         if last is not None and odom.stamp == last.stamp:
             return last
         if self._last_stamp is not None and odom.stamp < self._last_stamp:
-            self._stall.reset()  # time went backwards: a new sim run
+            if odom.stamp != 0.0:
+                raise InvalidMessageError(
+                    f"odometry stamp {odom.stamp} is older than the last one ({self._last_stamp})"
+                )
+            # Sim time starts again at 0: a new episode (the sim restarted).
+            self._stall.reset()
+            self._last_stamp = None
         cfg = self.config
         tau = self.period_from_stamps(odom.stamp)
         self._last_stamp = odom.stamp
