@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
     "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
     "goal": ("apfnav.services.launcher.goal", "publish a new goal"),
+    "bench": ("apfnav.services.bench.service", "measure latency, throughput, APF cost and navigation quality"),
 }
 
 

@@ -168,6 +168,9 @@ class RunSummary(msgspec.Struct, tag=True, frozen=True):
     speed: float = 1.0
     lockstep_timeouts: int = 0
     overruns: int = 0
+    dwell_time_s: float = 0.0
+    mean_abs_accel_mps2: float = 0.0
+    pacing_lateness_us: LatencyPercentiles | None = None
     detail: str = ""
 
 

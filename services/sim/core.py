@@ -16,8 +16,9 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
-from apfnav.common.messages import LatencyPercentiles, Odometry, Outcome, RunSummary, Twist
+from apfnav.common.messages import Odometry, Outcome, RunSummary, Twist
 from apfnav.common.scenario import Scenario
+from apfnav.common.stats import percentiles_us
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -161,26 +162,23 @@ class WaffleSim:
         return StepResult(collided=collided, obstacle_clearance_m=obstacle, wall_clearance_m=wall)
 
 
-def percentiles_us(samples_s: list[float]) -> LatencyPercentiles | None:
-    """p50/p99/max of latency samples given in seconds, reported in microseconds."""
-    if not samples_s:
-        return None
-    arr = np.asarray(samples_s) * 1e6
-    p50, p99 = np.percentile(arr, [50, 99])
-    return LatencyPercentiles(p50=round(float(p50), 1), p99=round(float(p99), 1), max=round(float(arr.max()), 1))
-
-
 @dataclass
 class RunRecorder:
     """Accumulates the run summary of design.md from the sim's ground truth, step by step."""
 
     scenario: Scenario
     goal_tolerance_m: float
+    period_s: float = 0.02
     path_length_m: float = 0.0
     min_clearance_m: float = math.inf
     time_to_goal_s: float | None = None
     stalls: int = 0
     latencies_s: list[float] = field(default_factory=list)
+    #: Seconds spent nearly still (|v| < ``dwell_speed_mps``) away from the goal.
+    dwell_time_s: float = 0.0
+    dwell_speed_mps: float = 0.02
+    #: Σ |Δv| over the run; divided by the time it gives the mean |Δv|/Δt (MRPB smoothness).
+    total_abs_dv_mps: float = 0.0
     outcome: Outcome | None = None
     detail: str = ""
 
@@ -190,7 +188,11 @@ class RunRecorder:
     def record_step(self, before: RobotState, after: RobotState, result: StepResult, stamp: float) -> None:
         self.path_length_m += math.hypot(after.x - before.x, after.y - before.y)
         self.min_clearance_m = min(self.min_clearance_m, result.obstacle_clearance_m)
-        if self.time_to_goal_s is None and self.goal_distance(after.x, after.y) <= self.goal_tolerance_m:
+        self.total_abs_dv_mps += abs(after.v - before.v)
+        distance = self.goal_distance(after.x, after.y)
+        if distance > self.goal_tolerance_m and abs(after.v) < self.dwell_speed_mps:
+            self.dwell_time_s += self.period_s
+        if self.time_to_goal_s is None and distance <= self.goal_tolerance_m:
             self.time_to_goal_s = stamp
         if result.collided and self.outcome is None:
             self.finish("collision", f"body touched {'a wall' if result.wall_clearance_m < 0 else 'an obstacle'}")
@@ -219,6 +221,7 @@ class RunRecorder:
         speed: float,
         lockstep_timeouts: int = 0,
         overruns: int = 0,
+        pacing_lateness_s: list[float] | None = None,
     ) -> RunSummary:
         st = sim.state
         return RunSummary(
@@ -242,5 +245,8 @@ class RunRecorder:
             speed=speed,
             lockstep_timeouts=lockstep_timeouts,
             overruns=overruns,
+            dwell_time_s=round(self.dwell_time_s, 6),
+            mean_abs_accel_mps2=self.total_abs_dv_mps / sim.stamp if sim.stamp > 0 else 0.0,
+            pacing_lateness_us=percentiles_us(pacing_lateness_s or []),
             detail=self.detail,
         )

@@ -46,7 +46,7 @@ def run_in_process(
     monitor.set_obstacle_map(scenario.obstacle_map())
     controller = Controller(lyapunov_config, monitor)
     controller.set_goal(goal)
-    recorder = RunRecorder(scenario, scenario.goal_tolerance_m)
+    recorder = RunRecorder(scenario, scenario.goal_tolerance_m, period_s=sim.config.period_s)
     started = time.perf_counter()
     while recorder.outcome is None:
         odom = sim.odometry()

@@ -24,6 +24,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import msgspec
+
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.keys import Keys
@@ -111,9 +113,11 @@ class SimService:
 
     def __init__(self, shell: ServiceShell, scenario: Scenario, config: SimConfig, args: argparse.Namespace) -> None:
         self.shell = shell
+        if args.time_limit_s is not None:
+            scenario = msgspec.structs.replace(scenario, time_limit_s=args.time_limit_s)
         self.scenario = scenario
         self.sim = WaffleSim(scenario, config)
-        self.recorder = RunRecorder(scenario, scenario.goal_tolerance_m)
+        self.recorder = RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
         self.lockstep: bool = args.lockstep
         self.speed: float = args.speed
         self.lockstep_timeout_s: float = args.lockstep_timeout_s
@@ -176,7 +180,7 @@ class SimService:
         shell = self.shell
         if not self.prime():
             self.recorder.finish("error", "stopped before the graph answered")
-            return self._summary(0.0, 0)
+            return self._summary(0.0, None)
         shell.set_state("running", "lockstep" if self.lockstep else f"real time x{self.speed:g}")
         started = time.perf_counter()
         # The answer to odom 0 arrived while priming; lockstep applies it exactly like any other.
@@ -203,10 +207,9 @@ class SimService:
         if self.recorder.outcome is None:
             self.recorder.finish("error", "stopped by signal")
         wall = time.perf_counter() - started
-        overruns = pacer.overruns if pacer is not None else 0
-        return self._summary(wall, overruns)
+        return self._summary(wall, pacer)
 
-    def _summary(self, wall_s: float, overruns: int) -> RunSummary:
+    def _summary(self, wall_s: float, pacer: RealTimePacer | None) -> RunSummary:
         self.recorder.latencies_s = list(self.inbox.latencies_s)
         return self.recorder.summary(
             self.sim,
@@ -215,7 +218,8 @@ class SimService:
             clock="lockstep" if self.lockstep else "realtime",
             speed=0.0 if self.lockstep else self.speed,
             lockstep_timeouts=self.lockstep_timeouts,
-            overruns=overruns,
+            overruns=pacer.overruns if pacer is not None else 0,
+            pacing_lateness_s=pacer.lateness_s if pacer is not None else None,
         )
 
     def stop_robot(self) -> None:
@@ -257,6 +261,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--controller",
         default="lyapunov",
         help="service whose liveliness the robot's motion depends on (default lyapunov)",
+    )
+    parser.add_argument(
+        "--time-limit-s",
+        type=_positive_float,
+        metavar="S",
+        help="end the episode after this much sim time (default: the scenario's)",
     )
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     add_connection_args(parser)

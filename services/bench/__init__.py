@@ -1,0 +1,1 @@
+"""``apfnav bench``: latency, throughput, APF cost and navigation quality."""

@@ -1,0 +1,276 @@
+"""``apfnav bench``: performance and navigation quality, measured side by side in one run.
+
+Shared machines are noisy, so every number that matters comes with its
+reference measured in the same run (the bare-Zenoh loop beside the real
+graph, the ping-pong floor beside both) and is reported as a ratio and as
+percentiles, never as a single absolute pass/fail time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from apfnav.common.codec import Codec, encode
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Status, Twist, Workspace
+from apfnav.common.processes import ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
+from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, load_scenario
+from apfnav.common.service import LOG_LEVEL_ENV
+from apfnav.services.apf.core import ApfPlanner
+from apfnav.services.bench.core import (
+    latency_block,
+    median_call_us,
+    navigation_row,
+    navigation_totals,
+    ratio,
+    render_report,
+)
+from apfnav.services.sim.reference import run_in_process
+
+SECTIONS = ("transport", "control_loop", "lockstep", "apf", "codec", "navigation")
+APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
+APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
+NODES = [sys.executable, "-m", "apfnav.services.bench.nodes"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="a short run (under 2 minutes)")
+    parser.add_argument("--only", action="append", choices=SECTIONS, help="run only these sections (repeatable)")
+    parser.add_argument("--suite", type=Path, help="scenario folder for navigation quality (default: shipped suite)")
+    parser.add_argument("--json", type=Path, metavar="PATH", help="write all results as JSON here")
+
+
+class Bench:
+    def __init__(self, quick: bool) -> None:
+        self.quick = quick
+        self.env = dict(os.environ) | {LOG_LEVEL_ENV: "WARNING"}
+
+    def _group(self) -> ProcessGroup:
+        return ProcessGroup(env=self.env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+
+    def _router(self, group: ProcessGroup) -> str:
+        port = free_loopback_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        group.start("router", apfnav_argv("router", "--listen", endpoint))
+        if not wait_for_port("127.0.0.1", port, 15.0):
+            raise RuntimeError("bench router did not start")
+        return endpoint
+
+    def _node_result(self, group: ProcessGroup, name: str, argv: list[str], timeout_s: float) -> dict:
+        process = group.start(name, argv)
+        out, _ = process.popen.communicate(timeout=timeout_s)
+        return json.loads(out.strip().splitlines()[-1])
+
+    # 1 --------------------------------------------------------------------
+    def transport(self) -> dict:
+        count = 500 if self.quick else 3000
+        results = {}
+        for mode, label in (
+            ("peer", "peers linked directly (gossip router)"),
+            ("client", "clients through the router"),
+        ):
+            with self._group() as group:
+                endpoint = self._router(group)
+                group.start("pong", [*NODES, "pong", "--connect", endpoint, "--mode", mode])
+                data = self._node_result(
+                    group, "ping", [*NODES, "ping", "--connect", endpoint, "--mode", mode, "--count", str(count)], 120
+                )
+            results[label] = latency_block(data["one_way_s"])
+        return results
+
+    # 2 + 6 ----------------------------------------------------------------
+    def control_loop(self) -> tuple[dict, dict]:
+        sim_seconds = 6.0 if self.quick else 25.0
+        steps = int(sim_seconds * 50)
+        with self._group() as group, tempfile.TemporaryDirectory() as tmp:
+            endpoint = self._router(group)
+            common = ["--connect", endpoint]
+            group.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
+            group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
+            summary_path = Path(tmp) / "summary.json"
+            sim = group.start(
+                "sim",
+                apfnav_argv(
+                    "sim",
+                    "paper_obstacle",
+                    "--speed",
+                    "1",
+                    "--time-limit-s",
+                    str(sim_seconds),
+                    "--summary",
+                    str(summary_path),
+                    *common,
+                ),
+            )
+            sim.popen.wait(timeout=sim_seconds * 4 + 60)
+            summary = json.loads(summary_path.read_text())
+        with self._group() as group:
+            endpoint = self._router(group)
+            for role in ("relay-planner", "relay-controller"):
+                group.start(role, [*NODES, role, "--connect", endpoint])
+            bare = self._node_result(
+                group, "source", [*NODES, "source", "--connect", endpoint, "--count", str(steps)], sim_seconds * 4 + 60
+            )
+        lat = summary["loop_latency_us"] or {}
+        apfnav = {"p50_us": lat.get("p50"), "p99_us": lat.get("p99"), "max_us": lat.get("max"), "n": summary["steps"]}
+        bare_block = latency_block(bare["latency_s"])
+        loop = {
+            "apfnav": apfnav,
+            "bare": bare_block,
+            "p50_ratio": ratio(apfnav["p50_us"], bare_block and bare_block["p50_us"]),
+            "p99_ratio": ratio(apfnav["p99_us"], bare_block and bare_block["p99_us"]),
+        }
+        pacing_raw = summary.get("pacing_lateness_us") or {}
+        pacing = {
+            "lateness_p50_us": pacing_raw.get("p50"),
+            "lateness_p99_us": pacing_raw.get("p99"),
+            "lateness_max_us": pacing_raw.get("max"),
+            "overruns": summary.get("overruns"),
+            "steps": summary.get("steps"),
+        }
+        return loop, pacing
+
+    # 3 --------------------------------------------------------------------
+    def lockstep(self) -> dict:
+        steps = 1000 if self.quick else 3000
+        with self._group() as group, tempfile.TemporaryDirectory() as tmp:
+            endpoint = self._router(group)
+            common = ["--connect", endpoint]
+            group.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
+            group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
+            summary_path = Path(tmp) / "summary.json"
+            sim = group.start(
+                "sim", apfnav_argv("sim", "paper_obstacle", "--lockstep", "--summary", str(summary_path), *common)
+            )
+            sim.popen.wait(timeout=120)
+            summary = json.loads(summary_path.read_text())
+        with self._group() as group:
+            endpoint = self._router(group)
+            for role in ("relay-planner", "relay-controller"):
+                group.start(role, [*NODES, role, "--connect", endpoint])
+            bare = self._node_result(
+                group, "source", [*NODES, "source", "--connect", endpoint, "--lockstep", "--count", str(steps)], 120
+            )
+        in_process = run_in_process(load_scenario("paper_obstacle"))
+        return {
+            "apfnav_steps_per_s": summary["steps_per_s"],
+            "bare_steps_per_s": round(bare["steps_per_s"], 1),
+            "in_process_steps_per_s": in_process.steps_per_s,
+            "ratio": ratio(summary["steps_per_s"], bare["steps_per_s"]),
+        }
+
+    # 4 --------------------------------------------------------------------
+    def apf(self) -> list[dict]:
+        rng = np.random.default_rng(0)
+        rows = []
+        for n in APF_SIZES:
+            side = max(10.0, float(np.sqrt(n)) * 2.0)  # constant density: a few circles within q*
+            planner = ApfPlanner()
+            planner.set_obstacles(rng.uniform(0, side, n), rng.uniform(0, side, n), rng.uniform(0.05, 0.3, n))
+            planner.set_goal(Goal(x=side * 0.9, y=side * 0.9))
+            x, y = side / 2, side / 2
+            us = median_call_us(lambda p=planner, x=x, y=y: p.forces(x, y), min_time_s=0.1 if self.quick else 0.5)
+            rows.append(
+                {"obstacles": n, "median_us": us, "target_us": APF_TARGETS_US[n], "met": us <= APF_TARGETS_US[n]}
+            )
+        return rows
+
+    # 5 --------------------------------------------------------------------
+    def codec(self) -> list[dict]:
+        samples = [
+            Odometry(stamp=1.0, x=1.0, y=2.0, theta=0.3, v=0.2, omega=0.1),
+            DesiredPose(stamp=1.0, x=1.0, y=2.0, theta=0.3, f_x=1.0, f_y=2.0),
+            Twist(stamp=1.0, v=0.2, omega=0.1, d=0.01, alpha=0.1, psi=0.2, lyapunov_v=0.3),
+            Goal(x=4.0, y=4.5),
+            ObstacleMap(workspace=Workspace(0.0, 5.5, 0.0, 5.0), xs=[2.5] * 25, ys=[2.75] * 25, radii=[0.5] * 25),
+            Status(service="apf", state="running", received=100, published=99),
+        ]
+        rows = []
+        for message in samples:
+            codec = Codec(type(message))
+            us = median_call_us(lambda c=codec, m=message: c.decode(encode(m)), min_time_s=0.05 if self.quick else 0.3)
+            rows.append({"message": type(message).__name__, "bytes": len(encode(message)), "encode_decode_us": us})
+        return rows
+
+    # 7 --------------------------------------------------------------------
+    def navigation(self, suite: Path) -> dict:
+        rows = []
+        for path in sorted(suite.glob("*.toml")) + sorted(suite.glob("*.json")):
+            scenario = load_scenario(path)
+            done = subprocess.run(
+                apfnav_argv("run", str(path), "--lockstep", "--json", "--quiet"),
+                env=self.env,
+                capture_output=True,
+                text=True,
+                timeout=scenario.time_limit_s + 120,
+            )
+            rows.append(navigation_row(scenario, json.loads(done.stdout.strip().splitlines()[-1])))
+        return {"suite": str(suite), "rows": rows, "totals": navigation_totals(rows)}
+
+
+def machine_description() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}, {platform.system()} {platform.release()}"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    suite = args.suite or bundled_scenario_dir()
+    if not suite.is_dir():
+        print(f"apfnav bench: --suite {suite} is not a folder", file=sys.stderr)
+        return 2
+    try:
+        for path in suite.glob("*.toml"):
+            load_scenario(path)
+    except ScenarioError as exc:
+        print(f"apfnav bench: {exc}", file=sys.stderr)
+        return 2
+    wanted = args.only or list(SECTIONS)
+    bench = Bench(args.quick)
+    started = time.perf_counter()
+    sections: dict[str, object] = {}
+    for name in SECTIONS:
+        if name not in wanted:
+            continue
+        print(f"apfnav bench: {name} ...", file=sys.stderr, flush=True)
+        if name == "control_loop":
+            sections["control_loop"], sections["pacing"] = bench.control_loop()
+        elif name == "navigation":
+            sections["navigation"] = bench.navigation(suite)
+        else:
+            sections[name] = getattr(bench, name)()
+    if "transport" in sections and "control_loop" in sections:
+        floor = sections["transport"]["peers linked directly (gossip router)"]  # type: ignore[index]
+        sections["control_loop"]["p50_vs_pingpong"] = ratio(  # type: ignore[index]
+            sections["control_loop"]["apfnav"]["p50_us"],
+            floor and floor["p50_us"],  # type: ignore[index]
+        )
+    results = {
+        "mode": "quick" if args.quick else "full",
+        "machine": machine_description(),
+        "elapsed_s": round(time.perf_counter() - started, 1),
+        "sections": sections,
+    }
+    print(render_report(results))
+    print(f"\n_total {results['elapsed_s']} s_")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
