@@ -115,15 +115,19 @@ class ApfPlanner:
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
-        """Replace the obstacle set; buffers for one evaluation are allocated here, once."""
+        """Replace the obstacle set; the buffers one evaluation needs are allocated here, once."""
         n = len(xs)
         self._cx = np.ascontiguousarray(xs, dtype=float)
         self._cy = np.ascontiguousarray(ys, dtype=float)
         # Radius grown by the body: the clearance is measured from the body's surface.
         self._grown = np.ascontiguousarray(radii, dtype=float) + self.config.robot_radius_m
+        # An obstacle matters when its centre is within grown radius + q*: compared squared, no sqrt over N.
+        self._reach_sq = (self._grown + self.config.q_star_m) ** 2
         self._dx = np.empty(n)
         self._dy = np.empty(n)
-        self._dist = np.empty(n)
+        self._d2 = np.empty(n)
+        self._tmp = np.empty(n)
+        self._mask = np.empty(n, dtype=bool)
 
     def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
         self.set_obstacles(np.asarray(obstacle_map.xs), np.asarray(obstacle_map.ys), np.asarray(obstacle_map.radii))
@@ -140,16 +144,23 @@ class ApfPlanner:
 
     # -- field ---------------------------------------------------------------
     def _active(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(clearance d_i, n_x, n_y, dist) of the obstacles within q* (A1), one numpy pass."""
-        np.subtract(x, self._cx, out=self._dx)
-        np.subtract(y, self._cy, out=self._dy)
-        np.hypot(self._dx, self._dy, out=self._dist)
-        # Select by centre distance first so the rest works on the few obstacles that matter.
-        idx = np.flatnonzero(self._dist < self._grown + self.config.q_star_m)
-        dist = self._dist[idx]
+        """(clearance d_i, n_x, n_y, dist) of the obstacles within reach of q* (A1).
+
+        One pass of in-place numpy over all N circles (squared distances against
+        precomputed squared reaches), then the exact formulas on the few selected.
+        """
+        dx, dy, d2 = self._dx, self._dy, self._d2
+        np.subtract(x, self._cx, out=dx)
+        np.subtract(y, self._cy, out=dy)
+        np.multiply(dx, dx, out=d2)
+        np.multiply(dy, dy, out=self._tmp)
+        np.add(d2, self._tmp, out=d2)
+        np.less(d2, self._reach_sq, out=self._mask)
+        idx = np.flatnonzero(self._mask)
+        dist = np.sqrt(d2[idx])
         d = np.maximum(dist - self._grown[idx], self.config.min_clearance_m)
         safe = np.maximum(dist, 1e-12)
-        return d, self._dx[idx] / safe, self._dy[idx] / safe, dist
+        return d, dx[idx] / safe, dy[idx] / safe, dist
 
     def _goal_factor(self, rho: float) -> tuple[float, float]:
         """(f(ρ), f′(ρ)) of (A4); (1, 0) when the remedy is off."""
