@@ -140,3 +140,13 @@ def test_controller_zeroes_v_but_keeps_turning_when_the_monitor_vetoes():
     o = odom(5.0 - 0.74, 5.0, theta=0.0)
     twist = controller.command(o, DesiredPose(stamp=0.0, x=o.x + 0.01, y=5.003, theta=0.3))
     assert twist.safety_stop and twist.v == 0.0 and twist.omega != 0.0 and twist.state == "tracking"
+
+
+def test_a_new_episode_clears_a_latched_goal_reached():
+    controller = Controller()
+    controller.set_goal(Goal(x=1.0, y=1.0))
+    resting = odom(1.0, 1.0)
+    assert controller.command(resting, desired_at(resting)).state == "goal_reached"
+    controller.new_episode()
+    start = odom(0.0, 0.0)
+    assert controller.command(start, DesiredPose(stamp=0.0, x=0.01, y=0.0, theta=0.0)).state == "tracking"

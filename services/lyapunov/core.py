@@ -153,8 +153,12 @@ class Controller:
     def set_goal(self, goal: Goal) -> None:
         if goal != self.goal:
             self.goal = goal
-            self.state = "tracking"
-            self._aligning = False
+            self.new_episode()
+
+    def new_episode(self) -> None:
+        """Forget a reached goal or a stall (the sim started a new run, or the goal changed)."""
+        self.state = "tracking" if self.goal is not None else "waiting"
+        self._aligning = False
 
     def _at_rest(self, odom: Odometry) -> bool:
         return abs(odom.v) < self.config.rest_speed_mps and abs(odom.omega) < self.config.rest_omega_rad_s

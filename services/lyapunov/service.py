@@ -40,6 +40,7 @@ class LyapunovService:
         self._pending: OrderedDict[float, DesiredPose] = OrderedDict()
         self._last_answer: Twist | None = None
         self._planner_alive = False
+        self._newest_stamp = 0.0
         keys = shell.keys
         self._cmd = shell.publisher(keys.cmd_vel)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
@@ -75,6 +76,13 @@ class LyapunovService:
 
     def on_odom(self, odom: Odometry) -> None:
         with self._lock:
+            if odom.stamp == 0.0 and self._newest_stamp > 0.0:
+                # Sim time starts again: a new episode. A latched goal_reached must not end it at once.
+                self.controller.new_episode()
+                self._odoms.clear()
+                self._pending.clear()
+                self._last_answer = None
+            self._newest_stamp = max(self._newest_stamp, odom.stamp) if odom.stamp else 0.0
             self._odoms[odom.stamp] = odom
             while len(self._odoms) > ODOM_BUFFER:
                 self._odoms.popitem(last=False)

@@ -134,13 +134,15 @@ def test_each_service_by_hand_against_one_router(env, router, processes, tmp_pat
     processes.start("apf", [sys.executable, "-m", "services.apf", "--scenario", "narrow_gap", *common])
     processes.start("lyapunov", [sys.executable, "-m", "apfnav", "lyapunov", "--scenario", "narrow_gap", *common])
     summary_path = tmp_path / "summary.json"
-    sim = subprocess.run(
-        [sys.executable, "-m", "services.sim", "narrow_gap", "--lockstep", "--summary", str(summary_path), *common],
-        env=env,
-        cwd=REPO,
-        timeout=120,
-        capture_output=True,
-        text=True,
-    )
-    assert sim.returncode == 0, sim.stderr[-2000:]
-    assert json.loads(summary_path.read_text())["outcome"] == "reached"
+    for episode in range(2):  # a second sim run against the same long-lived services starts afresh
+        sim = subprocess.run(
+            [sys.executable, "-m", "services.sim", "narrow_gap", "--lockstep", "--summary", str(summary_path), *common],
+            env=env,
+            cwd=REPO,
+            timeout=120,
+            capture_output=True,
+            text=True,
+        )
+        assert sim.returncode == 0, (episode, sim.stderr[-2000:])
+        summary = json.loads(summary_path.read_text())
+        assert summary["outcome"] == "reached" and summary["steps"] > 500, (episode, summary)
