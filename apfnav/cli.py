@@ -17,6 +17,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("apfnav.services.sim.service", "the Waffle Pi simulator (owns sim time, publishes odom)"),
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
     "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
+    "bridge": ("apfnav.services.rerun_bridge.service", "log the robot's topics to Rerun (file, viewer, web)"),
+    "report": ("apfnav.services.rerun_bridge.report", "PNG figures of a recorded run (trajectory, Figs. 10-11)"),
+    "view": ("apfnav.services.rerun_bridge.view", "serve a recording in the web viewer (or open it natively)"),
     "goal": ("apfnav.services.launcher.goal", "publish a new goal"),
     "bench": ("apfnav.services.bench.service", "measure latency, throughput, APF cost and navigation quality"),
 }
@@ -30,7 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="apfnav", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
-        module = _module(name)
+        try:
+            module = _module(name)
+        except ImportError as exc:  # the viewer extra (rerun-sdk, matplotlib) is not installed
+            sub.add_parser(name, help=f"{help_text} [unavailable: {exc.name} is not installed]")
+            continue
         module.add_arguments(sub.add_parser(name, help=help_text, description=help_text))
     return parser
 

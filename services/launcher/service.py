@@ -55,6 +55,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_positive_float,
         help="give up after this many wall seconds (default: from the time limit and speed)",
     )
+    parser.add_argument("--record", type=Path, metavar="FILE.rrd", help="record the run to a Rerun file")
+    parser.add_argument("--view", action="store_true", help="watch it in Rerun's native viewer (needs a display)")
+    parser.add_argument(
+        "--serve",
+        action="store_true",
+        help="serve Rerun's web viewer on 127.0.0.1 (prints its URL; Ctrl-C ends it after the run)",
+    )
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     parser.add_argument("--verbose", "-v", action="store_true", help="services log at INFO")
 
@@ -82,6 +89,16 @@ class Progress:
             f"t={odom.stamp:7.2f}s  distance to goal {distance:6.3f} m  "
             f"v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
         )
+
+
+def _wait_alive(session: object, key: str, timeout_s: float, stop: threading.Event) -> bool:
+    """True once a liveliness token on ``key`` exists."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        if any(reply.ok is not None for reply in session.liveliness().get(key, timeout=1.0)):  # type: ignore[attr-defined]
+            return True
+        stop.wait(0.1)
+    return False
 
 
 def _error_summary(scenario: Scenario, detail: str, wall_s: float) -> dict:
@@ -157,17 +174,28 @@ def main(args: argparse.Namespace) -> int:
         common = ["--connect", endpoint, "--mode", args.mode, "--ns", args.ns]
         clock = ["--lockstep"] if args.lockstep else ["--speed", str(args.speed)]
         remedies = ["--no-goal-factor", "--no-vortex"] if args.no_remedies else []
-        group.start("apf", apfnav_argv("apf", "--scenario", scenario_arg, *remedies, *common))
-        group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", scenario_arg, *common))
-        sim = group.start("sim", apfnav_argv("sim", scenario_arg, *clock, "--summary", str(summary_path), *common))
+        keys = Keys(args.ns)
         progress = Progress(scenario)
         try:
-            options = ConnectionOptions(mode=args.mode, connect=(endpoint,))
-            session = open_session(options)
-            session.declare_subscriber(Keys(args.ns).odom, progress.on_sample)
+            session = open_session(ConnectionOptions(mode=args.mode, connect=(endpoint,)))
+            session.declare_subscriber(keys.odom, progress.on_sample)
         except ConfigError as exc:
             print(f"apfnav run: progress display off: {exc}", file=sys.stderr)
             session = None
+        watching = bool(args.record or args.view or args.serve)
+        if watching:
+            sinks = [
+                *(["--save", str(args.record)] if args.record else []),
+                *(["--spawn"] if args.view else []),
+                *(["--serve"] if args.serve else []),
+            ]
+            group.start("bridge", apfnav_argv("bridge", "--scenario", scenario_arg, *sinks, *common))
+            if session is None or not _wait_alive(session, keys.alive("rerun_bridge"), 60.0, stop):
+                print("apfnav run: the Rerun bridge did not come up", file=sys.stderr)
+                return EXIT_OTHER
+        group.start("apf", apfnav_argv("apf", "--scenario", scenario_arg, *remedies, *common))
+        group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", scenario_arg, *common))
+        sim = group.start("sim", apfnav_argv("sim", scenario_arg, *clock, "--summary", str(summary_path), *common))
         next_line = time.monotonic() + 1.0
         while not stop.is_set():
             if sim.exited() is not None:
@@ -185,10 +213,17 @@ def main(args: argparse.Namespace) -> int:
                     print(line, file=sys.stderr, flush=True)
                 next_line += 1.0
             stop.wait(0.05)
-        if session is not None:
-            session.close()
         if summary_path.exists():
             summary = json.loads(summary_path.read_text())
+        if watching:
+            stop.wait(1.0)  # the last odometry and the summary reach the bridge
+            if args.serve and not stop.is_set():
+                print("apfnav run: run over; the web viewer keeps serving until Ctrl-C", file=sys.stderr, flush=True)
+                while not stop.is_set() and group.get("bridge").exited() is None:
+                    stop.wait(0.2)
+            group.get("bridge").stop(timeout_s=60.0)  # it flushes the recording on SIGTERM
+        if session is not None:
+            session.close()
         group.stop_all()
     if summary is None or summary.get("outcome") == "error" and stop_reason:
         summary = _error_summary(

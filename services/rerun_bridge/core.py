@@ -1,0 +1,152 @@
+"""Messages → Rerun log calls: the bridge's pure core (no Zenoh, no sink, no clock).
+
+Each ``on_*`` method takes one decoded message and returns the :class:`LogItem`
+list to log, so the conversion is testable without a viewer. Entity paths are
+a contract others rely on (README "Watching it in Rerun"):
+
+- ``world/obstacles`` (circles, static), ``world/bounds`` (static), ``world/goal``
+- ``world/robot`` (position with the body footprint as radius), ``world/robot/heading``,
+  ``world/path`` (the trajectory so far), ``world/desired_pose``
+- ``world/forces/attractive|repulsive|net`` (arrows at the robot)
+- ``plots/d``, ``plots/alpha``, ``plots/psi``, ``plots/lyapunov_V``, ``plots/v``, ``plots/omega``
+- ``events`` (goal reached, stall, collision, services up/down)
+
+Times are sim seconds from the message stamps, on the ``sim_time`` timeline.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import rerun as rr
+
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Twist
+
+TIMELINE = "sim_time"
+#: Arrow length per newton of force, m/N (F_att is tens of newtons far from the goal).
+FORCE_SCALE_M_PER_N = 0.01
+#: The path is re-logged every this many odometry messages (5 Hz at 50 Hz odometry).
+PATH_EVERY = 10
+
+ROBOT_COLOR = (40, 120, 220)
+OBSTACLE_COLOR = (200, 60, 60)
+GOAL_COLOR = (40, 180, 80)
+
+
+@dataclass(frozen=True)
+class LogItem:
+    entity_path: str
+    archetype: object
+    time_s: float | None = None  # None: static
+    static: bool = False
+
+
+class BridgeCore:
+    """Converts the stack's messages to Rerun archetypes, keeping the path and de-duplicating commands."""
+
+    def __init__(self, robot_radius_m: float = 0.22) -> None:
+        self.robot_radius_m = robot_radius_m
+        self._path: list[tuple[float, float]] = []
+        self._last_pose: tuple[float, float, float] | None = None
+        self._last_command_stamp = -1.0
+        self._odom_count = 0
+        self._last_stamp = 0.0
+
+    def on_obstacles(self, obstacle_map: ObstacleMap) -> list[LogItem]:
+        ws = obstacle_map.workspace
+        corners = [(ws.x_min, ws.y_min), (ws.x_max, ws.y_min), (ws.x_max, ws.y_max), (ws.x_min, ws.y_max)]
+        return [
+            LogItem(
+                "world/obstacles",
+                rr.Points2D(
+                    list(zip(obstacle_map.xs, obstacle_map.ys, strict=True)) or [[math.nan, math.nan]],
+                    radii=list(obstacle_map.radii) or [0.0],
+                    colors=[OBSTACLE_COLOR],
+                ),
+                static=True,
+            ),
+            LogItem("world/bounds", rr.LineStrips2D([[*corners, corners[0]]], radii=[0.01]), static=True),
+        ]
+
+    def on_goal(self, goal: Goal) -> list[LogItem]:
+        label = f"goal ({goal.x:.2f}, {goal.y:.2f})"
+        return [
+            LogItem(
+                "world/goal",
+                rr.Points2D([[goal.x, goal.y]], radii=[goal.tolerance_m], colors=[GOAL_COLOR], labels=[label]),
+                time_s=self._last_stamp,
+            ),
+            LogItem("events", rr.TextLog(f"new {label}", level="INFO"), time_s=self._last_stamp),
+        ]
+
+    def on_odom(self, odom: Odometry) -> list[LogItem]:
+        if odom.stamp == 0.0 and self._last_stamp > 0.0:
+            self._path.clear()  # a new episode
+            self._last_command_stamp = -1.0
+        self._last_stamp = odom.stamp
+        self._last_pose = (odom.x, odom.y, odom.theta)
+        if not self._path or self._path[-1] != (odom.x, odom.y):
+            self._path.append((odom.x, odom.y))
+        self._odom_count += 1
+        heading = (math.cos(odom.theta) * self.robot_radius_m, math.sin(odom.theta) * self.robot_radius_m)
+        items = [
+            LogItem(
+                "world/robot",
+                rr.Points2D([[odom.x, odom.y]], radii=[self.robot_radius_m], colors=[ROBOT_COLOR]),
+                time_s=odom.stamp,
+            ),
+            LogItem(
+                "world/robot/heading", rr.Arrows2D(origins=[[odom.x, odom.y]], vectors=[heading]), time_s=odom.stamp
+            ),
+        ]
+        if self._odom_count % PATH_EVERY == 1 or len(self._path) <= 2:
+            items.append(LogItem("world/path", rr.LineStrips2D([self._path], radii=[0.01]), time_s=odom.stamp))
+        return items
+
+    def on_desired(self, desired: DesiredPose) -> list[LogItem]:
+        t = desired.stamp
+        origin = [[self._last_pose[0], self._last_pose[1]]] if self._last_pose else [[desired.x, desired.y]]
+        forces = {
+            "attractive": (desired.f_att_x, desired.f_att_y),
+            "repulsive": (desired.f_rep_x, desired.f_rep_y),
+            "net": (desired.f_x, desired.f_y),
+        }
+        items = [LogItem("world/desired_pose", rr.Points2D([[desired.x, desired.y]], radii=[0.02]), time_s=t)]
+        for name, (fx, fy) in forces.items():
+            vector = [[fx * FORCE_SCALE_M_PER_N, fy * FORCE_SCALE_M_PER_N]]
+            items.append(LogItem(f"world/forces/{name}", rr.Arrows2D(origins=origin, vectors=vector), time_s=t))
+        return items
+
+    def on_command(self, command: Twist) -> list[LogItem]:
+        """Plots for one command; a repeated answer to a re-sent odometry is logged once."""
+        if command.stamp <= self._last_command_stamp:
+            return []
+        self._last_command_stamp = command.stamp
+        t = command.stamp
+        values = {
+            "d": command.d,
+            "alpha": command.alpha,
+            "psi": command.psi,
+            "lyapunov_V": command.lyapunov_v,
+            "v": command.v,
+            "omega": command.omega,
+        }
+        items = [LogItem(f"plots/{name}", rr.Scalars([value]), time_s=t) for name, value in values.items()]
+        if command.safety_stop:
+            items.append(LogItem("events", rr.TextLog("collision monitor: stop zone", level="WARN"), time_s=t))
+        return items
+
+    def on_summary(self, summary: RunSummary) -> list[LogItem]:
+        level = "INFO" if summary.outcome == "reached" else "WARN"
+        text = f"run over: {summary.outcome} ({summary.detail}); time to goal {summary.time_to_goal_s} s"
+        return [LogItem("events", rr.TextLog(text, level=level), time_s=summary.sim_time_s)]
+
+    def on_alive(self, service: str, alive: bool) -> list[LogItem]:
+        text = f"{service} {'up' if alive else 'down'}"
+        return [LogItem("events", rr.TextLog(text, level="INFO" if alive else "WARN"), time_s=self._last_stamp)]
+
+    def on_status_change(self, service: str, state: str, detail: str) -> list[LogItem]:
+        return [
+            LogItem("events", rr.TextLog(f"{service}: {state} {detail}".strip(), level="INFO"), time_s=self._last_stamp)
+        ]

@@ -1,0 +1,211 @@
+"""``apfnav bridge``: subscribes to a robot's namespace on Zenoh and logs everything to Rerun.
+
+It is an ordinary subscriber: it can join late (it queries the obstacle map)
+and run on another machine; killing it never disturbs the robot. Zenoh
+callbacks only enqueue; one worker thread converts and logs, and measures the
+lag between a message's arrival and its logging (reported in its status and
+on exit).
+
+Sinks (any combination): ``--save FILE.rrd``, ``--spawn`` (native viewer),
+``--viewer-connect URL`` (a running viewer; named so because ``--connect`` is
+the Zenoh router flag on every apfnav command), ``--serve`` (gRPC + web viewer
+bound to 127.0.0.1 unless ``--bind`` says otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import rerun as rr
+
+from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Status, Twist
+from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
+from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
+from apfnav.common.stats import percentiles_us
+from apfnav.common.zenoh_session import add_connection_args
+from apfnav.services.rerun_bridge.core import TIMELINE, BridgeCore, LogItem
+
+SERVICE = "rerun_bridge"
+APPLICATION_ID = "apfnav"
+
+
+def disable_rerun_analytics() -> None:
+    """Rerun's analytics are on by default; apfnav turns them off before any viewer starts."""
+    try:
+        subprocess.run([rerun_executable(), "analytics", "disable"], capture_output=True, timeout=30, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        pass  # no rerun CLI: nothing that could send analytics either
+
+
+def rerun_executable() -> str:
+    """The ``rerun`` CLI shipped in the rerun-sdk wheel, next to this interpreter."""
+    candidate = Path(sys.executable).with_name("rerun")
+    return str(candidate) if candidate.exists() else "rerun"
+
+
+def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
+    return f"http://{bind}:{web_port}/?url=rerun%2Bhttp://{bind}:{grpc_port}/proxy"
+
+
+def serve_argv(bind: str, grpc_port: int, web_port: int, recording: Path | None = None) -> list[str]:
+    """argv of a rerun gRPC + web-viewer server bound to ``bind`` (optionally serving a recording)."""
+    argv = [
+        rerun_executable(),
+        "--serve-web",
+        "--bind",
+        bind,
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        "--expect-data-soon",
+    ]
+    return argv + ([str(recording)] if recording is not None else [])
+
+
+def start_server(
+    group: ProcessGroup, bind: str, grpc_port: int | None, web_port: int | None, recording: Path | None = None
+) -> tuple[str, str]:
+    """Start a bound rerun server; return (gRPC proxy URL for the SDK, web viewer URL for a browser)."""
+    disable_rerun_analytics()
+    grpc_port = grpc_port or free_loopback_port()
+    web_port = web_port or free_loopback_port()
+    group.start("rerun-server", serve_argv(bind, grpc_port, web_port, recording))
+    if not (wait_for_port(bind, grpc_port, 30.0) and wait_for_port(bind, web_port, 30.0)):
+        raise RuntimeError(f"rerun server did not listen on {bind}:{grpc_port}/{web_port}")
+    return f"rerun+http://{bind}:{grpc_port}/proxy", web_viewer_url(bind, web_port, grpc_port)
+
+
+class RerunBridge:
+    """Zenoh → queue → one logging thread."""
+
+    def __init__(self, shell: ServiceShell, core: BridgeCore) -> None:
+        self.shell = shell
+        self.core = core
+        self._queue: queue.Queue[tuple[float, Callable[[], list[LogItem]]] | None] = queue.Queue()
+        self.lags_s: list[float] = []
+        self.logged = 0
+        self._last_states: dict[str, str] = {}
+        keys = shell.keys
+        self._route(keys.obstacles, Codec(ObstacleMap, OBSTACLE_MAP_MAX_PAYLOAD_BYTES), core.on_obstacles)
+        self._route(keys.goal, Codec(Goal), core.on_goal)
+        self._route(keys.odom, Codec(Odometry), core.on_odom)
+        self._route(keys.desired_pose, Codec(DesiredPose), core.on_desired)
+        self._route(keys.cmd_vel, Codec(Twist), core.on_command)
+        self._route(keys.run_summary, Codec(RunSummary), core.on_summary)
+        shell.subscribe(keys.all_status, Codec(Status), self._on_status)
+        shell.watch_alive(lambda service, alive: self.enqueue(lambda: core.on_alive(service, alive)))
+        shell.fetch_in_background(
+            keys.obstacles,
+            Codec(ObstacleMap, OBSTACLE_MAP_MAX_PAYLOAD_BYTES),
+            lambda m: self.enqueue(lambda: core.on_obstacles(m)),
+        )
+        self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)
+        self._worker.start()
+
+    def enqueue(self, convert: Callable[[], list[LogItem]]) -> None:
+        self._queue.put((time.perf_counter(), convert))
+
+    def _route(self, key: str, codec: Codec, convert: Callable) -> None:
+        self.shell.subscribe(key, codec, lambda message: self.enqueue(lambda: convert(message)))
+
+    def _on_status(self, status: Status) -> None:
+        if status.service != SERVICE and self._last_states.get(status.service) != status.state:
+            self._last_states[status.service] = status.state
+            self.enqueue(lambda: self.core.on_status_change(status.service, status.state, status.detail))
+
+    def _drain(self) -> None:
+        while True:
+            entry = self._queue.get()
+            if entry is None:
+                return
+            arrived, convert = entry
+            try:
+                for item in convert():
+                    if item.static:
+                        rr.log(item.entity_path, item.archetype, static=True)
+                    else:
+                        rr.set_time(TIMELINE, duration=item.time_s or 0.0)
+                        rr.log(item.entity_path, item.archetype)
+                    self.logged += 1
+            except Exception:
+                self.shell.log.exception("logging to rerun failed")
+            self.lags_s.append(time.perf_counter() - arrived)
+            if len(self.lags_s) % 250 == 0:
+                self.shell.detail = self.lag_text()
+
+    def lag_text(self) -> str:
+        pct = percentiles_us(self.lags_s)
+        if pct is None:
+            return "nothing logged yet"
+        return f"logged {self.logged} items; arrival→logged lag p50 {pct.p50} us, p99 {pct.p99} us, max {pct.max} us"
+
+    def close(self) -> None:
+        """Log what is queued, then flush the sinks."""
+        self._queue.put(None)
+        self._worker.join(timeout=30)
+        rr.disconnect()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(parser)
+    sinks = parser.add_argument_group("rerun sinks")
+    sinks.add_argument("--save", type=Path, metavar="FILE.rrd", help="record to this file")
+    sinks.add_argument("--spawn", action="store_true", help="spawn the native viewer (needs a display)")
+    sinks.add_argument("--viewer-connect", metavar="URL", help="stream to a running viewer (rerun+http://...)")
+    sinks.add_argument("--serve", action="store_true", help="serve gRPC + the web viewer, print its URL")
+    sinks.add_argument("--bind", default="127.0.0.1", help="address --serve binds to (default 127.0.0.1)")
+    sinks.add_argument("--grpc-port", type=int, help="--serve gRPC port (default: a free one)")
+    sinks.add_argument("--web-port", type=int, help="--serve web viewer port (default: a free one)")
+    add_connection_args(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    if not (args.save or args.spawn or args.viewer_connect or args.serve):
+        print("apfnav bridge: give at least one sink: --save, --spawn, --viewer-connect or --serve", file=sys.stderr)
+        return 2
+    servers = ProcessGroup(env=dict(os.environ))
+    bridge: RerunBridge | None = None
+
+    def build(shell: ServiceShell, setup: ServiceSetup) -> RerunBridge:
+        nonlocal bridge
+        rr.init(APPLICATION_ID, spawn=False)
+        sinks: list[object] = []
+        if args.save:
+            args.save.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(args.save)))
+        if args.spawn:
+            disable_rerun_analytics()
+            rr.spawn(connect=False)
+            sinks.append(rr.GrpcSink())
+        if args.viewer_connect:
+            sinks.append(rr.GrpcSink(args.viewer_connect))
+        if args.serve:
+            grpc_url, web_url = start_server(servers, args.bind, args.grpc_port, args.web_port)
+            sinks.append(rr.GrpcSink(grpc_url))
+            print(f"apfnav bridge: web viewer at {web_url}", flush=True)
+        rr.set_sinks(*sinks)
+        bridge = RerunBridge(shell, BridgeCore(setup.robot_radius_m))
+        goal = setup.goal
+        if goal is not None:
+            bridge.enqueue(lambda: bridge.core.on_goal(goal))
+        shell.set_state("running", "logging to " + ", ".join(type(s).__name__ for s in sinks))
+        return bridge
+
+    try:
+        status = run_service(SERVICE, args, build)
+    finally:
+        if bridge is not None:
+            bridge.close()
+            print(f"apfnav bridge: {bridge.lag_text()}", file=sys.stderr, flush=True)
+        servers.stop_all()
+    return status
