@@ -79,7 +79,7 @@ class ServiceShell:
         self.log.info("connecting (%s mode) to %s", options.mode, ", ".join(options.connect) or "nothing")
         self.session = open_session(options)
         self._status_publisher = self.session.declare_publisher(keys.status(name))
-        self._token = self.session.liveliness().declare_token(keys.alive(name))
+        self._token: zenoh.LivelinessToken | None = None
 
     # -- lifecycle -----------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -93,7 +93,11 @@ class ServiceShell:
         signal.signal(signal.SIGINT, _stop)
 
     def start_status(self) -> None:
-        """Publish status now and every second until stopped."""
+        """Declare the liveliness token, publish status now and every second until stopped.
+
+        Called once the service's subscriptions exist, so "alive" means "listening".
+        """
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
         self.publish_status()
 
         def _loop() -> None:
@@ -109,7 +113,8 @@ class ServiceShell:
             self.set_state("stopped")
             for entity in self._entities:
                 entity.undeclare()  # type: ignore[attr-defined]
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
             self.session.close()
         except Exception as exc:  # closing a session whose router is gone may raise; nothing to save
             self.log.debug("close: %s", exc)

@@ -68,7 +68,7 @@ def read_recording(path: Path) -> Recording:
             if last:
                 rec.strips[entity] = [np.array(s, dtype=float) for s in last]
         if (col := _column(batch, "TextLog:text")) is not None:
-            rec.texts.extend(col.to_pylist())
+            rec.texts.extend(text for row in col.to_pylist() for text in (row or []))
     for entity, rows in scalars.items():
         rows.sort(key=lambda r: r[0])
         rec.scalars[entity] = (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]))

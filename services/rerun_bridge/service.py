@@ -15,8 +15,10 @@ bound to 127.0.0.1 unless ``--bind`` says otherwise).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import queue
+import shutil
 import subprocess
 import sys
 import threading
@@ -47,9 +49,17 @@ def disable_rerun_analytics() -> None:
 
 
 def rerun_executable() -> str:
-    """The ``rerun`` CLI shipped in the rerun-sdk wheel, next to this interpreter."""
-    candidate = Path(sys.executable).with_name("rerun")
-    return str(candidate) if candidate.exists() else "rerun"
+    """The ``rerun`` binary shipped in the rerun-sdk wheel (package ``rerun_cli``).
+
+    The binary itself, not the ``bin/rerun`` Python wrapper: a signal sent to the
+    wrapper's PID would leave the real server running.
+    """
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        binary = Path(spec.origin).with_name("rerun")
+        if binary.exists():
+            return str(binary)
+    return shutil.which("rerun") or "rerun"
 
 
 def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:

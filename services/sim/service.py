@@ -121,6 +121,7 @@ class SimService:
         self.lockstep: bool = args.lockstep
         self.speed: float = args.speed
         self.lockstep_timeout_s: float = args.lockstep_timeout_s
+        self.settle_s: float = args.settle_s
         self.inbox = CommandInbox()
         self.lockstep_timeouts = 0
         keys = shell.keys
@@ -166,8 +167,16 @@ class SimService:
             self.recorder.finish("timeout", f"time limit of {self.scenario.time_limit_s} s of sim time")
 
     def prime(self) -> bool:
-        """Re-send odom 0 until the graph answers it; False if stopped first."""
+        """Re-send odom 0 until the graph answers it; False if stopped first.
+
+        First a short settle: a new session's declarations and the direct peer links
+        gossip sets up take a moment, and a pure subscriber such as the Rerun bridge
+        would otherwise miss the first steps while the planner, reached through the
+        router, already answers.
+        """
         self.shell.set_state("waiting", "waiting for a cmd_vel answering odom 0")
+        if self.shell.stop_event.wait(self.settle_s):
+            return False
         while not self.shell.stop_event.is_set():
             self._publish_odom()
             command = self.inbox.wait_for(self.sim.stamp, 0.2)
@@ -243,6 +252,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_positive_float,
         default=0.5,
         help="wall seconds to wait for a cmd_vel before re-sending odom (default 0.5)",
+    )
+    parser.add_argument(
+        "--settle-s",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="wall seconds to let the network settle before the first odometry (default 0.5)",
     )
     parser.add_argument(
         "--cmd-timeout-s",

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -43,13 +44,23 @@ def marker():
     """A unique marker; on teardown every process still carrying it is killed and reported."""
     value = uuid.uuid4().hex
     yield value
-    leftovers = pids_with_marker(value)
+    deadline = time.monotonic() + 10.0  # grandchildren get SIGTERM from PR_SET_PDEATHSIG: give them a moment
+    while (leftovers := pids_with_marker(value)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    described = []
+    for pid in leftovers:
+        try:
+            described.append(
+                f"{pid}: {(Path('/proc') / str(pid) / 'cmdline').read_bytes().replace(bytes(1), b' ')[:200]}"
+            )
+        except OSError:
+            described.append(str(pid))
     for pid in leftovers:
         try:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-    assert not leftovers, f"processes left running: {leftovers}"
+    assert not leftovers, f"processes left running: {described}"
 
 
 @pytest.fixture

@@ -1,0 +1,181 @@
+"""The Rerun bridge: a recorded run reads back complete; late joining; dying harmlessly; the web viewer."""
+
+import json
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apfnav.common.processes import apfnav_argv
+from apfnav.services.rerun_bridge.report import read_recording
+from tests.integration.conftest import run_launcher
+
+pytestmark = pytest.mark.integration
+
+ENTITY_PATHS = [
+    "world/obstacles",
+    "world/bounds",
+    "world/goal",
+    "world/robot",
+    "world/path",
+    "world/desired_pose",
+    "world/forces/attractive",
+    "world/forces/repulsive",
+    "world/forces/net",
+    "plots/d",
+    "plots/alpha",
+    "plots/psi",
+    "plots/lyapunov_V",
+    "plots/v",
+    "plots/omega",
+    "events",
+]
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    import os
+
+    from tests.integration.conftest import MARKER_ENV
+
+    folder = tmp_path_factory.mktemp("rec")
+    env = os.environ | {MARKER_ENV: "rerun-module", "APFNAV_LOG": "WARNING"}
+    rc, summary, stderr = run_launcher(env, "paper_obstacle", "--lockstep", "--record", str(folder / "run.rrd"))
+    assert rc == 0, stderr[-2000:]
+    return folder / "run.rrd", summary
+
+
+def test_a_recorded_run_has_every_entity_one_v_row_per_command_and_the_final_pose(recorded_run):
+    path, summary = recorded_run
+    rec = read_recording(path)
+    missing = [p for p in ENTITY_PATHS if p not in rec.rows]
+    assert missing == []
+    # One command answers each step's odometry, plus the goal_reached answer that ended the run.
+    assert rec.rows["plots/v"] == summary["steps"] + 1
+    t_robot, xy = rec.positions["world/robot"]
+    # Rerun stores 2-D positions as float32: ~5e-7 m of rounding at 4.5 m.
+    assert xy[-1] == pytest.approx([summary["final_x"], summary["final_y"]], abs=1e-6)
+    assert t_robot[-1] == pytest.approx(summary["sim_time_s"])
+    for entity in ("world/robot", "plots/v", "world/forces/net"):
+        assert rec.timelines[entity] == {"sim_time"}
+    t_v, v = rec.scalars["plots/v"]
+    assert np.all(np.diff(t_v) > 0) and t_v[-1] == pytest.approx(summary["sim_time_s"])
+    assert np.max(np.abs(v)) <= 0.26 + 1e-9
+    assert len(rec.static_points["world/obstacles"][0]) == 1
+    assert any("reached" in text for text in rec.texts)
+
+
+def test_report_writes_the_trajectory_and_both_figures(recorded_run, env, tmp_path):
+    import subprocess
+
+    path, _ = recorded_run
+    done = subprocess.run(
+        apfnav_argv("report", str(path), "--out", str(tmp_path)), env=env, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    for name in ("trajectory.png", "errors.png", "velocities.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, processes, tmp_path, capsys):
+    common = ["--connect", router]
+    processes.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
+    processes.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
+    doomed = processes.start("doomed", apfnav_argv("bridge", "--save", str(tmp_path / "doomed.rrd"), *common))
+    summary_path = tmp_path / "summary.json"
+    sim = processes.start(
+        "sim", apfnav_argv("sim", "paper_obstacle", "--speed", "1", "--summary", str(summary_path), *common)
+    )
+    time.sleep(3.0)
+    doomed.kill()
+    time.sleep(2.0)
+    import subprocess
+
+    late = subprocess.Popen(
+        apfnav_argv("bridge", "--scenario", "paper_obstacle", "--save", str(tmp_path / "late.rrd"), *common),
+        env=processes.env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        sim.popen.wait(timeout=120)
+        time.sleep(1.0)
+        late.terminate()
+        _, stderr = late.communicate(timeout=60)
+    finally:
+        late.kill()
+    summary = json.loads(summary_path.read_text())
+    assert summary["outcome"] == "reached" and summary["collisions"] == 0
+    rec = read_recording(tmp_path / "late.rrd")
+    assert len(rec.static_points["world/obstacles"][0]) == 1  # the map, although its put came long before
+    t_robot, _ = rec.positions["world/robot"]
+    assert t_robot[0] > 2.0  # it joined mid-run ...
+    assert t_robot[-1] == pytest.approx(summary["sim_time_s"])  # ... and saw everything to the end
+    t_v, _ = rec.scalars["plots/v"]
+    expected_commands = round((summary["sim_time_s"] - t_v[0]) / 0.02) + 1
+    assert len(t_v) >= expected_commands - 2, "the bridge dropped commands"
+    lag = re.search(r"lag p50 ([\d.]+) us, p99 ([\d.]+) us", stderr)
+    assert lag, stderr[-2000:]
+    with capsys.disabled():
+        print(f"\n[bridge at 50 Hz real time] arrival→logged lag p50 {lag.group(1)} us, p99 {lag.group(2)} us")
+
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+    # The viewer asks for web fonts from outside; only loopback may be reached.
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+]
+
+
+def screenshot_pixels(png_path):
+    import matplotlib.image as mpimg
+
+    return (mpimg.imread(png_path)[..., :3] * 255).astype(int)
+
+
+@pytest.mark.skipif(not __import__("os").path.exists(CHROMIUM), reason="Debian's chromium is not installed")
+def test_the_web_viewer_shows_a_recorded_run_in_a_real_browser(recorded_run, processes, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    from apfnav.common.processes import free_loopback_port, wait_for_port
+    from apfnav.services.rerun_bridge.service import web_viewer_url
+
+    path, _ = recorded_run
+    grpc_port, web_port = free_loopback_port(), free_loopback_port()
+    processes.start("view", apfnav_argv("view", str(path), "--grpc-port", str(grpc_port), "--web-port", str(web_port)))
+    assert wait_for_port("127.0.0.1", web_port, 60) and wait_for_port("127.0.0.1", grpc_port, 60)
+    screenshot = tmp_path / "web_viewer.png"
+    with sync_playwright() as pw:
+        # Playwright gives every launch a fresh, empty profile of its own.
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(web_viewer_url("127.0.0.1", web_port, grpc_port), wait_until="load", timeout=60_000)
+            page.wait_for_selector("canvas", timeout=60_000)
+            # The wasm viewer needs real seconds to load and lay out; virtual time does not help.
+            page.wait_for_timeout(20_000)
+            page.screenshot(path=str(screenshot))
+        finally:
+            browser.close()
+    pixels = screenshot_pixels(screenshot)
+    r, g, b = pixels[..., 0], pixels[..., 1], pixels[..., 2]
+    # Content, not a loading screen or a blank page: the obstacle disk is drawn in its red
+    # (shaded, so a hue test rather than an exact colour) ...
+    red = np.count_nonzero((r > 110) & (g < 0.5 * r) & (b < 0.5 * r))
+    assert red > 300, f"no obstacle drawn ({red} red pixels); see {screenshot}"
+    # ... and the page is not one flat colour (the viewer's panels are mostly white; plots and text add the rest).
+    _, counts = np.unique(pixels.reshape(-1, 3), axis=0, return_counts=True)
+    assert counts.max() < 0.97 * counts.sum() and len(counts) > 200, f"a near-blank page; see {screenshot}"
+    import shutil
+
+    shutil.copy(screenshot, Path(__import__("os").environ.get("APFNAV_SCREENSHOT_DIR", tmp_path)) / "web_viewer.png")
