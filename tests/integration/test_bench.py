@@ -1,0 +1,40 @@
+"""`apfnav bench --quick` as a smoke test: it completes and produces every section (timings are not judged)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+
+def test_quick_bench_completes_with_every_section(env, tmp_path):
+    out = tmp_path / "bench.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "apfnav", "bench", "--quick", "--json", str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads(out.read_text())
+    sections = results["sections"]
+    assert set(sections) == {"transport", "control_loop", "pacing", "lockstep", "apf", "codec", "navigation"}
+    assert all(block["n"] > 0 for block in sections["transport"].values())
+    assert sections["control_loop"]["apfnav"]["n"] > 0 and sections["control_loop"]["bare"]["n"] > 0
+    assert sections["lockstep"]["apfnav_steps_per_s"] > 0 and sections["lockstep"]["bare_steps_per_s"] > 0
+    assert [row["obstacles"] for row in sections["apf"]] == [1, 10, 100, 1000, 10000, 100000]
+    assert {row["message"] for row in sections["codec"]} >= {"Odometry", "Twist", "DesiredPose"}
+    assert len(sections["navigation"]["rows"]) == 5
+    for heading in (
+        "Transport floor",
+        "Control-loop latency",
+        "Lockstep throughput",
+        "APF force",
+        "Codec",
+        "Real-time pacing",
+        "Navigation quality",
+    ):
+        assert heading in done.stdout
