@@ -1,0 +1,85 @@
+# apfnav: router + sim + apf + lyapunov + Rerun bridge, one image.
+#   docker compose up            (or: podman-compose up)
+# The services find the router by name (APFNAV_ROUTER) and run as Zenoh
+# clients, so every sample goes through the router: containers cannot reach
+# each other's loopback listeners. Multicast scouting stays off.
+x-apfnav: &apfnav
+  image: apfnav:latest
+  build:
+    context: .
+    args:
+      BASE_IMAGE: ${APFNAV_BASE_IMAGE:-python:3.11-slim-bookworm}
+  environment:
+    APFNAV_ROUTER: tcp/router:7447
+    APFNAV_NS: robot
+    APFNAV_LOG: INFO
+  restart: "no"
+  stop_grace_period: 10s
+
+services:
+  router:
+    <<: *apfnav
+    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    ports:
+      - "127.0.0.1:7447:7447"
+    healthcheck:
+      test: ["CMD", "apfnav", "health", "router", "--connect", "tcp/127.0.0.1:7447"]
+      interval: 5s
+      timeout: 10s
+      retries: 10
+
+  apf:
+    <<: *apfnav
+    command: ["apf", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "apfnav", "health", "apf"]
+      interval: 5s
+      timeout: 10s
+      retries: 10
+
+  lyapunov:
+    <<: *apfnav
+    command: ["lyapunov", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "apfnav", "health", "lyapunov"]
+      interval: 5s
+      timeout: 10s
+      retries: 10
+
+  bridge:
+    <<: *apfnav
+    command: ["bridge", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client",
+              "--save", "/recordings/run.rrd"]
+    volumes:
+      - recordings:/recordings
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "apfnav", "health", "rerun_bridge"]
+      interval: 5s
+      timeout: 10s
+      retries: 10
+
+  sim:
+    <<: *apfnav
+    command: ["sim", "${APFNAV_SCENARIO:-paper_obstacle}", "--speed", "${APFNAV_SPEED:-1}", "--mode", "client",
+              "--summary", "/recordings/summary.json"]
+    volumes:
+      - recordings:/recordings
+    depends_on:
+      apf:
+        condition: service_healthy
+      lyapunov:
+        condition: service_healthy
+      bridge:
+        condition: service_healthy
+
+volumes:
+  recordings:

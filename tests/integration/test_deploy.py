@@ -1,0 +1,125 @@
+"""Deployment: the compose file, and services on separate hosts (network namespaces) through one router."""
+
+import json
+import os
+import shutil
+import subprocess
+import uuid
+
+import pytest
+import yaml
+
+from apfnav.common.processes import apfnav_argv
+from tests.integration.conftest import REPO
+
+pytestmark = pytest.mark.integration
+
+COMPOSE = REPO / "docker-compose.yml"
+
+
+def compose_config() -> dict:
+    done = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config"], capture_output=True, text=True, check=True)
+    return yaml.safe_load(done.stdout)
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="Debian's docker-compose is not installed")
+def test_compose_file_validates_and_wires_every_service_to_the_router():
+    check = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True)
+    assert check.returncode == 0, check.stderr
+    services = compose_config()["services"]
+    assert set(services) == {"router", "sim", "apf", "lyapunov", "bridge"}
+    assert {s["image"] for s in services.values()} == {"apfnav:latest"}  # one image
+    for name, service in services.items():
+        assert "scouting" not in " ".join(service["command"])  # multicast stays off
+        if name != "router":
+            assert service["environment"]["APFNAV_ROUTER"] == "tcp/router:7447"
+            assert "--mode" in service["command"]
+        if name != "sim":
+            assert service["healthcheck"]["test"][:3] == ["CMD", "apfnav", "health"]
+    assert all(str(port).startswith("127.0.0.1:") for port in services["router"]["ports"])  # loopback only
+    assert set(services["sim"]["depends_on"]) == {"apf", "lyapunov", "bridge"}
+
+
+class Namespaces:
+    """Network namespaces joined by veth pairs to a Linux bridge in a 'switch' namespace.
+
+    Private addresses exist only inside these namespaces; everything is deleted
+    by :meth:`delete`, which the fixture calls also when the test fails.
+    """
+
+    SUBNET = "10.213.7"
+
+    def __init__(self, hosts: list[str]):
+        self.tag = uuid.uuid4().hex[:4]
+        self.switch = f"apfnav-{self.tag}-sw"
+        self.hosts = {h: f"apfnav-{self.tag}-{h}" for h in hosts}
+        self.address = {h: f"{self.SUBNET}.{i + 1}" for i, h in enumerate(hosts)}
+        self.created: list[str] = []
+
+    def _ip(self, *args: str) -> None:
+        subprocess.run(["ip", *args], check=True, capture_output=True)
+
+    def create(self) -> None:
+        self._ip("netns", "add", self.switch)
+        self.created.append(self.switch)
+        self._ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
+        self._ip("-n", self.switch, "link", "set", "br0", "up")
+        for i, (host, ns) in enumerate(self.hosts.items()):
+            self._ip("netns", "add", ns)
+            self.created.append(ns)
+            outer, inner = f"v{self.tag}{i}b", f"v{self.tag}{i}h"
+            self._ip("link", "add", outer, "type", "veth", "peer", "name", inner)
+            self._ip("link", "set", outer, "netns", self.switch)
+            self._ip("link", "set", inner, "netns", ns)
+            self._ip("-n", self.switch, "link", "set", outer, "master", "br0")
+            self._ip("-n", self.switch, "link", "set", outer, "up")
+            self._ip("-n", ns, "addr", "add", f"{self.address[host]}/24", "dev", inner)
+            self._ip("-n", ns, "link", "set", inner, "up")
+            self._ip("-n", ns, "link", "set", "lo", "up")
+
+    def delete(self) -> None:
+        for ns in reversed(self.created):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+    def argv(self, host: str, argv: list[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.hosts[host], *argv]
+
+
+def can_make_namespaces() -> bool:
+    return os.geteuid() == 0 and shutil.which("ip") is not None
+
+
+@pytest.fixture
+def hosts():
+    namespaces = Namespaces(["router", "sim", "apf", "lyapunov"])
+    try:
+        namespaces.create()
+        yield namespaces
+    finally:
+        namespaces.delete()
+        leftover = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        assert namespaces.tag not in leftover
+
+
+@pytest.mark.skipif(not can_make_namespaces(), reason="network namespaces need root and iproute2")
+def test_paper_scenario_across_four_hosts_through_one_router(hosts, processes, tmp_path, capsys):
+    router = f"tcp/{hosts.address['router']}:7447"
+    processes.start("router", hosts.argv("router", apfnav_argv("router", "--listen", router)))
+
+    def on(host: str, *args: str) -> list[str]:
+        # Each peer listens on its own host's address, so gossip can link the peers directly.
+        return hosts.argv(host, apfnav_argv(*args, "--connect", router, "--listen", f"tcp/{hosts.address[host]}:0"))
+
+    processes.start("apf", on("apf", "apf", "--scenario", "paper_obstacle"))
+    processes.start("lyapunov", on("lyapunov", "lyapunov", "--scenario", "paper_obstacle"))
+    summary_path = tmp_path / "summary.json"
+    sim = processes.start("sim", on("sim", "sim", "paper_obstacle", "--speed", "5", "--summary", str(summary_path)))
+    assert sim.popen.wait(timeout=120) == 0
+    summary = json.loads(summary_path.read_text())
+    assert summary["outcome"] == "reached" and summary["collisions"] == 0
+    lat = summary["loop_latency_us"]
+    with capsys.disabled():
+        print(
+            f"\n[4 namespaces, real time x5] loop latency p50 {lat['p50']} us, p99 {lat['p99']} us; "
+            f"time to goal {summary['time_to_goal_s']} s"
+        )
