@@ -176,6 +176,6 @@ def test_the_web_viewer_shows_a_recorded_run_in_a_real_browser(recorded_run, pro
     # ... and the page is not one flat colour (the viewer's panels are mostly white; plots and text add the rest).
     _, counts = np.unique(pixels.reshape(-1, 3), axis=0, return_counts=True)
     assert counts.max() < 0.97 * counts.sum() and len(counts) > 200, f"a near-blank page; see {screenshot}"
-    import shutil
-
-    shutil.copy(screenshot, Path(__import__("os").environ.get("APFNAV_SCREENSHOT_DIR", tmp_path)) / "web_viewer.png")
+    keep = __import__("os").environ.get("APFNAV_SCREENSHOT_DIR")  # how docs/web_viewer.png is made
+    if keep:
+        __import__("shutil").copy(screenshot, Path(keep) / "web_viewer.png")
