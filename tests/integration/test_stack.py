@@ -25,7 +25,7 @@ def motion_of(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k not in TIMING_FIELDS}
 
 
-@pytest.mark.parametrize("clock", [["--lockstep"], ["--speed", "5"]], ids=["lockstep", "realtime-x5"])
+@pytest.mark.parametrize("clock", [["--lockstep"], ["--speed", "8"]], ids=["lockstep", "realtime-x8"])
 @pytest.mark.parametrize("name", bundled_scenario_names())
 def test_every_scenario_meets_its_envelope(env, name, clock):
     scenario = load_scenario(name)
