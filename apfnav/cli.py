@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("apfnav.services.rerun_bridge.report", "PNG figures of a recorded run (trajectory, Figs. 10-11)"),
     "view": ("apfnav.services.rerun_bridge.view", "serve a recording in the web viewer (or open it natively)"),
     "goal": ("apfnav.services.launcher.goal", "publish a new goal"),
+    "certs": ("apfnav.services.launcher.certs", "make the secure profile's CA and certificates"),
     "health": ("apfnav.services.launcher.health", "exit 0 if a service is alive (for healthchecks)"),
     "bench": ("apfnav.services.bench.service", "measure latency, throughput, APF cost and navigation quality"),
 }

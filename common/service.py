@@ -282,7 +282,7 @@ def run_service(name: str, args: argparse.Namespace, build: Callable[[ServiceShe
         if not 0.0 < radius < 100.0:
             raise ValueError(f"--robot-radius {radius} must be in (0, 100) m")
         setup = ServiceSetup(
-            options=options_from_args(args),
+            options=options_from_args(args, identity=name),
             keys=Keys(args.ns),
             scenario=scenario,
             robot_radius_m=radius,

@@ -22,12 +22,14 @@ from pathlib import Path
 import zenoh
 
 from .keys import DEFAULT_NAMESPACE, validate_namespace
+from .security import SecurityError, router_access_control, tls_settings
 
 DEFAULT_ROUTER_PORT = 7447
 DEFAULT_ROUTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
 #: Environment variable naming the router endpoint(s), comma-separated (used by compose).
 ROUTER_ENV = "APFNAV_ROUTER"
 NAMESPACE_ENV = "APFNAV_NS"
+SECURE_ENV = "APFNAV_SECURE_DIR"
 MODES = ("peer", "client", "router")
 
 
@@ -46,6 +48,10 @@ class ConnectionOptions:
     multicast_scouting: bool = False
     gossip: bool = True
     extra: tuple[tuple[str, str], ...] = field(default_factory=tuple)
+    #: Secure profile (common/security.py): folder with ca.pem and <identity>.pem/.key.
+    secure_dir: Path | None = None
+    identity: str = "operator"
+    namespace: str = DEFAULT_NAMESPACE
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -95,15 +101,28 @@ def add_connection_args(parser: argparse.ArgumentParser, *, default_mode: str = 
     )
     group.add_argument("--no-gossip", action="store_true", help="turn gossip scouting off")
     group.add_argument(
+        "--secure",
+        type=Path,
+        default=os.environ.get(SECURE_ENV) or None,
+        metavar="DIR",
+        help=f"secure profile: mutual TLS with the certificates in DIR (apfnav certs DIR), access control "
+        f"at the router; services become clients (default ${SECURE_ENV})",
+    )
+    group.add_argument("--identity", help="certificate to present in the secure profile (default: the command)")
+    group.add_argument(
         "--ns",
         default=os.environ.get(NAMESPACE_ENV, DEFAULT_NAMESPACE),
         help=f"key namespace prefix (default ${NAMESPACE_ENV} or {DEFAULT_NAMESPACE!r})",
     )
 
 
-def options_from_args(args: argparse.Namespace) -> ConnectionOptions:
-    """The :class:`ConnectionOptions` the shared flags describe."""
+def options_from_args(args: argparse.Namespace, identity: str = "operator") -> ConnectionOptions:
+    """The :class:`ConnectionOptions` the shared flags describe; ``identity`` names the command's certificate."""
     validate_namespace(args.ns)
+    secure = args.secure
+    mode = args.mode
+    if secure is not None and mode == "peer":
+        mode = "client"  # peer-to-peer links would bypass the router's access control
     extra = []
     for item in args.cfg:
         key, sep, value = item.partition(":")
@@ -111,23 +130,27 @@ def options_from_args(args: argparse.Namespace) -> ConnectionOptions:
             raise ConfigError(f"--cfg {item!r} is not KEY:JSON5")
         extra.append((key, value))
     connect = tuple(args.connect)
-    if not connect and args.mode != "router":
+    if not connect and mode != "router":
         env = os.environ.get(ROUTER_ENV, "")
-        connect = tuple(e.strip() for e in env.split(",") if e.strip()) or (DEFAULT_ROUTER_ENDPOINT,)
+        default = DEFAULT_ROUTER_ENDPOINT.replace("tcp/", "tls/") if secure else DEFAULT_ROUTER_ENDPOINT
+        connect = tuple(e.strip() for e in env.split(",") if e.strip()) or (default,)
     return ConnectionOptions(
-        mode=args.mode,
+        mode=mode,
         connect=connect,
         listen=tuple(args.listen),
         config_file=args.config,
         multicast_scouting=args.scouting,
         gossip=not args.no_gossip,
         extra=tuple(extra),
+        secure_dir=secure,
+        identity=args.identity or identity,
+        namespace=args.ns,
     )
 
 
-def _default_listen(mode: str) -> tuple[str, ...]:
+def _default_listen(mode: str, secure: bool) -> tuple[str, ...]:
     if mode == "router":
-        return (DEFAULT_ROUTER_ENDPOINT,)
+        return (DEFAULT_ROUTER_ENDPOINT.replace("tcp/", "tls/") if secure else DEFAULT_ROUTER_ENDPOINT,)
     if mode == "peer":
         # Port 0: the OS picks one; gossip tells the other peers which.
         return ("tcp/127.0.0.1:0",)
@@ -143,7 +166,7 @@ def build_config(options: ConnectionOptions) -> zenoh.Config:
             raise ConfigError(f"zenoh config {options.config_file}: {exc}") from None
     else:
         config = zenoh.Config()
-    listen = options.listen or _default_listen(options.mode)
+    listen = options.listen or _default_listen(options.mode, options.secure_dir is not None)
     settings: list[tuple[str, str]] = [
         ("mode", json.dumps(options.mode)),
         ("scouting/gossip/enabled", json.dumps(options.gossip)),
@@ -157,6 +180,15 @@ def build_config(options: ConnectionOptions) -> zenoh.Config:
     ]
     if options.connect:
         settings.append(("connect/endpoints", json.dumps(list(options.connect))))
+    if options.secure_dir is not None:
+        try:
+            settings.extend(
+                (key, json.dumps(value)) for key, value in tls_settings(options.secure_dir, options.identity)
+            )
+        except SecurityError as exc:
+            raise ConfigError(str(exc)) from None
+        if options.mode == "router":
+            settings.append(("access_control", json.dumps(router_access_control(options.namespace))))
     settings.extend(options.extra)
     # Last, so neither a config file nor --cfg can turn multicast on behind --scouting's back.
     settings.append(("scouting/multicast/enabled", json.dumps(options.multicast_scouting)))

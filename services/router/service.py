@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     log = setup_logging("router")
     try:
-        options = options_from_args(args)
+        options = options_from_args(args, identity="router")
     except (ConfigError, ValueError) as exc:
         print(f"apfnav router: {exc}", file=sys.stderr)
         return 2

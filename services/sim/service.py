@@ -301,7 +301,7 @@ def _positive_float(text: str) -> float:
 def main(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
-        options = options_from_args(args)
+        options = options_from_args(args, identity=SERVICE)
         keys = Keys(args.ns)
     except (ScenarioError, ConfigError, ValueError) as exc:
         print(f"apfnav sim: {exc}", file=sys.stderr)
