@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", metavar="ENDPOINT", help="use this running router instead of starting one")
     parser.add_argument("--mode", choices=("peer", "client"), default="peer", help="services' session mode")
     parser.add_argument("--ns", default="robot", help="key namespace (default robot)")
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="secure profile: mutual TLS with the certificates in DIR (apfnav certs DIR)",
+    )
     parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
     parser.add_argument(
         "--wall-timeout-s",
@@ -166,18 +172,24 @@ def main(args: argparse.Namespace) -> int:
             endpoint = args.connect
         else:
             port = free_loopback_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
-            group.start("router", apfnav_argv("router", "--listen", endpoint))
+            endpoint = f"{'tls' if args.secure else 'tcp'}/127.0.0.1:{port}"
+            secure_router = ["--secure", str(args.secure)] if args.secure else []
+            group.start("router", apfnav_argv("router", "--listen", endpoint, *secure_router))
             if not wait_for_port("127.0.0.1", port, 15.0):
                 print(f"apfnav run: the router did not start listening on {endpoint}", file=sys.stderr)
                 return EXIT_OTHER
-        common = ["--connect", endpoint, "--mode", args.mode, "--ns", args.ns]
+        mode = "client" if args.secure else args.mode  # the secure profile routes everything through the router
+        common = ["--connect", endpoint, "--mode", mode, "--ns", args.ns]
+        if args.secure:
+            common += ["--secure", str(args.secure)]
         clock = ["--lockstep"] if args.lockstep else ["--speed", str(args.speed)]
         remedies = ["--no-goal-factor", "--no-vortex"] if args.no_remedies else []
         keys = Keys(args.ns)
         progress = Progress(scenario)
         try:
-            session = open_session(ConnectionOptions(mode=args.mode, connect=(endpoint,)))
+            session = open_session(
+                ConnectionOptions(mode=mode, connect=(endpoint,), secure_dir=args.secure, namespace=args.ns)
+            )
             session.declare_subscriber(keys.odom, progress.on_sample)
         except ConfigError as exc:
             print(f"apfnav run: progress display off: {exc}", file=sys.stderr)

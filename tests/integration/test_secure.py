@@ -103,3 +103,10 @@ def test_the_same_attack_without_the_secure_profile_does_take_over(router, proce
     assert hijacker.sent > 0
     reference = summary_to_builtins(run_in_process(load_scenario("paper_obstacle")))
     assert motion_of(summary) != motion_of(reference) | {"clock": "lockstep", "speed": 0.0}
+
+
+def test_the_launcher_runs_the_whole_graph_in_the_secure_profile(certs, env):
+    from tests.integration.conftest import run_launcher
+
+    rc, summary, stderr = run_launcher(env, "paper_no_obstacle", "--lockstep", "--secure", str(certs))
+    assert (rc, summary["outcome"]) == (0, "reached"), stderr[-2000:]
