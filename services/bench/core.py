@@ -119,14 +119,18 @@ def render_report(results: dict) -> str:
         out += ["## 2. Control-loop latency at 50 Hz (odom k published → cmd_vel k received by the sim)", ""]
         out.append(
             markdown_table(
-                [{"loop": "apfnav services", **(c["apfnav"] or {})}, {"loop": "bare Zenoh loop", **(c["bare"] or {})}]
+                [
+                    {"loop": "apfnav services", **(c["apfnav"] or {})},
+                    {"loop": "bare Zenoh loop", **(c["bare"] or {})},
+                    {"loop": "dora-rs dataflow, Python nodes", **(c.get("dora") or {"n": "not installed"})},
+                ]
             )
         )
         out += [
             "",
             f"ratios apfnav / bare: p50 {_fmt(c['p50_ratio'])} (target ≤ 1.2), "
             f"p99 {_fmt(c['p99_ratio'])} (target ≤ 1.5); apfnav p50 / ping-pong one-way p50: "
-            f"{_fmt(c.get('p50_vs_pingpong'))}",
+            f"{_fmt(c.get('p50_vs_pingpong'))}; apfnav p50 / dora-rs p50: {_fmt(c.get('p50_vs_dora'))}",
             "",
         ]
     if "lockstep" in sections:
@@ -137,11 +141,19 @@ def render_report(results: dict) -> str:
                 [
                     {"loop": "apfnav (paper_obstacle)", "steps_per_s": s["apfnav_steps_per_s"]},
                     {"loop": "bare Zenoh loop", "steps_per_s": s["bare_steps_per_s"]},
+                    {
+                        "loop": "dora-rs dataflow, Python nodes",
+                        "steps_per_s": s.get("dora_steps_per_s") or "not installed",
+                    },
                     {"loop": "cores in one process (no transport)", "steps_per_s": s["in_process_steps_per_s"]},
                 ]
             )
         )
-        out += ["", f"ratio apfnav / bare: {_fmt(s['ratio'])} (target ≥ 0.8)", ""]
+        out += [
+            "",
+            f"ratio apfnav / bare: {_fmt(s['ratio'])} (target ≥ 0.8); apfnav / dora-rs: {_fmt(s.get('ratio_vs_dora'))}",
+            "",
+        ]
     if "apf" in sections:
         out += ["## 4. APF force evaluation (core only), median µs", ""]
         out.append(markdown_table(sections["apf"]))

@@ -123,9 +123,13 @@ class Bench:
         lat = summary["loop_latency_us"] or {}
         apfnav = {"p50_us": lat.get("p50"), "p99_us": lat.get("p99"), "max_us": lat.get("max"), "n": summary["steps"]}
         bare_block = latency_block(bare["latency_s"])
+        dora = self.dora(steps, lockstep=False)
+        dora_block = latency_block(dora["latency_s"]) if dora else None
         loop = {
             "apfnav": apfnav,
             "bare": bare_block,
+            "dora": dora_block,
+            "p50_vs_dora": ratio(apfnav["p50_us"], dora_block and dora_block["p50_us"]),
             "p50_ratio": ratio(apfnav["p50_us"], bare_block and bare_block["p50_us"]),
             "p99_ratio": ratio(apfnav["p99_us"], bare_block and bare_block["p99_us"]),
         }
@@ -138,6 +142,31 @@ class Bench:
             "steps": summary.get("steps"),
         }
         return loop, pacing
+
+    # dora-rs ---------------------------------------------------------------
+    def dora(self, steps: int, lockstep: bool) -> dict | None:
+        """The same loop as a dora-rs dataflow, when dora-rs and its CLI are installed (else None)."""
+        cli = Path(sys.executable).with_name("dora")
+        try:
+            import dora  # noqa: F401 - only probing that the optional package is there
+        except ImportError:
+            return None
+        if not cli.exists():
+            return None
+        from apfnav.services.bench.dora_loop import WARM_UP_STEPS, dataflow_yaml
+
+        with tempfile.TemporaryDirectory(prefix="apfnav-dora-") as tmp:
+            flow = Path(tmp) / "dataflow.yml"
+            flow.write_text(dataflow_yaml(steps + WARM_UP_STEPS, lockstep))
+            out = Path(tmp) / "result.json"
+            subprocess.run(
+                [str(cli), "run", str(flow)],
+                cwd=tmp,
+                env=self.env | {"APFNAV_DORA_OUT": str(out)},
+                capture_output=True,
+                timeout=steps * 0.02 * 4 + 120,
+            )
+            return json.loads(out.read_text()) if out.exists() else None
 
     # 3 --------------------------------------------------------------------
     def lockstep(self) -> dict:
@@ -161,9 +190,12 @@ class Bench:
                 group, "source", [*NODES, "source", "--connect", endpoint, "--lockstep", "--count", str(steps)], 120
             )
         in_process = run_in_process(load_scenario("paper_obstacle"))
+        dora = self.dora(steps, lockstep=True)
         return {
             "apfnav_steps_per_s": summary["steps_per_s"],
             "bare_steps_per_s": round(bare["steps_per_s"], 1),
+            "dora_steps_per_s": round(dora["steps_per_s"], 1) if dora else None,
+            "ratio_vs_dora": ratio(summary["steps_per_s"], dora and dora["steps_per_s"]),
             "in_process_steps_per_s": in_process.steps_per_s,
             "ratio": ratio(summary["steps_per_s"], bare["steps_per_s"]),
         }
