@@ -87,10 +87,8 @@ class Bench:
             results[label] = latency_block(data["one_way_s"])
         return results
 
-    # 2 + 6 ----------------------------------------------------------------
-    def control_loop(self) -> tuple[dict, dict]:
-        sim_seconds = 6.0 if self.quick else 25.0
-        steps = int(sim_seconds * 50)
+    def _real_graph(self, *sim_args: str, timeout_s: float) -> dict:
+        """Router, planner, controller and sim on paper_obstacle; the sim's run summary."""
         with self._group() as group, tempfile.TemporaryDirectory() as tmp:
             endpoint = self._router(group)
             common = ["--connect", endpoint]
@@ -98,28 +96,28 @@ class Bench:
             group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
             summary_path = Path(tmp) / "summary.json"
             sim = group.start(
-                "sim",
-                apfnav_argv(
-                    "sim",
-                    "paper_obstacle",
-                    "--speed",
-                    "1",
-                    "--time-limit-s",
-                    str(sim_seconds),
-                    "--summary",
-                    str(summary_path),
-                    *common,
-                ),
+                "sim", apfnav_argv("sim", "paper_obstacle", *sim_args, "--summary", str(summary_path), *common)
             )
-            sim.popen.wait(timeout=sim_seconds * 4 + 60)
-            summary = json.loads(summary_path.read_text())
+            sim.popen.wait(timeout=timeout_s)
+            return json.loads(summary_path.read_text())
+
+    def _bare_loop(self, *source_args: str, timeout_s: float) -> dict:
+        """The bare-Zenoh loop of the same shape (two relays and a source); the source's samples."""
         with self._group() as group:
             endpoint = self._router(group)
             for role in ("relay-planner", "relay-controller"):
                 group.start(role, [*NODES, role, "--connect", endpoint])
-            bare = self._node_result(
-                group, "source", [*NODES, "source", "--connect", endpoint, "--count", str(steps)], sim_seconds * 4 + 60
+            return self._node_result(
+                group, "source", [*NODES, "source", "--connect", endpoint, *source_args], timeout_s
             )
+
+    # 2 + 6 ----------------------------------------------------------------
+    def control_loop(self) -> tuple[dict, dict]:
+        sim_seconds = 6.0 if self.quick else 25.0
+        steps = int(sim_seconds * 50)
+        timeout = sim_seconds * 4 + 60
+        summary = self._real_graph("--speed", "1", "--time-limit-s", str(sim_seconds), timeout_s=timeout)
+        bare = self._bare_loop("--count", str(steps), timeout_s=timeout)
         lat = summary["loop_latency_us"] or {}
         apfnav = {"p50_us": lat.get("p50"), "p99_us": lat.get("p99"), "max_us": lat.get("max"), "n": summary["steps"]}
         bare_block = latency_block(bare["latency_s"])
@@ -171,24 +169,8 @@ class Bench:
     # 3 --------------------------------------------------------------------
     def lockstep(self) -> dict:
         steps = 1000 if self.quick else 3000
-        with self._group() as group, tempfile.TemporaryDirectory() as tmp:
-            endpoint = self._router(group)
-            common = ["--connect", endpoint]
-            group.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
-            group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
-            summary_path = Path(tmp) / "summary.json"
-            sim = group.start(
-                "sim", apfnav_argv("sim", "paper_obstacle", "--lockstep", "--summary", str(summary_path), *common)
-            )
-            sim.popen.wait(timeout=120)
-            summary = json.loads(summary_path.read_text())
-        with self._group() as group:
-            endpoint = self._router(group)
-            for role in ("relay-planner", "relay-controller"):
-                group.start(role, [*NODES, role, "--connect", endpoint])
-            bare = self._node_result(
-                group, "source", [*NODES, "source", "--connect", endpoint, "--lockstep", "--count", str(steps)], 120
-            )
+        summary = self._real_graph("--lockstep", timeout_s=120)
+        bare = self._bare_loop("--lockstep", "--count", str(steps), timeout_s=120)
         in_process = run_in_process(load_scenario("paper_obstacle"))
         dora = self.dora(steps, lockstep=True)
         return {

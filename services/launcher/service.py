@@ -21,6 +21,7 @@ import threading
 import time
 from pathlib import Path
 
+from apfnav.common.argtypes import positive_float
 from apfnav.common.codec import Codec, InvalidMessageError
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Odometry
@@ -28,7 +29,6 @@ from apfnav.common.processes import ProcessGroup, apfnav_argv, free_loopback_por
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
 from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.common.zenoh_session import ConfigError, ConnectionOptions, open_session
-from apfnav.services.sim.service import _positive_float
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
 ODOM = Codec(Odometry)
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
-    clock.add_argument("--speed", type=_positive_float, default=1.0, help="real-time factor (default 1.0)")
+    clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     parser.add_argument("--json", action="store_true", help="print the summary as the last stdout line")
     parser.add_argument("--connect", metavar="ENDPOINT", help="use this running router instead of starting one")
@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
     parser.add_argument(
         "--wall-timeout-s",
-        type=_positive_float,
+        type=positive_float,
         help="give up after this many wall seconds (default: from the time limit and speed)",
     )
     parser.add_argument("--record", type=Path, metavar="FILE.rrd", help="record the run to a Rerun file")

@@ -15,6 +15,7 @@ import argparse
 import threading
 from collections import OrderedDict
 
+from apfnav.common.argtypes import float_in
 from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
@@ -120,23 +121,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument(
         "--stop-distance",
-        type=_distance,
+        type=float_in(0.0, 10.0),
         default=DEFAULT_STOP_DISTANCE_M,
         metavar="M",
         help="collision monitor: refuse to drive towards anything closer than this (default 0.05)",
     )
     parser.add_argument("--planner", default="apf", help="service whose liveliness the controller follows")
     add_connection_args(parser)
-
-
-def _distance(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value < 10.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 10) m")
-    return value
 
 
 def main(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import msgspec
 
+from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.keys import Keys
@@ -245,31 +246,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="scenario file or shipped name")
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
-    clock.add_argument("--speed", type=_positive_float, default=1.0, help="real-time factor (default 1.0)")
-    parser.add_argument("--rate-hz", type=_positive_float, default=50.0, help="odometry/step rate (default 50)")
+    clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
+    parser.add_argument("--rate-hz", type=positive_float, default=50.0, help="odometry/step rate (default 50)")
     parser.add_argument(
         "--lockstep-timeout-s",
-        type=_positive_float,
+        type=positive_float,
         default=0.5,
         help="wall seconds to wait for a cmd_vel before re-sending odom (default 0.5)",
     )
     parser.add_argument(
         "--settle-s",
-        type=float,
+        type=float_in(0.0, 60.0),
         default=0.5,
         metavar="S",
         help="wall seconds to let the network settle before the first odometry (default 0.5)",
     )
     parser.add_argument(
         "--cmd-timeout-s",
-        type=_positive_float,
+        type=positive_float,
         default=0.5,
         help="sim seconds without cmd_vel before the robot stops (default 0.5)",
     )
     parser.add_argument("--no-accel-limit", action="store_true", help="remove the 1.0 m/s² linear limit")
     parser.add_argument(
         "--angular-accel-limit",
-        type=_positive_float,
+        type=positive_float,
         metavar="RAD_S2",
         help="angular acceleration limit (default: none)",
     )
@@ -280,22 +281,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--time-limit-s",
-        type=_positive_float,
+        type=positive_float,
         metavar="S",
         help="end the episode after this much sim time (default: the scenario's)",
     )
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     add_connection_args(parser)
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
-    return value
 
 
 def main(args: argparse.Namespace) -> int:
