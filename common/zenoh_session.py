@@ -52,6 +52,8 @@ class ConnectionOptions:
     secure_dir: Path | None = None
     identity: str = "operator"
     namespace: str = DEFAULT_NAMESPACE
+    #: How long open() waits for the router: -1 forever (services), or a bound (health checks, tools).
+    connect_timeout_ms: int = -1
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -174,8 +176,8 @@ def build_config(options: ConnectionOptions) -> zenoh.Config:
         # Keep retrying a router that is not up yet (or restarts) instead of failing open().
         # open() waits for the router (retrying quickly) rather than failing, so
         # services may start in any order; lost links are re-established the same way.
-        ("connect/exit_on_failure", "false"),
-        ("connect/timeout_ms", "-1"),
+        ("connect/exit_on_failure", "false" if options.connect_timeout_ms < 0 else "true"),
+        ("connect/timeout_ms", str(options.connect_timeout_ms)),
         ("connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}'),
     ]
     if options.connect:

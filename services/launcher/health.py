@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from apfnav.common.keys import Keys
@@ -17,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        options = options_from_args(args)
+        # A health check must answer: bound the wait for the router as well as the query.
+        options = dataclasses.replace(options_from_args(args), connect_timeout_ms=int(args.timeout_s * 1000))
         keys = Keys(args.ns)
     except (ConfigError, ValueError) as exc:
         print(f"apfnav health: {exc}", file=sys.stderr)

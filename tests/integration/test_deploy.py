@@ -123,3 +123,19 @@ def test_paper_scenario_across_four_hosts_through_one_router(hosts, processes, t
             f"\n[4 namespaces, real time x5] loop latency p50 {lat['p50']} us, p99 {lat['p99']} us; "
             f"time to goal {summary['time_to_goal_s']} s"
         )
+
+
+def test_health_check_says_alive_not_alive_and_gives_up_on_a_missing_router(router, processes, env):
+    from apfnav.common.processes import free_loopback_port
+
+    def health(*args):
+        return subprocess.run(apfnav_argv("health", *args), env=env, capture_output=True, text=True, timeout=60)
+
+    processes.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", "--connect", router))
+    deadline = __import__("time").monotonic() + 20
+    while health("apf", "--connect", router).returncode != 0:
+        assert __import__("time").monotonic() < deadline, "apf never reported alive"
+    assert health("router", "--connect", router).returncode == 0
+    assert health("lyapunov", "--connect", router).returncode == 1  # not started
+    unreachable = health("router", "--connect", f"tcp/127.0.0.1:{free_loopback_port()}", "--timeout-s", "1")
+    assert unreachable.returncode == 1 and "cannot open" in unreachable.stderr
