@@ -339,6 +339,10 @@ def test_compose_runs_paper_obstacle_to_the_goal_under_podman(podman, project, c
             ["podman", "volume", "inspect", "--format", "{{.Mountpoint}}", f"{project}_recordings"], podman, 30
         ).stdout.strip()
         summary = json.loads((Path(mountpoint) / "summary.json").read_text())
+        latency = summary.get("loop_latency_us") or {}
+        timings["loop latency (clients through the router)"] = (
+            f"p50 {latency.get('p50')} us, p99 {latency.get('p99')} us"
+        )
         recording = Path(mountpoint) / "run.rrd"
         assert recording.exists() and recording.stat().st_size > 0, "the bridge wrote no recording"
     except AssertionError as exc:
