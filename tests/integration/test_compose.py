@@ -313,12 +313,15 @@ def test_compose_runs_paper_obstacle_to_the_goal_under_podman(podman, project, c
     compose = [podman_compose_binary(), "-p", project, "-f", str(COMPOSE)]
     started = time.monotonic()
     try:
-        run([*compose, "up", "-d", "--no-build", *LONG_LIVED], podman, 300)
-        timings["up -d"] = f"{time.monotonic() - started:.1f} s"
-        containers = project_containers(project, podman)
-        for service in LONG_LIVED:
-            tries = wait_healthy(containers[service], podman)
-            timings[f"{service} healthy"] = f"{time.monotonic() - started:.1f} s ({tries} tries)"
+        # The file's order, by hand: the router healthy first (the others depend on it), then the
+        # planner, controller and bridge healthy, then the sim. A service started before the router's
+        # name resolves on podman's network can take tens of seconds to connect.
+        for phase in (LONG_LIVED[:1], LONG_LIVED[1:]):
+            run([*compose, "up", "-d", "--no-build", "--no-deps", *phase], podman, 300)
+            containers = project_containers(project, podman)
+            for service in phase:
+                tries = wait_healthy(containers[service], podman)
+                timings[f"{service} healthy"] = f"{time.monotonic() - started:.1f} s ({tries} tries)"
 
         run([*compose, "up", "-d", "--no-build", "--no-deps", "sim"], podman, 120)
         sim = project_containers(project, podman)["sim"]
