@@ -24,7 +24,7 @@ KEYS = Keys()
 ODOM = Codec(Odometry)
 STATUS = Codec(Status)
 SCENARIO = "paper_obstacle"
-SPEED = "2"
+SPEED = "3"
 
 
 class OdomRecorder:

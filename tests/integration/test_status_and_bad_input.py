@@ -66,13 +66,20 @@ def test_services_report_status_and_liveliness_and_survive_garbage(env, router, 
     with open_session(ConnectionOptions(mode="client", connect=(router,))) as session:
         watcher = Watcher(session)
         assert watcher.wait(lambda w: {"apf", "lyapunov"} <= w.alive), watcher.alive
-        for key in (KEYS.odom, KEYS.desired_pose, KEYS.goal, KEYS.obstacles):
-            for payload in GARBAGE:
-                session.put(key, payload)
-        # Each service reads three of these keys and counts what it dropped.
-        assert watcher.wait(
-            lambda w: all(w.status.get(s) and w.status[s].rejected >= 3 * len(GARBAGE) - 3 for s in ("apf", "lyapunov"))
-        ), watcher.status
+
+        # Each service reads three of these keys and counts what it dropped. A liveliness token can
+        # reach us before every one of a service's subscriptions has, so the garbage goes out in
+        # rounds until each service has counted at least one full round's worth.
+        def counted_a_round(w):
+            return all(w.status.get(s) and w.status[s].rejected >= 3 * len(GARBAGE) for s in ("apf", "lyapunov"))
+
+        for _ in range(10):
+            for key in (KEYS.odom, KEYS.desired_pose, KEYS.goal, KEYS.obstacles):
+                for payload in GARBAGE:
+                    session.put(key, payload)
+            if watcher.wait(counted_a_round, timeout_s=2.0):
+                break
+        assert counted_a_round(watcher), watcher.status
         assert watcher.status["apf"].last_error
         sim = subprocess.run(
             apfnav_argv("sim", "paper_no_obstacle", "--lockstep", "--connect", router),
