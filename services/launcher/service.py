@@ -126,6 +126,10 @@ def _error_summary(scenario: Scenario, detail: str, wall_s: float) -> dict:
     }
 
 
+def _metres(value: float | None) -> str:
+    return "—" if value is None else f"{value:.4f} m"
+
+
 def _print_summary(summary: dict) -> None:
     lat = summary.get("loop_latency_us") or {}
     lines = [
@@ -134,8 +138,8 @@ def _print_summary(summary: dict) -> None:
         f"time to goal     {summary['time_to_goal_s']} s (sim)",
         f"sim time         {summary['sim_time_s']} s",
         f"path length      {summary['path_length_m']:.3f} m",
-        f"min clearance    {summary['min_clearance_m']} m",
-        f"final error      {summary['final_position_error_m']} m",
+        f"min clearance    {_metres(summary['min_clearance_m'])}",
+        f"final error      {_metres(summary['final_position_error_m'])}",
         f"collisions       {summary['collisions']}   stalls {summary['stalls']}",
         f"steps/s          {summary['steps_per_s']}   wall {summary['wall_time_s']} s",
         f"loop latency     p50 {lat.get('p50')} us  p99 {lat.get('p99')} us",
