@@ -11,7 +11,6 @@ service ignores what it does not know and a newer one fills in defaults.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal
 
 import msgspec
@@ -179,10 +178,3 @@ def summary_to_builtins(summary: RunSummary) -> dict:
     data = msgspec.to_builtins(summary)
     data.pop("type", None)
     return data
-
-
-def finite_or_none(value: float | None) -> float | None:
-    """Map inf/NaN (an empty minimum, say) to None so the summary stays valid JSON."""
-    if value is None or not math.isfinite(value):
-        return None
-    return value

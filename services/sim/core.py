@@ -11,7 +11,7 @@ the firmware's 500 ms motor timeout.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import msgspec
 import numpy as np
@@ -250,3 +250,22 @@ class RunRecorder:
             pacing_lateness_us=percentiles_us(pacing_lateness_s or []),
             detail=self.detail,
         )
+
+
+def step_episode(sim: WaffleSim, recorder: RunRecorder, command: Twist | None) -> None:
+    """One step of an episode, the same in the sim service and the in-process reference loop.
+
+    The command may end the run (reached, stalled); otherwise it is applied for one
+    period, the step is recorded, and the scenario's time limit is checked.
+    """
+    if command is not None:
+        recorder.record_command(command)
+        if recorder.outcome is not None:
+            return
+        sim.accept_command(command)
+    before = replace(sim.state)
+    result = sim.step()
+    recorder.record_step(before, sim.state, result, sim.stamp)
+    limit = sim.scenario.time_limit_s
+    if recorder.outcome is None and sim.stamp >= limit - 1e-9:
+        recorder.finish("timeout", f"time limit of {limit} s of sim time")

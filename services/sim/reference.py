@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
 
 import msgspec
 
@@ -18,7 +17,7 @@ from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist
 from apfnav.common.scenario import Scenario
 from apfnav.services.apf.core import ApfConfig, ApfPlanner
 from apfnav.services.lyapunov.core import CollisionMonitor, Controller, LyapunovConfig
-from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim
+from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
 
 StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
 
@@ -54,15 +53,7 @@ def run_in_process(
         command = controller.command(odom, desired)
         if observer is not None:
             observer(odom, desired, command)
-        recorder.record_command(command)
-        if recorder.outcome is not None:
-            break
-        sim.accept_command(command)
-        before = replace(sim.state)
-        result = sim.step()
-        recorder.record_step(before, sim.state, result, sim.stamp)
-        if recorder.outcome is None and sim.stamp >= scenario.time_limit_s:
-            recorder.finish("timeout", f"time limit of {scenario.time_limit_s} s of sim time")
+        step_episode(sim, recorder, command)
     wall = time.perf_counter() - started
     return recorder.summary(
         sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0, clock="lockstep", speed=0.0

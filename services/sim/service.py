@@ -21,7 +21,6 @@ import json
 import sys
 import threading
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import msgspec
@@ -34,7 +33,7 @@ from apfnav.common.messages import RunSummary, Twist, summary_to_builtins
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
 from apfnav.common.service import ServiceShell
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
-from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim
+from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
 
 SERVICE = "sim"
 TWIST = Codec(Twist)
@@ -57,7 +56,6 @@ class CommandInbox:
         self._measured: set[float] = set()
         self.latencies_s: list[float] = []
         self._taken_stamp = -1.0
-        self.controller_alive = True
 
     def odom_published(self, stamp: float, wall_s: float) -> None:
         with self._cond:
@@ -116,7 +114,6 @@ class SimService:
         self.shell = shell
         if args.time_limit_s is not None:
             scenario = msgspec.structs.replace(scenario, time_limit_s=args.time_limit_s)
-        self.scenario = scenario
         self.sim = WaffleSim(scenario, config)
         self.recorder = RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
         self.lockstep: bool = args.lockstep
@@ -156,19 +153,10 @@ class SimService:
             # Whatever was last commanded came from a controller that no longer exists.
             self.sim.drop_command()
             command = None
-        if command is not None:
-            self.recorder.record_command(command)
-            if self.recorder.outcome is not None:
-                return
-            self.sim.accept_command(command)
-        before = replace(self.sim.state)
-        result = self.sim.step()
-        self.recorder.record_step(before, self.sim.state, result, self.sim.stamp)
-        if self.recorder.outcome is None and self.sim.stamp >= self.scenario.time_limit_s - 1e-9:
-            self.recorder.finish("timeout", f"time limit of {self.scenario.time_limit_s} s of sim time")
+        step_episode(self.sim, self.recorder, command)
 
-    def prime(self) -> bool:
-        """Re-send odom 0 until the graph answers it; False if stopped first.
+    def prime(self) -> Twist | None:
+        """Re-send odom 0 until the graph answers it; the answer, or None if stopped first.
 
         First a short settle: a new session's declarations and the direct peer links
         gossip sets up take a moment, and a pure subscriber such as the Rerun bridge
@@ -177,24 +165,23 @@ class SimService:
         """
         self.shell.set_state("waiting", "waiting for a cmd_vel answering odom 0")
         if self.shell.stop_event.wait(self.settle_s):
-            return False
+            return None
         while not self.shell.stop_event.is_set():
             self._publish_odom()
             command = self.inbox.wait_for(self.sim.stamp, 0.2)
             if command is not None:
-                self.first_command = command
-                return True
-        return False
+                return command
+        return None
 
     def run(self) -> RunSummary:
         shell = self.shell
-        if not self.prime():
+        # The answer to odom 0 arrives while priming; lockstep applies it exactly like any other.
+        command = self.prime()
+        if command is None:
             self.recorder.finish("error", "stopped before the graph answered")
             return self._summary(0.0, None)
         shell.set_state("running", "lockstep" if self.lockstep else f"real time x{self.speed:g}")
         started = time.perf_counter()
-        # The answer to odom 0 arrived while priming; lockstep applies it exactly like any other.
-        command: Twist | None = self.first_command
         self.inbox.latencies_s.clear()  # priming round trips include start-up
         pacer = None if self.lockstep else RealTimePacer(self.sim.config.period_s, self.speed)
         while not shell.stop_event.is_set():
