@@ -211,7 +211,10 @@ def main(args: argparse.Namespace) -> int:
                 return EXIT_OTHER
         group.start("apf", apfnav_argv("apf", "--scenario", scenario_arg, *remedies, *common))
         group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", scenario_arg, *common))
-        sim = group.start("sim", apfnav_argv("sim", scenario_arg, *clock, "--summary", str(summary_path), *common))
+        wait_for = ["--wait-for", "rerun_bridge"] if watching else []  # record from the very first step
+        sim = group.start(
+            "sim", apfnav_argv("sim", scenario_arg, *clock, *wait_for, "--summary", str(summary_path), *common)
+        )
         next_line = time.monotonic() + 1.0
         while not stop.is_set():
             if sim.exited() is not None:

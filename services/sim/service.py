@@ -131,9 +131,14 @@ class SimService:
         shell.subscribe(keys.cmd_vel, TWIST, self.inbox.offer)
         self.controller: str = args.controller
         self._controller_alive = threading.Event()
+        self.wait_for: set[str] = set(args.wait_for)
+        self._alive: set[str] = set()
+        self._alive_lock = threading.Lock()
         shell.watch_alive(self._on_alive)
 
     def _on_alive(self, service: str, alive: bool) -> None:
+        with self._alive_lock:
+            (self._alive.add if alive else self._alive.discard)(service)
         if service != self.controller:
             return
         if alive:
@@ -159,13 +164,21 @@ class SimService:
         """Re-send odom 0 until the graph answers it; the answer, or None if stopped first.
 
         First a short settle: a new session's declarations and the direct peer links
-        gossip sets up take a moment, and a pure subscriber such as the Rerun bridge
-        would otherwise miss the first steps while the planner, reached through the
-        router, already answers.
+        gossip sets up take a moment. A pure subscriber that must see the very first
+        step (the Rerun bridge when recording) is named with ``--wait-for``.
         """
         self.shell.set_state("waiting", "waiting for a cmd_vel answering odom 0")
         if self.shell.stop_event.wait(self.settle_s):
             return None
+        # A service's token is declared after its subscriptions and travels the same way, so once
+        # this session sees the token it also knows the subscriptions: nothing sent from now is missed.
+        while not self.shell.stop_event.is_set():
+            with self._alive_lock:
+                missing = self.wait_for - self._alive
+            if not missing:
+                break
+            self.shell.set_state("waiting", "waiting for " + ", ".join(sorted(missing)))
+            self.shell.stop_event.wait(0.05)
         while not self.shell.stop_event.is_set():
             self._publish_odom()
             command = self.inbox.wait_for(self.sim.stamp, 0.2)
@@ -260,6 +273,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=positive_float,
         metavar="RAD_S2",
         help="angular acceleration limit (default: none)",
+    )
+    parser.add_argument(
+        "--wait-for",
+        action="append",
+        default=[],
+        metavar="SERVICE",
+        help="before the first odometry, wait until this service is alive (repeatable; e.g. rerun_bridge)",
     )
     parser.add_argument(
         "--controller",
