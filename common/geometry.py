@@ -1,10 +1,106 @@
-"""Small geometry helpers shared by the cores."""
+"""Geometry every core shares: clearances, angles and the plant's motion.
+
+One formula per quantity, used by the sim (collisions, the summary's
+clearance), the planner (the field's d_i) and the collision monitor, so the
+three can never disagree about how close the robot is to something:
+
+(G1) circle clearance d_i = ‖p − c_i‖ − (r_i + r_b), with unit normal n_i = (p − c_i)/‖p − c_i‖
+(G2) segment clearance d_j = dist(p, segment_j) − r_b, with the unit normal from the nearest point
+(G3) bounds clearance = min(x − x_min, x_max − x, y − y_min, y_max − y) − r_b
+(G4) exact zero-order-hold arc step of ẋ = v cos φ, ẏ = v sin φ, φ̇ = ω
+
+Clearances are signed: negative means the body overlaps. All of them take
+numpy arrays of obstacles and evaluate them in one pass.
+"""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from .messages import Workspace
+
+#: Below this a distance counts as zero when a direction is taken from it.
+_TINY_M = 1e-12
+
 
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def circle_clearances(
+    x: float, y: float, cx: np.ndarray, cy: np.ndarray, grown_radii_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(G1): (clearance d_i, n_x, n_y) of a body at (x, y) to circles whose radii are already grown by r_b.
+
+    The distance is √(dx² + dy²) (the same bits as the planner's squared-distance preselection).
+    """
+    dx = x - cx
+    dy = y - cy
+    dist = np.sqrt(dx * dx + dy * dy)
+    safe = np.maximum(dist, _TINY_M)
+    return dist - grown_radii_m, dx / safe, dy / safe
+
+
+def segment_clearances(
+    x: float,
+    y: float,
+    x1: np.ndarray,
+    y1: np.ndarray,
+    x2: np.ndarray,
+    y2: np.ndarray,
+    body_radius_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(G2): (clearance d_j, n_x, n_y) of a body at (x, y) to line segments (x1, y1)–(x2, y2).
+
+    The nearest point is the projection of p on the segment, clamped to its ends;
+    a segment of zero length is a point.
+    """
+    sx, sy = x2 - x1, y2 - y1
+    length_sq = sx * sx + sy * sy
+    t = np.clip(((x - x1) * sx + (y - y1) * sy) / np.maximum(length_sq, _TINY_M), 0.0, 1.0)
+    dx = x - (x1 + t * sx)
+    dy = y - (y1 + t * sy)
+    dist = np.sqrt(dx * dx + dy * dy)
+    safe = np.maximum(dist, _TINY_M)
+    return dist - body_radius_m, dx / safe, dy / safe
+
+
+def bounds_clearance(x: float, y: float, workspace: Workspace, body_radius_m: float) -> float:
+    """(G3): clearance of the body to the nearest workspace bound (negative: outside)."""
+    ws = workspace
+    return min(x - ws.x_min, ws.x_max - x, y - ws.y_min, ws.y_max - y) - body_radius_m
+
+
+def approaching_bounds(
+    x: float, y: float, ux: float, uy: float, workspace: Workspace, body_radius_m: float, within_m: float
+) -> bool:
+    """True when moving along (ux, uy) approaches a bound whose clearance (G3) is below ``within_m``."""
+    ws, r = workspace, body_radius_m
+    return bool(
+        (x - r - ws.x_min < within_m and ux < 0.0)
+        or (ws.x_max - x - r < within_m and ux > 0.0)
+        or (y - r - ws.y_min < within_m and uy < 0.0)
+        or (ws.y_max - y - r < within_m and uy > 0.0)
+    )
+
+
+def _sinc(x: float) -> float:
+    """sin(x)/x, with its Taylor series near 0 to avoid 0/0."""
+    if abs(x) < 1e-4:
+        return 1.0 - x * x / 6.0
+    return math.sin(x) / x
+
+
+def arc_step(x: float, y: float, theta: float, v: float, omega: float, dt: float) -> tuple[float, float, float]:
+    """(G4): exact zero-order-hold step of the unicycle over ``dt``.
+
+    Along the arc the robot covers the chord 2(v/ω) sin(ωdt/2) = v·dt·sinc(ωdt/2)
+    in the direction θ + ωdt/2, so the formula holds for ω = 0 without a branch.
+    """
+    half = 0.5 * omega * dt
+    chord = v * dt * _sinc(half)
+    heading = theta + half
+    return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt

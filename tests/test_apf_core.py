@@ -8,6 +8,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from apfnav.common.field import period_from_stamps
 from apfnav.common.messages import Goal, Odometry
 from apfnav.services.apf.core import ApfConfig, ApfPlanner, StallDetector
 
@@ -51,9 +52,11 @@ def loop_reference_forces(obstacles, x, y, config, goal=GOAL):
     ex, ey = x - goal.x, y - goal.y
     rho = math.hypot(ex, ey)
     f, f_prime = 1.0, 0.0
-    if config.goal_factor and rho < config.goal_factor_rho_ref_m:
-        f = (rho / config.goal_factor_rho_ref_m) ** config.goal_factor_n
-        f_prime = config.goal_factor_n * rho ** (config.goal_factor_n - 1) / config.goal_factor_rho_ref_m**2
+    n, rho_ref = config.goal_factor_n, config.goal_factor_rho_ref_m
+    if config.goal_factor and rho < rho_ref:
+        # f(ρ) = (ρ/ρ_ref)^n, f′(ρ) = n ρ^(n−1) / ρ_ref^n
+        f = (rho / rho_ref) ** n
+        f_prime = n * rho ** (n - 1) / rho_ref**n
     fx, fy = -config.k_att * ex, -config.k_att * ey
     for cx, cy, r in obstacles:
         dist = math.hypot(x - cx, y - cy)
@@ -73,11 +76,18 @@ def loop_reference_forces(obstacles, x, y, config, goal=GOAL):
 
 
 @settings(max_examples=200, deadline=None)
-@given(obstacles=circles, x=st.floats(0.0, 5.5), y=st.floats(0.0, 5.0))
-def test_vectorised_field_matches_the_equations_obstacle_by_obstacle(obstacles, x, y):
+@given(
+    obstacles=circles,
+    x=st.floats(0.0, 5.5),
+    y=st.floats(0.0, 5.0),
+    n=st.sampled_from([1.0, 2.0, 3.0]),
+    rho_ref=st.floats(0.5, 3.0),
+)
+def test_vectorised_field_matches_the_equations_obstacle_by_obstacle(obstacles, x, y, n, rho_ref):
     assume(all(math.hypot(x - cx, y - cy) > 1e-6 for cx, cy, _ in obstacles))
     assume(math.hypot(x - GOAL.x, y - GOAL.y) > 1e-6)
-    config = ApfConfig()
+    # n and ρ_ref away from 2 and 1 m: with those, ρ_ref^n and ρ_ref^2 would agree by accident.
+    config = ApfConfig(goal_factor_n=n, goal_factor_rho_ref_m=rho_ref)
     fx, fy = planner_with(obstacles, config).forces(x, y).net
     rx, ry = loop_reference_forces(obstacles, x, y, config)
     assert fx == pytest.approx(rx, rel=1e-9, abs=1e-9)
@@ -126,11 +136,16 @@ def test_point_mass_step_follows_equations_21_to_27_and_is_capped():
 
 
 def test_period_comes_from_odometry_stamps_not_the_wall_clock():
-    planner = planner_with([], ApfConfig(), Goal(x=0.1, y=0.0))
+    assert period_from_stamps(1.00, 1.04, 0.02, 5.0) == pytest.approx(0.04)
+    assert period_from_stamps(1.00, 5.00, 0.02, 5.0) == pytest.approx(0.1)  # a gap is capped at 5 periods
+    assert period_from_stamps(1.00, 0.50, 0.02, 5.0) == 0.02  # backwards: nominal
+    assert period_from_stamps(None, 0.50, 0.02, 5.0) == 0.02  # no previous stamp: nominal
+    # And the planner uses it: the step from a stopped robot is (F/m) τ², τ the stamp difference.
+    config = ApfConfig()
+    planner = planner_with([], config, Goal(x=0.1, y=0.0))
     planner.step(Odometry(stamp=1.00, x=0.0, y=0.0, theta=0.0))
-    assert planner.period_from_stamps(1.04) == pytest.approx(0.04)
-    assert planner.period_from_stamps(5.00) == pytest.approx(0.1)  # a gap is capped at 5 periods
-    assert planner.period_from_stamps(0.50) == pytest.approx(0.02)  # backwards: nominal
+    step = planner.step(Odometry(stamp=1.04, x=0.0, y=0.0, theta=0.0))
+    assert step.x == pytest.approx(config.k_att * 0.1 / config.mass_kg * 0.04**2)
 
 
 def test_a_resent_odometry_gets_the_identical_answer():
@@ -141,14 +156,22 @@ def test_a_resent_odometry_gets_the_identical_answer():
     assert again is first
 
 
-def test_hundred_thousand_obstacles_evaluate_in_one_pass():
+def test_hundred_thousand_obstacles_give_the_field_of_the_equations():
     rng = np.random.default_rng(1)
     n = 100_000
+    xs, ys, rs = rng.uniform(0, 100, n), rng.uniform(0, 100, n), rng.uniform(0.05, 0.2, n)
     planner = ApfPlanner()
-    planner.set_obstacles(rng.uniform(0, 100, n), rng.uniform(0, 100, n), rng.uniform(0.05, 0.2, n))
-    planner.set_goal(Goal(x=50.0, y=50.0))
-    fx, fy = planner.forces(10.0, 10.0).net
-    assert math.isfinite(fx) and math.isfinite(fy)
+    planner.set_obstacles(xs, ys, rs)
+    goal = Goal(x=50.0, y=50.0)
+    planner.set_goal(goal)
+    x, y = 10.0, 10.0
+    # At this density a few circles lie within q*: the preselection must find exactly those.
+    in_reach = [(cx, cy, r) for cx, cy, r in zip(xs, ys, rs, strict=True) if math.hypot(x - cx, y - cy) < r + 0.72]
+    assert len(in_reach) >= 1
+    fx, fy = planner.forces(x, y).net
+    rx, ry = loop_reference_forces(list(zip(xs, ys, rs, strict=True)), x, y, planner.config, goal)
+    assert (fx, fy) == (pytest.approx(rx, rel=1e-9), pytest.approx(ry, rel=1e-9))
+    assert (fx, fy) != pytest.approx(loop_reference_forces([], x, y, planner.config, goal))
 
 
 def test_stall_is_reported_after_the_window_without_progress_and_not_before():
@@ -174,5 +197,18 @@ def test_backward_odometry_stamps_are_refused_but_a_restart_at_zero_is_accepted(
     with pytest.raises(InvalidMessageError, match="older"):
         planner.step(Odometry(stamp=9.98, x=1.0, y=1.0, theta=0.0))
     restarted = planner.step(Odometry(stamp=0.0, x=1.0, y=1.0, theta=0.0))
-    assert restarted.stamp == 0.0
-    assert planner.period_from_stamps(0.02) == pytest.approx(0.02)
+    fresh = planner_with([(2.5, 2.75, 0.5)]).step(Odometry(stamp=0.0, x=1.0, y=1.0, theta=0.0))
+    assert restarted == fresh  # a new episode: nominal τ, the stall detector forgotten
+
+
+@pytest.mark.parametrize(("n", "rho_ref"), [(1.0, 1.5), (3.0, 2.0), (2.0, 0.7)])
+def test_goal_factor_pull_follows_the_derivative_of_f_for_any_exponent(n, rho_ref):
+    # Robot 0.5 m from the goal (inside ρ_ref), an obstacle 0.1 m from its body (inside q*).
+    config = ApfConfig(goal_factor_n=n, goal_factor_rho_ref_m=rho_ref, vortex_gain=0.0)
+    obstacles = [(3.6, 4.5, 0.18)]
+    x, y = 4.0, 4.5 - 0.5
+    fx, fy = planner_with(obstacles, config).forces(x, y).net
+    assert (fx, fy) == (
+        pytest.approx(loop_reference_forces(obstacles, x, y, config)[0], rel=1e-12),
+        pytest.approx(loop_reference_forces(obstacles, x, y, config)[1], rel=1e-12),
+    )

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from apfnav.common.geometry import arc_step
 from apfnav.common.messages import DesiredPose, Goal, Odometry
 from apfnav.services.lyapunov.core import Controller, LyapunovConfig, control_law, error_state, lyapunov_value
-from apfnav.services.sim.core import arc_step
 
 # Gains that satisfy design.md's conditions for driving to a fixed pose at rate 1/τ:
 # k1·τ < 1, k2/k1 > 0.2172, k1²·q2·τ < k2.
@@ -37,12 +37,19 @@ def test_lyapunov_value_never_increases_driving_to_a_fixed_pose(config, tau, x, 
         d, alpha, psi = error_state(x, y, theta, *target)
         value = lyapunov_value(d, alpha, psi, config.q1, config.q2)
         assert value <= previous + 1e-9 * (1 + previous)
-        # Saturated by one factor: the command's direction in (v, ω) is kept.
         assert abs(out.v) <= config.v_max_mps + 1e-12 and abs(out.omega) <= config.omega_max_rad_s + 1e-12
+        # Saturated by one factor: the command's direction in (v, ω) is the unsaturated law's.
+        raw = control_law(x, y, theta, *target, unsaturated(config))
+        assert out.v * raw.omega == pytest.approx(out.omega * raw.v, rel=1e-9, abs=1e-12)
+        assert out.v * raw.v >= 0.0 and out.omega * raw.omega >= 0.0
         previous = value
         if d < 1e-4:
             break
         x, y, theta = arc_step(x, y, theta, out.v, out.omega, tau)
+
+
+def unsaturated(config):
+    return msgspec.structs.replace(config, v_max_mps=1e9, omega_max_rad_s=1e9)
 
 
 def test_saturation_scales_v_and_omega_by_one_common_factor():

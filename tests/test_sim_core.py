@@ -7,9 +7,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from apfnav.common.geometry import arc_step
 from apfnav.common.messages import Twist
 from apfnav.common.scenario import load_scenario
-from apfnav.services.sim.core import SimConfig, WaffleSim, arc_step
+from apfnav.services.sim.core import SimConfig, WaffleSim
 
 
 @given(

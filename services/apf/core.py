@@ -1,18 +1,11 @@
 """Artificial potential field → desired pose: the APF's pure core (no I/O, no clock).
 
-Equations are design.md's corrected forms (not the source paper's). With
-p = (x, y), goal g, ρ = ‖p − g‖, body radius r_b and circle i (centre c_i,
-radius r_i):
+The equations are named functions in :mod:`apfnav.common.geometry` ((G1)
+clearances) and :mod:`apfnav.common.field` ((A2)–(A7)); this module keeps only
+what one evaluation needs between calls: the obstacle buffers, the goal, the
+stall detector, the stamp order and the last answer.
 
-(A1) clearance d_i = max(‖p − c_i‖ − r_i − r_b, d_min), normal n_i = (p − c_i)/‖p − c_i‖
-(A2) F_att = −k_att (p − g)                          from U_att = ½ k_att ρ²
-(A3) F_rep,i = f(ρ) k_rep (1/d_i − 1/q*) d_i⁻² n_i   for d_i < q*, from U_rep,i = ½ k_rep (1/d_i − 1/q*)²
-(A4) Ge–Cui goal-distance factor f(ρ) = min(1, ρ/ρ_ref)^n on U_rep, adding
-     F_gc = ½ k_rep Σ(1/d_i − 1/q*)² f′(ρ) (g − p)/ρ       (f ≡ 1, F_gc = 0 when off)
-(A5) goal-side vortex λ ‖F_rep,i‖ s_i R₉₀ n_i, s_i = ±1 so the tangent points towards the goal
-(A6) φ_des = atan2(F_y, F_x)
-(A7) point-mass step (paper eqs. 21–27, corrected): V = |v_odom| F/‖F‖ + (F/m) τ, ‖V‖ ≤ v_cap,
-     p_des = p_odom + V τ
+(A1) clearance d_i = max(‖p − c_i‖ − r_i − r_b, d_min): (G1) clamped, so the field stays finite in contact.
 
 Without (A5) the field is conservative: F = −∇U with U = U_att + f(ρ) Σ U_rep,i.
 All obstacles are evaluated in one pass of numpy over preallocated buffers.
@@ -26,7 +19,18 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
-from apfnav.common.codec import InvalidMessageError
+from apfnav.common.episode import AnswerCache, StampOrder
+from apfnav.common.field import (
+    attractive_force,
+    desired_heading,
+    goal_factor,
+    goal_factor_pull,
+    period_from_stamps,
+    point_mass_step,
+    repulsive_magnitudes,
+    vortex_force,
+)
+from apfnav.common.geometry import circle_clearances
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry
 
 
@@ -110,8 +114,8 @@ class ApfPlanner:
         self._stall = StallDetector(
             self.config.stall_window_s, self.config.stall_progress_m, self.config.goal_tolerance_m
         )
-        self._last_stamp: float | None = None
-        self._last_answer: DesiredPose | None = None
+        self._stamps = StampOrder(strict=True)
+        self._answers: AnswerCache[DesiredPose] = AnswerCache()
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
@@ -140,14 +144,14 @@ class ApfPlanner:
         if self.goal != goal:
             self.goal = goal
             self._stall = StallDetector(self.config.stall_window_s, self.config.stall_progress_m, goal.tolerance_m)
-            self._last_answer = None
+            self._answers.clear()
 
     # -- field ---------------------------------------------------------------
-    def _active(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(clearance d_i, n_x, n_y, dist) of the obstacles within reach of q* (A1).
+    def _in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A1): (clamped clearance d_i, n_x, n_y) of the obstacles whose d_i < q*.
 
         One pass of in-place numpy over all N circles (squared distances against
-        precomputed squared reaches), then the exact formulas on the few selected.
+        precomputed squared reaches) selects the few in reach; (G1) is evaluated on those.
         """
         dx, dy, d2 = self._dx, self._dy, self._d2
         np.subtract(x, self._cx, out=dx)
@@ -157,27 +161,24 @@ class ApfPlanner:
         np.add(d2, self._tmp, out=d2)
         np.less(d2, self._reach_sq, out=self._mask)
         idx = np.flatnonzero(self._mask)
-        dist = np.sqrt(d2[idx])
-        d = np.maximum(dist - self._grown[idx], self.config.min_clearance_m)
-        safe = np.maximum(dist, 1e-12)
-        return d, dx[idx] / safe, dy[idx] / safe, dist
+        clearance, nx, ny = circle_clearances(x, y, self._cx[idx], self._cy[idx], self._grown[idx])
+        d = np.maximum(clearance, self.config.min_clearance_m)
+        inside = d < self.config.q_star_m
+        return d[inside], nx[inside], ny[inside]
 
     def _goal_factor(self, rho: float) -> tuple[float, float]:
         """(f(ρ), f′(ρ)) of (A4); (1, 0) when the remedy is off."""
         cfg = self.config
-        if not cfg.goal_factor or rho >= cfg.goal_factor_rho_ref_m:
+        if not cfg.goal_factor:
             return 1.0, 0.0
-        ratio = rho / cfg.goal_factor_rho_ref_m
-        n = cfg.goal_factor_n
-        return ratio**n, n * ratio ** (n - 1.0) / cfg.goal_factor_rho_ref_m
+        return goal_factor(rho, cfg.goal_factor_n, cfg.goal_factor_rho_ref_m)
 
     def potential(self, x: float, y: float) -> float:
         """U(p) = ½ k_att ρ² + f(ρ) Σ_i ½ k_rep (1/d_i − 1/q*)² (the field (A2)–(A4) is −∇U)."""
         cfg = self.config
         gx, gy = self._goal_xy()
         rho = math.hypot(x - gx, y - gy)
-        d, _, _, _ = self._active(x, y)
-        d = d[d < cfg.q_star_m]
+        d, _, _ = self._in_reach(x, y)
         u_rep = 0.5 * cfg.k_rep * float(np.sum((1.0 / d - 1.0 / cfg.q_star_m) ** 2))
         return 0.5 * cfg.k_att * rho * rho + self._goal_factor(rho)[0] * u_rep
 
@@ -187,29 +188,22 @@ class ApfPlanner:
         gx, gy = self._goal_xy()
         ex, ey = x - gx, y - gy
         rho = math.hypot(ex, ey)
-        f_att = (-cfg.k_att * ex, -cfg.k_att * ey)
+        f_att = attractive_force(ex, ey, cfg.k_att)
         rep_x = rep_y = 0.0
-        d, nx, ny, _ = self._active(x, y)
-        if d.size:
-            inside = d < cfg.q_star_m
-            d, nx, ny = d[inside], nx[inside], ny[inside]
+        d, nx, ny = self._in_reach(x, y)
         if d.size:
             f, f_prime = self._goal_factor(rho)
-            slack = 1.0 / d - 1.0 / cfg.q_star_m
-            mag = f * cfg.k_rep * slack / (d * d)  # ‖F_rep,i‖ of (A3)
+            mag, slack = repulsive_magnitudes(d, cfg.k_rep, cfg.q_star_m, f)
             rep_x = float(np.dot(mag, nx))
             rep_y = float(np.dot(mag, ny))
             if f_prime and rho > 0.0:
-                # (A4): −U_rep ∇f, pulling towards the goal.
-                pull = 0.5 * cfg.k_rep * float(np.dot(slack, slack)) * f_prime / rho
+                pull = goal_factor_pull(slack, f_prime, rho, cfg.k_rep)
                 rep_x -= pull * ex
                 rep_y -= pull * ey
             if cfg.vortex_gain:
-                # (A5): tangent t_i = s_i (−n_y, n_x) with s_i = sign(t_i · (g − p)), ties → +1 (CCW).
-                side = np.where(-ny * -ex + nx * -ey >= 0.0, 1.0, -1.0)
-                weight = cfg.vortex_gain * mag * side
-                rep_x += float(np.dot(weight, -ny))
-                rep_y += float(np.dot(weight, nx))
+                vortex_x, vortex_y = vortex_force(mag, nx, ny, ex, ey, cfg.vortex_gain)
+                rep_x += vortex_x
+                rep_y += vortex_y
         return Forces(attractive=f_att, repulsive=(rep_x, rep_y), net=(f_att[0] + rep_x, f_att[1] + rep_y))
 
     def _goal_xy(self) -> tuple[float, float]:
@@ -218,13 +212,6 @@ class ApfPlanner:
         return self.goal.x, self.goal.y
 
     # -- step ----------------------------------------------------------------
-    def period_from_stamps(self, stamp_s: float) -> float:
-        """τ: the difference of consecutive odom stamps, or the nominal period when there is none."""
-        cfg = self.config
-        if self._last_stamp is None or stamp_s <= self._last_stamp:
-            return cfg.nominal_period_s
-        return min(stamp_s - self._last_stamp, cfg.max_period_factor * cfg.nominal_period_s)
-
     def step(self, odom: Odometry) -> DesiredPose:
         """The desired pose answering ``odom`` (A6, A7); a repeated stamp gets the same answer.
 
@@ -232,49 +219,38 @@ class ApfPlanner:
         (the sim re-sends odom k when its answer is late). A stamp older than the last
         one is refused (:class:`InvalidMessageError`), except 0: a restarted sim.
         """
-        last = self._last_answer
-        if last is not None and odom.stamp == last.stamp:
-            return last
-        if self._last_stamp is not None and odom.stamp < self._last_stamp:
-            if odom.stamp != 0.0:
-                raise InvalidMessageError(
-                    f"odometry stamp {odom.stamp} is older than the last one ({self._last_stamp})"
-                )
-            # Sim time starts again at 0: a new episode (the sim restarted).
-            self._stall.reset()
-            self._last_stamp = None
+        cached = self._answers.get(odom.stamp)
+        if cached is not None:
+            return cached
+        previous = self._stamps.newest
+        if self._stamps.observe(odom.stamp):
+            self._stall.reset()  # sim time starts again at 0: a new episode
+            previous = None
         cfg = self.config
-        tau = self.period_from_stamps(odom.stamp)
-        self._last_stamp = odom.stamp
+        tau = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, cfg.max_period_factor)
         forces = self.forces(odom.x, odom.y)
         fx, fy = forces.net
-        f_norm = math.hypot(fx, fy)
         gx, gy = self._goal_xy()
         goal_distance = math.hypot(odom.x - gx, odom.y - gy)
         stalled = cfg.stall_detection and self._stall.update(odom.stamp, goal_distance)
-        if stalled or f_norm < 1e-12:
+        if stalled or math.hypot(fx, fy) < 1e-12:
             x_des, y_des, theta_des = odom.x, odom.y, odom.theta
         else:
-            speed = abs(odom.v)
-            vx = speed * fx / f_norm + fx / cfg.mass_kg * tau
-            vy = speed * fy / f_norm + fy / cfg.mass_kg * tau
-            v_norm = math.hypot(vx, vy)
-            if v_norm > cfg.v_cap_mps:
-                vx, vy = vx * cfg.v_cap_mps / v_norm, vy * cfg.v_cap_mps / v_norm
-            x_des, y_des, theta_des = odom.x + vx * tau, odom.y + vy * tau, math.atan2(fy, fx)
-        answer = DesiredPose(
-            stamp=odom.stamp,
-            x=x_des,
-            y=y_des,
-            theta=theta_des,
-            f_att_x=forces.attractive[0],
-            f_att_y=forces.attractive[1],
-            f_rep_x=forces.repulsive[0],
-            f_rep_y=forces.repulsive[1],
-            f_x=fx,
-            f_y=fy,
-            goal_distance_m=goal_distance,
-            stalled=stalled,
+            x_des, y_des = point_mass_step(odom.x, odom.y, abs(odom.v), fx, fy, cfg.mass_kg, tau, cfg.v_cap_mps)
+            theta_des = desired_heading(fx, fy)
+        return self._answers.put(
+            DesiredPose(
+                stamp=odom.stamp,
+                x=x_des,
+                y=y_des,
+                theta=theta_des,
+                f_att_x=forces.attractive[0],
+                f_att_y=forces.attractive[1],
+                f_rep_x=forces.repulsive[0],
+                f_rep_y=forces.repulsive[1],
+                f_x=fx,
+                f_y=fy,
+                goal_distance_m=goal_distance,
+                stalled=stalled,
+            )
         )
-        self._last_answer = answer
-        return answer

@@ -10,17 +10,24 @@ Aicardi et al. (1995) with design.md's corrected signs. With Δ = p_des − p:
      so it stays ≤ 0 (clipping v and ω separately would not).
 
 Stability in practice: k1 τ < 1, k2/k1 > 0.2172; for a fixed target at rate 1/τ, k1² q2 τ < k2.
+
+The goal checker is (C1) of :mod:`apfnav.common.field`; the collision monitor's
+clearances are (G1) and (G3) of :mod:`apfnav.common.geometry`.
+:class:`CommandMatcher` pairs desired poses with the odometry they answer.
 """
 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import msgspec
 import numpy as np
 
-from apfnav.common.geometry import wrap_angle
+from apfnav.common.episode import AnswerCache, StampOrder
+from apfnav.common.field import at_rest, check_goal, heading_error
+from apfnav.common.geometry import approaching_bounds, circle_clearances, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState, Workspace
 
 
@@ -120,19 +127,13 @@ class CollisionMonitor:
             return False
         ux, uy = math.copysign(1.0, v) * math.cos(theta), math.copysign(1.0, v) * math.sin(theta)
         if self._cx.size:
-            dx, dy = self._cx - x, self._cy - y
-            near = np.hypot(dx, dy) - self._grown < self.stop_distance_m
-            if np.any(near & (dx * ux + dy * uy > 0.0)):
+            clearance, nx, ny = circle_clearances(x, y, self._cx, self._cy, self._grown)
+            # n_i points from the obstacle to the robot: moving against it is moving towards the obstacle.
+            if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True
-        ws, r, stop = self._workspace, self.robot_radius_m, self.stop_distance_m
-        if ws is None:
+        if self._workspace is None:
             return False
-        return bool(
-            (x - r - ws.x_min < stop and ux < 0.0)
-            or (ws.x_max - x - r < stop and ux > 0.0)
-            or (y - r - ws.y_min < stop and uy < 0.0)
-            or (ws.y_max - y - r < stop and uy > 0.0)
-        )
+        return approaching_bounds(x, y, ux, uy, self._workspace, self.robot_radius_m, self.stop_distance_m)
 
 
 class Controller:
@@ -160,9 +161,6 @@ class Controller:
         self.state = "tracking" if self.goal is not None else "waiting"
         self._aligning = False
 
-    def _at_rest(self, odom: Odometry) -> bool:
-        return abs(odom.v) < self.config.rest_speed_mps and abs(odom.omega) < self.config.rest_omega_rad_s
-
     def command(self, odom: Odometry, desired: DesiredPose) -> Twist:
         """The Twist answering ``odom`` (whose stamp ``desired`` answers too)."""
         cfg = self.config
@@ -176,15 +174,21 @@ class Controller:
             self.state = "stalled"
             return self._twist(odom, 0.0, 0.0, out, "stalled")
         self.state = "tracking"
-        within = math.hypot(odom.x - goal.x, odom.y - goal.y) <= goal.tolerance_m
-        if within and (self._aligning or self._at_rest(odom)):
-            heading_error = 0.0 if goal.theta is None else wrap_angle(goal.theta - odom.theta)
-            if abs(heading_error) <= cfg.heading_tolerance_rad and self._at_rest(odom):
-                self.state = "goal_reached"
-                return self._twist(odom, 0.0, 0.0, out, "goal_reached")
+        check = check_goal(
+            math.hypot(odom.x - goal.x, odom.y - goal.y),
+            goal.tolerance_m,
+            at_rest(odom.v, odom.omega, cfg.rest_speed_mps, cfg.rest_omega_rad_s),
+            self._aligning,
+            heading_error(goal.theta, odom.theta),
+            cfg.heading_tolerance_rad,
+        )
+        if check.verdict == "reached":
+            self.state = "goal_reached"
+            return self._twist(odom, 0.0, 0.0, out, "goal_reached")
+        if check.verdict == "align":
             # Turn in place to the final heading (the position is already within tolerance).
             self._aligning = True
-            omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * heading_error))
+            omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * check.heading_error_rad))
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
         if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v):
@@ -210,3 +214,61 @@ class Controller:
             state=state,
             safety_stop=safety_stop,
         )
+
+
+#: Odometry kept for matching: far more than the few in flight at once.
+MATCH_BUFFER = 64
+
+
+class CommandMatcher:
+    """Pairs each desired pose with the odometry of the same stamp, whichever arrives first.
+
+    The command for stamp k is computed from odometry k and the desired pose
+    answering k, so the result does not depend on arrival order (lockstep stays
+    deterministic). A re-sent odometry gets the same command again; a stamp back
+    to 0 starts a new episode; while the planner is not alive every odometry is
+    answered with a stop. Each ``on_*`` returns the command to publish, or None.
+    """
+
+    def __init__(self, controller: Controller, buffer: int = MATCH_BUFFER) -> None:
+        self.controller = controller
+        self.planner_alive = False
+        self._buffer = buffer
+        self._odoms: OrderedDict[float, Odometry] = OrderedDict()
+        self._pending: OrderedDict[float, DesiredPose] = OrderedDict()
+        self._stamps = StampOrder()
+        self._answers: AnswerCache[Twist] = AnswerCache()
+
+    def set_goal(self, goal: Goal) -> None:
+        self.controller.set_goal(goal)
+        self._answers.clear()
+
+    def on_odom(self, odom: Odometry) -> Twist | None:
+        if self._stamps.observe(odom.stamp):
+            # A new episode: a latched goal_reached must not end it at once.
+            self.controller.new_episode()
+            self._odoms.clear()
+            self._pending.clear()
+            self._answers.clear()
+        self._remember(self._odoms, odom)
+        desired = self._pending.pop(odom.stamp, None)
+        if desired is not None:
+            return self._answer(odom, desired)
+        return None if self.planner_alive else self.controller.hold(odom)
+
+    def on_desired(self, desired: DesiredPose) -> Twist | None:
+        self.planner_alive = True  # a desired pose is proof of life, even before its token is seen
+        odom = self._odoms.get(desired.stamp)
+        if odom is None:
+            self._remember(self._pending, desired)
+            return None
+        return self._answer(odom, desired)
+
+    def _remember(self, buffer: OrderedDict, message: Odometry | DesiredPose) -> None:
+        buffer[message.stamp] = message
+        while len(buffer) > self._buffer:
+            buffer.popitem(last=False)
+
+    def _answer(self, odom: Odometry, desired: DesiredPose) -> Twist:
+        cached = self._answers.get(odom.stamp)
+        return cached if cached is not None else self._answers.put(self.controller.command(odom, desired))

@@ -13,35 +13,33 @@ from __future__ import annotations
 
 import argparse
 import threading
-from collections import OrderedDict
 
 from apfnav.common.argtypes import float_in
 from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.lyapunov.core import DEFAULT_STOP_DISTANCE_M, CollisionMonitor, Controller, LyapunovConfig
+from apfnav.services.lyapunov.core import (
+    DEFAULT_STOP_DISTANCE_M,
+    CollisionMonitor,
+    CommandMatcher,
+    Controller,
+    LyapunovConfig,
+)
 
 SERVICE = "lyapunov"
 ODOM = Codec(Odometry)
 DESIRED = Codec(DesiredPose)
 GOAL = Codec(Goal)
 OBSTACLES = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
-#: Odometry kept for matching: far more than the few in flight at once.
-ODOM_BUFFER = 64
 
 
 class LyapunovService:
     def __init__(self, shell: ServiceShell, controller: Controller, goal: Goal | None, planner: str) -> None:
         self.shell = shell
-        self.controller = controller
+        self.matcher = CommandMatcher(controller)
         self.planner = planner
         self._lock = threading.Lock()
-        self._odoms: OrderedDict[float, Odometry] = OrderedDict()
-        self._pending: OrderedDict[float, DesiredPose] = OrderedDict()
-        self._last_answer: Twist | None = None
-        self._planner_alive = False
-        self._newest_stamp = 0.0
         keys = shell.keys
         self._cmd = shell.publisher(keys.cmd_vel)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
@@ -57,64 +55,39 @@ class LyapunovService:
 
     def on_goal(self, goal: Goal) -> None:
         with self._lock:
-            self.controller.set_goal(goal)
-            self._last_answer = None
+            self.matcher.set_goal(goal)
         self.shell.set_state("running", f"goal ({goal.x:.2f}, {goal.y:.2f})")
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
-            self.controller.monitor.set_obstacle_map(obstacle_map)
+            self.matcher.controller.monitor.set_obstacle_map(obstacle_map)
 
     def on_alive(self, service: str, alive: bool) -> None:
         if service != self.planner:
             return
         with self._lock:
-            self._planner_alive = alive
+            self.matcher.planner_alive = alive
         if not alive:
             self.shell.set_state("holding", f"planner {service} is gone: holding the robot")
-        elif self.controller.goal is not None:
+        elif self.matcher.controller.goal is not None:
             self.shell.set_state("running", "planner back")
 
     def on_odom(self, odom: Odometry) -> None:
         with self._lock:
-            if odom.stamp == 0.0 and self._newest_stamp > 0.0:
-                # Sim time starts again: a new episode. A latched goal_reached must not end it at once.
-                self.controller.new_episode()
-                self._odoms.clear()
-                self._pending.clear()
-                self._last_answer = None
-            self._newest_stamp = max(self._newest_stamp, odom.stamp) if odom.stamp else 0.0
-            self._odoms[odom.stamp] = odom
-            while len(self._odoms) > ODOM_BUFFER:
-                self._odoms.popitem(last=False)
-            desired = self._pending.pop(odom.stamp, None)
-            hold = desired is None and not self._planner_alive
-        if desired is not None:
-            self._answer(odom, desired)
-        elif hold:
-            self._cmd.put(self.controller.hold(odom))
+            command = self.matcher.on_odom(odom)
+        self._publish(command)
 
     def on_desired(self, desired: DesiredPose) -> None:
         with self._lock:
-            self._planner_alive = True  # a desired pose is proof of life, even before its token is seen
-            odom = self._odoms.get(desired.stamp)
-            if odom is None:
-                self._pending[desired.stamp] = desired
-                while len(self._pending) > ODOM_BUFFER:
-                    self._pending.popitem(last=False)
-                return
-        self._answer(odom, desired)
+            command = self.matcher.on_desired(desired)
+        self._publish(command)
 
-    def _answer(self, odom: Odometry, desired: DesiredPose) -> None:
-        with self._lock:
-            last = self._last_answer
-            if last is not None and last.stamp == odom.stamp:
-                command = last  # a re-sent odometry gets the same answer
-            else:
-                command = self.controller.command(odom, desired)
-                self._last_answer = command
+    def _publish(self, command: Twist | None) -> None:
+        if command is None:
+            return
         self._cmd.put(command)
-        self.shell.note_stamp(odom.stamp)
+        if command.state != "holding":
+            self.shell.note_stamp(command.stamp)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

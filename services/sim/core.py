@@ -1,7 +1,8 @@
 """Waffle Pi kinematics, world and run bookkeeping: the sim's pure core (no I/O, no clock).
 
 The plant is the unicycle ẋ = v cos φ, ẏ = v sin φ, φ̇ = ω, integrated exactly
-under a zero-order hold of (v, ω) over each period (:func:`arc_step`). Commands
+under a zero-order hold of (v, ω) over each period ((G4) :func:`~apfnav.common.geometry.arc_step`);
+collisions and clearances are (G1) and (G3) of :mod:`apfnav.common.geometry`. Commands
 are limited to the Waffle Pi's 0.26 m/s and 1.82 rad/s and, optionally, to an
 acceleration limit (1.0 m/s² linear, as in the TurtleBot3 Gazebo diff drive).
 A command older than ``cmd_timeout_s`` of sim time is replaced by a stop, like
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import msgspec
 import numpy as np
 
+from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
 from apfnav.common.messages import Odometry, Outcome, RunSummary, Twist
 from apfnav.common.scenario import Scenario
 from apfnav.common.stats import percentiles_us
@@ -37,25 +39,6 @@ class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
-
-
-def _sinc(x: float) -> float:
-    """sin(x)/x, with its Taylor series near 0 to avoid 0/0."""
-    if abs(x) < 1e-4:
-        return 1.0 - x * x / 6.0
-    return math.sin(x) / x
-
-
-def arc_step(x: float, y: float, theta: float, v: float, omega: float, dt: float) -> tuple[float, float, float]:
-    """Exact zero-order-hold step of the unicycle over ``dt``.
-
-    Along the arc the robot covers the chord 2(v/ω) sin(ωdt/2) = v·dt·sinc(ωdt/2)
-    in the direction θ + ωdt/2, so the formula holds for ω = 0 without a branch.
-    """
-    half = 0.5 * omega * dt
-    chord = v * dt * _sinc(half)
-    heading = theta + half
-    return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt
 
 
 def _limit(value: float, limit: float) -> float:
@@ -97,7 +80,7 @@ class WaffleSim:
         self.step_index = 0
         self._cx = np.array([c.x for c in scenario.obstacles], dtype=float)
         self._cy = np.array([c.y for c in scenario.obstacles], dtype=float)
-        self._cr = np.array([c.radius for c in scenario.obstacles], dtype=float)
+        self._grown = np.array([c.radius for c in scenario.obstacles], dtype=float) + scenario.robot_radius
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf
         self.collisions = 0
@@ -129,13 +112,10 @@ class WaffleSim:
     def clearances(self, x: float, y: float) -> tuple[float, float]:
         """(smallest body-to-circle clearance, smallest body-to-wall clearance) at (x, y), metres."""
         r = self.scenario.robot_radius
+        obstacle = math.inf
         if self._cx.size:
-            obstacle = float(np.min(np.hypot(self._cx - x, self._cy - y) - self._cr)) - r
-        else:
-            obstacle = math.inf
-        ws = self.scenario.workspace
-        wall = min(x - ws.x_min, ws.x_max - x, y - ws.y_min, ws.y_max - y) - r
-        return obstacle, wall
+            obstacle = float(np.min(circle_clearances(x, y, self._cx, self._cy, self._grown)[0]))
+        return obstacle, bounds_clearance(x, y, self.scenario.workspace, r)
 
     def step(self) -> StepResult:
         """Advance one period under the command in force; a collision stops the robot at contact."""

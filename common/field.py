@@ -1,0 +1,132 @@
+"""The potential field's equations and the goal checker, as named pure functions.
+
+design.md's corrected forms (not the source paper's). With p = (x, y), goal g,
+e = p − g, ρ = ‖e‖, and the clearance d_i and normal n_i of (G1)/(G2) in
+:mod:`apfnav.common.geometry`:
+
+(A2) F_att = −k_att e                                  from U_att = ½ k_att ρ²
+(A3) ‖F_rep,i‖ = f(ρ) k_rep (1/d_i − 1/q*) d_i⁻², along n_i, for d_i < q*
+     (from U_rep,i = ½ k_rep (1/d_i − 1/q*)²)
+(A4) Ge–Cui factor f(ρ) = min(1, ρ/ρ_ref)^n on U_rep, adding the pull
+     F_gc = −½ k_rep Σ(1/d_i − 1/q*)² f′(ρ) e/ρ
+(A5) goal-side vortex λ ‖F_rep,i‖ s_i R₉₀ n_i, s_i = ±1 so the tangent points towards the goal
+(A6) φ_des = atan2(F_y, F_x)
+(A7) point-mass step (paper eqs. 21–27, corrected): V = |v| F/‖F‖ + (F/m) τ, ‖V‖ ≤ v_cap,
+     p_des = p + V τ
+(C1) goal checker: reached when within the tolerance, at rest, and (if the goal has one)
+     aligned to the final heading; within the tolerance and at rest (or already aligning)
+     but not aligned: turn in place.
+
+Every function takes plain floats or numpy arrays over the obstacles in reach;
+the order of the floating-point operations is part of the contract (lockstep
+runs are bit-for-bit reproducible).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .geometry import wrap_angle
+
+
+def attractive_force(ex: float, ey: float, k_att: float) -> tuple[float, float]:
+    """(A2): F_att = −k_att (p − g), with (ex, ey) = p − g."""
+    return -k_att * ex, -k_att * ey
+
+
+def repulsive_magnitudes(
+    clearances_m: np.ndarray, k_rep: float, q_star_m: float, factor: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A3): (‖F_rep,i‖, slack_i = 1/d_i − 1/q*) for clearances already inside q*, scaled by f(ρ)."""
+    d = clearances_m
+    slack = 1.0 / d - 1.0 / q_star_m
+    return factor * k_rep * slack / (d * d), slack
+
+
+def goal_factor(rho_m: float, n: float, rho_ref_m: float) -> tuple[float, float]:
+    """(A4): (f(ρ), f′(ρ)) of f(ρ) = min(1, ρ/ρ_ref)^n."""
+    if rho_m >= rho_ref_m:
+        return 1.0, 0.0
+    ratio = rho_m / rho_ref_m
+    return ratio**n, n * ratio ** (n - 1.0) / rho_ref_m
+
+
+def goal_factor_pull(slack: np.ndarray, factor_slope: float, rho_m: float, k_rep: float) -> float:
+    """(A4): the coefficient c of the goal pull F_gc = −c (p − g), c = ½ k_rep Σ slack_i² f′(ρ) / ρ."""
+    return 0.5 * k_rep * float(np.dot(slack, slack)) * factor_slope / rho_m
+
+
+def vortex_force(
+    magnitudes: np.ndarray, nx: np.ndarray, ny: np.ndarray, ex: float, ey: float, gain: float
+) -> tuple[float, float]:
+    """(A5): Σ λ ‖F_rep,i‖ t_i with t_i = s_i (−n_y, n_x), s_i = sign(t_i · (g − p)), ties → +1 (CCW)."""
+    side = np.where(-ny * -ex + nx * -ey >= 0.0, 1.0, -1.0)
+    weight = gain * magnitudes * side
+    return float(np.dot(weight, -ny)), float(np.dot(weight, nx))
+
+
+def desired_heading(fx: float, fy: float) -> float:
+    """(A6): φ_des = atan2(F_y, F_x) (tan⁻¹(F_y/F_x) would flip by π when F_x < 0)."""
+    return math.atan2(fy, fx)
+
+
+def point_mass_step(
+    x: float, y: float, speed_mps: float, fx: float, fy: float, mass_kg: float, tau_s: float, v_cap_mps: float
+) -> tuple[float, float]:
+    """(A7): p_des = p + V τ with V = |v| F/‖F‖ + (F/m) τ capped at v_cap (needs ‖F‖ > 0)."""
+    f_norm = math.hypot(fx, fy)
+    vx = speed_mps * fx / f_norm + fx / mass_kg * tau_s
+    vy = speed_mps * fy / f_norm + fy / mass_kg * tau_s
+    v_norm = math.hypot(vx, vy)
+    if v_norm > v_cap_mps:
+        vx, vy = vx * v_cap_mps / v_norm, vy * v_cap_mps / v_norm
+    return x + vx * tau_s, y + vy * tau_s
+
+
+def period_from_stamps(previous_s: float | None, stamp_s: float, nominal_s: float, max_factor: float) -> float:
+    """τ for (A7): the difference of consecutive odometry stamps, bounded; nominal when there is none."""
+    if previous_s is None or stamp_s <= previous_s:
+        return nominal_s
+    return min(stamp_s - previous_s, max_factor * nominal_s)
+
+
+GoalVerdict = Literal["approach", "align", "reached"]
+
+
+@dataclass(frozen=True)
+class GoalCheck:
+    """(C1)'s answer: what to do, and the heading error to turn away when aligning."""
+
+    verdict: GoalVerdict
+    heading_error_rad: float = 0.0
+
+
+def at_rest(v_mps: float, omega_rad_s: float, rest_speed_mps: float, rest_omega_rad_s: float) -> bool:
+    """(C1): the robot counts as at rest below both thresholds."""
+    return abs(v_mps) < rest_speed_mps and abs(omega_rad_s) < rest_omega_rad_s
+
+
+def check_goal(
+    distance_m: float,
+    tolerance_m: float,
+    resting: bool,
+    aligning: bool,
+    heading_error_rad: float | None,
+    heading_tolerance_rad: float,
+) -> GoalCheck:
+    """(C1): ``heading_error_rad`` is wrap(θ_goal − θ), or None when the goal has no heading."""
+    if distance_m > tolerance_m or not (aligning or resting):
+        return GoalCheck("approach")
+    error = 0.0 if heading_error_rad is None else heading_error_rad
+    if abs(error) <= heading_tolerance_rad and resting:
+        return GoalCheck("reached", error)
+    return GoalCheck("align", error)
+
+
+def heading_error(goal_theta_rad: float | None, theta_rad: float) -> float | None:
+    """wrap(θ_goal − θ) for (C1), or None when the goal leaves the heading free."""
+    return None if goal_theta_rad is None else wrap_angle(goal_theta_rad - theta_rad)
