@@ -4,8 +4,7 @@ import pytest
 
 from apfnav.common.messages import summary_to_builtins
 from apfnav.common.scenario import bundled_scenario_names, load_scenario
-from apfnav.services.apf.core import ApfConfig
-from apfnav.services.sim.reference import run_in_process
+from apfnav.services.graph import GraphSettings, run_in_process
 from tests.envelope import envelope_violations
 
 NO_REMEDY_NEEDED = ["paper_no_obstacle", "paper_obstacle", "narrow_gap"]
@@ -21,13 +20,13 @@ def test_scenario_meets_its_envelope_with_the_remedies_on(name):
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)
 def test_scenario_meets_its_envelope_with_the_plain_khatib_field(name):
     scenario = load_scenario(name)
-    summary = summary_to_builtins(run_in_process(scenario, apf_config=ApfConfig().without_remedies()))
+    summary = summary_to_builtins(run_in_process(scenario, GraphSettings.without_remedies()))
     assert envelope_violations(summary, scenario) == []
 
 
 def test_goal_near_an_obstacle_needs_the_goal_factor():
     scenario = load_scenario("goal_near_obstacle")
-    summary = run_in_process(scenario, apf_config=ApfConfig().without_remedies())
+    summary = run_in_process(scenario, GraphSettings.without_remedies())
     assert summary.outcome == "stalled"
     assert summary.final_position_error_m > 0.15  # settles short of the goal, as GNRON predicts
 

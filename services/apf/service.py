@@ -12,13 +12,12 @@ from __future__ import annotations
 import argparse
 import threading
 
-import msgspec
-
 from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
 from apfnav.common.messages import Goal, ObstacleMap, Odometry
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.apf.core import ApfConfig, ApfPlanner
+from apfnav.services.apf.core import ApfPlanner
+from apfnav.services.graph import add_planner_arguments, build_planner, planner_from_args
 
 SERVICE = "apf"
 ODOM = Codec(Odometry)
@@ -78,23 +77,14 @@ class ApfService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
-    parser.add_argument("--no-goal-factor", action="store_true", help="turn the Ge-Cui goal-distance factor off")
-    parser.add_argument("--no-vortex", action="store_true", help="turn the goal-side vortex off")
-    parser.add_argument("--no-stall-detection", action="store_true", help="never report a stall")
+    add_planner_arguments(parser)
     add_connection_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    settings = planner_from_args(args)
+
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
-        defaults = ApfConfig()
-        config = msgspec.structs.replace(
-            defaults,
-            robot_radius_m=setup.robot_radius_m,
-            goal_tolerance_m=setup.goal_tolerance_m,
-            goal_factor=not args.no_goal_factor,
-            vortex_gain=0.0 if args.no_vortex else defaults.vortex_gain,
-            stall_detection=not args.no_stall_detection,
-        )
-        return ApfService(shell, ApfPlanner(config), setup.goal)
+        return ApfService(shell, build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m), setup.goal)
 
     return run_service(SERVICE, args, build)

@@ -34,7 +34,7 @@ from apfnav.services.bench.core import (
     ratio,
     render_report,
 )
-from apfnav.services.sim.reference import run_in_process
+from apfnav.services.graph import run_in_process
 
 SECTIONS = ("transport", "control_loop", "lockstep", "apf", "codec", "navigation")
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)

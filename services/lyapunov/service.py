@@ -14,18 +14,12 @@ from __future__ import annotations
 import argparse
 import threading
 
-from apfnav.common.argtypes import float_in
 from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.lyapunov.core import (
-    DEFAULT_STOP_DISTANCE_M,
-    CollisionMonitor,
-    CommandMatcher,
-    Controller,
-    LyapunovConfig,
-)
+from apfnav.services.graph import add_controller_arguments, build_controller, controller_from_args
+from apfnav.services.lyapunov.core import CommandMatcher, Controller
 
 SERVICE = "lyapunov"
 ODOM = Codec(Odometry)
@@ -92,21 +86,14 @@ class LyapunovService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
-    parser.add_argument(
-        "--stop-distance",
-        type=float_in(0.0, 10.0),
-        default=DEFAULT_STOP_DISTANCE_M,
-        metavar="M",
-        help="collision monitor: refuse to drive towards anything closer than this (default 0.05)",
-    )
-    parser.add_argument("--planner", default="apf", help="service whose liveliness the controller follows")
+    add_controller_arguments(parser)
     add_connection_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    settings = controller_from_args(args)
+
     def build(shell: ServiceShell, setup: ServiceSetup) -> LyapunovService:
-        monitor = CollisionMonitor(stop_distance_m=args.stop_distance, robot_radius_m=setup.robot_radius_m)
-        controller = Controller(LyapunovConfig(), monitor)
-        return LyapunovService(shell, controller, setup.goal, args.planner)
+        return LyapunovService(shell, build_controller(settings, setup.robot_radius_m), setup.goal, settings.planner)
 
     return run_service(SERVICE, args, build)

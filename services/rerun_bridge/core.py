@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import rerun as rr
 
+from apfnav.common.episode import StampOrder
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Twist
 
 TIMELINE = "sim_time"
@@ -52,6 +53,7 @@ class BridgeCore:
         self._last_command_stamp = -1.0
         self._odom_count = 0
         self._last_stamp = 0.0
+        self._stamps = StampOrder()
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> list[LogItem]:
         ws = obstacle_map.workspace
@@ -81,7 +83,7 @@ class BridgeCore:
         ]
 
     def on_odom(self, odom: Odometry) -> list[LogItem]:
-        if odom.stamp == 0.0 and self._last_stamp > 0.0:
+        if self._stamps.observe(odom.stamp):
             self._path.clear()  # a new episode
             self._last_command_stamp = -1.0
         self._last_stamp = odom.stamp

@@ -33,7 +33,8 @@ from apfnav.common.messages import RunSummary, Twist, summary_to_builtins
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
 from apfnav.common.service import ServiceShell
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
-from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
+from apfnav.services.graph import add_sim_arguments, build_sim, sim_config_from_args
+from apfnav.services.sim.core import SimConfig, step_episode
 
 SERVICE = "sim"
 TWIST = Codec(Twist)
@@ -114,8 +115,7 @@ class SimService:
         self.shell = shell
         if args.time_limit_s is not None:
             scenario = msgspec.structs.replace(scenario, time_limit_s=args.time_limit_s)
-        self.sim = WaffleSim(scenario, config)
-        self.recorder = RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
+        self.sim, self.recorder = build_sim(scenario, config)
         self.lockstep: bool = args.lockstep
         self.speed: float = args.speed
         self.lockstep_timeout_s: float = args.lockstep_timeout_s
@@ -247,7 +247,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
     clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
-    parser.add_argument("--rate-hz", type=positive_float, default=50.0, help="odometry/step rate (default 50)")
+    add_sim_arguments(parser)
     parser.add_argument(
         "--lockstep-timeout-s",
         type=positive_float,
@@ -260,19 +260,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.5,
         metavar="S",
         help="wall seconds to let the network settle before the first odometry (default 0.5)",
-    )
-    parser.add_argument(
-        "--cmd-timeout-s",
-        type=positive_float,
-        default=0.5,
-        help="sim seconds without cmd_vel before the robot stops (default 0.5)",
-    )
-    parser.add_argument("--no-accel-limit", action="store_true", help="remove the 1.0 m/s² linear limit")
-    parser.add_argument(
-        "--angular-accel-limit",
-        type=positive_float,
-        metavar="RAD_S2",
-        help="angular acceleration limit (default: none)",
     )
     parser.add_argument(
         "--wait-for",
@@ -304,12 +291,7 @@ def main(args: argparse.Namespace) -> int:
     except (ScenarioError, ConfigError, ValueError) as exc:
         print(f"apfnav sim: {exc}", file=sys.stderr)
         return 2
-    config = SimConfig(
-        rate_hz=args.rate_hz,
-        cmd_timeout_s=args.cmd_timeout_s,
-        linear_accel_max_mps2=None if args.no_accel_limit else 1.0,
-        angular_accel_max_rad_s2=args.angular_accel_limit,
-    )
+    config = sim_config_from_args(args)
     with ServiceShell(SERVICE, options, keys) as shell:
         shell.install_signal_handlers()
         service = SimService(shell, scenario, config, args)

@@ -14,7 +14,7 @@ from apfnav.common.processes import apfnav_argv, free_loopback_port, wait_for_po
 from apfnav.common.scenario import load_scenario
 from apfnav.common.security import IDENTITIES, make_certificates
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.services.sim.reference import run_in_process
+from apfnav.services.graph import run_in_process
 from tests.integration.test_stack import motion_of
 
 pytestmark = [

@@ -10,7 +10,7 @@ import pytest
 
 from apfnav.common.messages import summary_to_builtins
 from apfnav.common.scenario import bundled_scenario_names, load_scenario
-from apfnav.services.sim.reference import run_in_process
+from apfnav.services.graph import run_in_process
 from tests.envelope import envelope_violations
 from tests.integration.conftest import REPO, pids_with_marker, run_launcher
 

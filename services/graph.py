@@ -1,0 +1,244 @@
+"""The one graph factory: sim, planner and controller from a scenario plus typed settings.
+
+Every way apfnav runs its graph builds the members here: the service shells
+(from their flags), the in-process loop (:func:`run_in_process`, the lockstep
+reference and the benchmark's no-transport floor), the launcher, the bench
+and the tests (as processes, :func:`start_router` and :func:`start_graph`).
+Settings become flags (``*_argv``) and flags become settings (``*_from_args``)
+in this one module, so a lockstep run of the processes equals the in-process
+loop by construction, not because two sets of defaults happen to agree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import msgspec
+
+from apfnav.common.argtypes import float_in, positive_float
+from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist
+from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
+from apfnav.common.scenario import Scenario
+from apfnav.services.apf.core import ApfConfig, ApfPlanner
+from apfnav.services.lyapunov.core import DEFAULT_STOP_DISTANCE_M, CollisionMonitor, Controller, LyapunovConfig
+from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
+
+StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
+
+
+class PlannerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The APF's switches (its gains are :class:`ApfConfig`'s defaults)."""
+
+    goal_factor: bool = True
+    vortex: bool = True
+    stall_detection: bool = True
+
+    def apf_config(self, robot_radius_m: float, goal_tolerance_m: float) -> ApfConfig:
+        defaults = ApfConfig()
+        return msgspec.structs.replace(
+            defaults,
+            robot_radius_m=robot_radius_m,
+            goal_tolerance_m=goal_tolerance_m,
+            goal_factor=self.goal_factor,
+            vortex_gain=defaults.vortex_gain if self.vortex else 0.0,
+            stall_detection=self.stall_detection,
+        )
+
+
+class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The controller's collision monitor and whose liveliness it follows."""
+
+    stop_distance_m: float = DEFAULT_STOP_DISTANCE_M
+    planner: str = "apf"
+
+
+class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Everything that decides what the graph computes (not how it is transported or paced)."""
+
+    sim: SimConfig = SimConfig()
+    planner: PlannerSettings = PlannerSettings()
+    controller: ControllerSettings = ControllerSettings()
+
+    @classmethod
+    def without_remedies(cls) -> GraphSettings:
+        """The plain Khatib field: no Ge–Cui factor, no vortex."""
+        return cls(planner=PlannerSettings(goal_factor=False, vortex=False))
+
+
+# -- the cores ---------------------------------------------------------------
+def build_planner(settings: PlannerSettings, robot_radius_m: float, goal_tolerance_m: float) -> ApfPlanner:
+    return ApfPlanner(settings.apf_config(robot_radius_m, goal_tolerance_m))
+
+
+def build_controller(settings: ControllerSettings, robot_radius_m: float) -> Controller:
+    monitor = CollisionMonitor(stop_distance_m=settings.stop_distance_m, robot_radius_m=robot_radius_m)
+    return Controller(LyapunovConfig(), monitor)
+
+
+def build_sim(scenario: Scenario, config: SimConfig) -> tuple[WaffleSim, RunRecorder]:
+    sim = WaffleSim(scenario, config)
+    return sim, RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
+
+
+def run_in_process(
+    scenario: Scenario, settings: GraphSettings | None = None, observer: StepObserver | None = None
+) -> RunSummary:
+    """The whole loop in one process with lockstep semantics and no transport, to the episode's end.
+
+    Step k: odometry k → APF desired pose → Lyapunov command → the sim applies it for
+    one period, exactly what a lockstep run over Zenoh does.
+    """
+    settings = settings or GraphSettings()
+    sim, recorder = build_sim(scenario, settings.sim)
+    planner = build_planner(settings.planner, scenario.robot_radius, scenario.goal_tolerance_m)
+    controller = build_controller(settings.controller, scenario.robot_radius)
+    obstacle_map, goal = scenario.obstacle_map(), scenario.goal_message()
+    planner.set_obstacle_map(obstacle_map)
+    planner.set_goal(goal)
+    controller.monitor.set_obstacle_map(obstacle_map)
+    controller.set_goal(goal)
+    started = time.perf_counter()
+    while recorder.outcome is None:
+        odom = sim.odometry()
+        desired = planner.step(odom)
+        command = controller.command(odom, desired)
+        if observer is not None:
+            observer(odom, desired, command)
+        step_episode(sim, recorder, command)
+    wall = time.perf_counter() - started
+    return recorder.summary(
+        sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0, clock="lockstep", speed=0.0
+    )
+
+
+# -- settings <-> flags --------------------------------------------------------
+def add_planner_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-goal-factor", action="store_true", help="turn the Ge-Cui goal-distance factor off")
+    parser.add_argument("--no-vortex", action="store_true", help="turn the goal-side vortex off")
+    parser.add_argument("--no-stall-detection", action="store_true", help="never report a stall")
+
+
+def planner_from_args(args: argparse.Namespace) -> PlannerSettings:
+    return PlannerSettings(
+        goal_factor=not args.no_goal_factor, vortex=not args.no_vortex, stall_detection=not args.no_stall_detection
+    )
+
+
+def planner_argv(settings: PlannerSettings) -> list[str]:
+    flags = {"--no-goal-factor": settings.goal_factor, "--no-vortex": settings.vortex}
+    flags["--no-stall-detection"] = settings.stall_detection
+    return [flag for flag, on in flags.items() if not on]
+
+
+def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--stop-distance",
+        type=float_in(0.0, 10.0),
+        default=DEFAULT_STOP_DISTANCE_M,
+        metavar="M",
+        help="collision monitor: refuse to drive towards anything closer than this (default 0.05)",
+    )
+    parser.add_argument("--planner", default="apf", help="service whose liveliness the controller follows")
+
+
+def controller_from_args(args: argparse.Namespace) -> ControllerSettings:
+    return ControllerSettings(stop_distance_m=args.stop_distance, planner=args.planner)
+
+
+def controller_argv(settings: ControllerSettings) -> list[str]:
+    return ["--stop-distance", repr(settings.stop_distance_m), "--planner", settings.planner]
+
+
+def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rate-hz", type=positive_float, default=50.0, help="odometry/step rate (default 50)")
+    parser.add_argument(
+        "--cmd-timeout-s",
+        type=positive_float,
+        default=0.5,
+        help="sim seconds without cmd_vel before the robot stops (default 0.5)",
+    )
+    parser.add_argument("--no-accel-limit", action="store_true", help="remove the 1.0 m/s² linear limit")
+    parser.add_argument(
+        "--angular-accel-limit",
+        type=positive_float,
+        metavar="RAD_S2",
+        help="angular acceleration limit (default: none)",
+    )
+
+
+def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
+    return SimConfig(
+        rate_hz=args.rate_hz,
+        cmd_timeout_s=args.cmd_timeout_s,
+        linear_accel_max_mps2=None if args.no_accel_limit else 1.0,
+        angular_accel_max_rad_s2=args.angular_accel_limit,
+    )
+
+
+def sim_argv(config: SimConfig) -> list[str]:
+    argv = ["--rate-hz", repr(config.rate_hz), "--cmd-timeout-s", repr(config.cmd_timeout_s)]
+    if config.linear_accel_max_mps2 is None:
+        argv.append("--no-accel-limit")
+    elif config.linear_accel_max_mps2 != 1.0:
+        raise ValueError("the sim's flags give the linear acceleration limit as 1.0 m/s² or none")
+    if config.angular_accel_max_rad_s2 is not None:
+        argv += ["--angular-accel-limit", repr(config.angular_accel_max_rad_s2)]
+    return argv
+
+
+# -- processes -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Router:
+    """A router process on a loopback port: where to connect, and how to start it again."""
+
+    endpoint: str
+    port: int
+    argv: tuple[str, ...]
+
+    def start(self, group: ProcessGroup, timeout_s: float = 15.0) -> ManagedProcess:
+        process = group.start("router", self.argv)
+        if not wait_for_port("127.0.0.1", self.port, timeout_s):
+            raise RuntimeError(f"the router did not start listening on {self.endpoint}")
+        return process
+
+
+def start_router(group: ProcessGroup, secure_dir: str | None = None) -> Router:
+    """Start ``apfnav router`` on a free loopback port (TLS with ``secure_dir``) and wait until it listens."""
+    port = free_loopback_port()
+    endpoint = f"{'tls' if secure_dir else 'tcp'}/127.0.0.1:{port}"
+    secure = ["--secure", str(secure_dir)] if secure_dir else []
+    router = Router(endpoint, port, tuple(apfnav_argv("router", "--listen", endpoint, *secure)))
+    router.start(group)
+    return router
+
+
+def member_argv(
+    name: str, scenario: str, connection: Sequence[str], settings: GraphSettings, *extra: str
+) -> list[str]:
+    """argv of one graph member (``sim``, ``apf``, ``lyapunov``) for ``settings``, plus ``extra`` flags."""
+    if name == "sim":
+        return apfnav_argv("sim", scenario, *sim_argv(settings.sim), *extra, *connection)
+    own = {"apf": planner_argv(settings.planner), "lyapunov": controller_argv(settings.controller)}
+    if name not in own:
+        raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov)")
+    return apfnav_argv(name, "--scenario", scenario, *own[name], *extra, *connection)
+
+
+def start_graph(
+    group: ProcessGroup,
+    scenario: str,
+    connection: Sequence[str],
+    settings: GraphSettings | None = None,
+    *,
+    sim_args: Sequence[str] = (),
+    members: Sequence[str] = ("apf", "lyapunov", "sim"),
+) -> dict[str, ManagedProcess]:
+    """Start the members (planner and controller before the sim, which primes the graph) as processes."""
+    settings = settings or GraphSettings()
+    return {
+        name: group.start(name, member_argv(name, scenario, connection, settings, *(sim_args if name == "sim" else ())))
+        for name in members
+    }
