@@ -11,6 +11,8 @@ service ignores what it does not know and a newer one fills in defaults.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
@@ -178,3 +180,21 @@ def summary_to_builtins(summary: RunSummary) -> dict:
     data = msgspec.to_builtins(summary)
     data.pop("type", None)
     return data
+
+
+def summary_to_json(summary: RunSummary, indent: int | None = None) -> str:
+    """design.md's summary JSON object (no wire tag)."""
+    return json.dumps(summary_to_builtins(summary), indent=indent)
+
+
+def summary_from_json(text: str | bytes) -> RunSummary:
+    """A summary JSON object (as written by :func:`summary_to_json`), validated into the Struct."""
+    return msgspec.json.decode(text, type=RunSummary)
+
+
+def write_summary(path: Path, summary: RunSummary) -> None:
+    """Write the summary JSON to ``path`` atomically (a reader never sees half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(summary_to_json(summary, indent=2) + "\n")
+    tmp.replace(path)

@@ -21,12 +21,12 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 import msgspec
-import zenoh
 
 from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
 from .messages import Goal, ServiceState, Status
 from .scenario import WAFFLE_PI_RADIUS_M, Scenario, ScenarioError, load_scenario
+from .transport import Publisher, Transport, ZenohTransport
 from .zenoh_session import ConfigError, ConnectionOptions, open_session, options_from_args
 
 T = TypeVar("T")
@@ -45,28 +45,12 @@ def setup_logging(service: str) -> logging.Logger:
     return logging.getLogger(f"apfnav.{service}")
 
 
-class CountingPublisher:
-    """A Zenoh publisher that encodes messages and counts what it sent."""
+class StatusBoard:
+    """A service's counters and state, and the :class:`Status` message made of them (thread-safe)."""
 
-    def __init__(self, shell: ServiceShell, publisher: zenoh.Publisher) -> None:
-        self._shell = shell
-        self._publisher = publisher
-
-    def put(self, message: msgspec.Struct) -> None:
-        self._publisher.put(encode(message))
-        self._shell.count_published()
-
-
-class ServiceShell:
-    """Session, liveliness token, status reporting and guarded subscriptions of one service."""
-
-    def __init__(self, name: str, options: ConnectionOptions, keys: Keys) -> None:
-        self.name = name
-        self.keys = keys
-        self.log = setup_logging(name)
-        self._rate_limited = RateLimitedLog(self.log)
+    def __init__(self, service: str) -> None:
+        self.service = service
         self._lock = threading.Lock()
-        self.stop_event = threading.Event()
         self.received = 0
         self.rejected = 0
         self.published = 0
@@ -74,12 +58,75 @@ class ServiceShell:
         self.last_stamp = 0.0
         self.state: ServiceState = "starting"
         self.detail = ""
-        self._status_thread: threading.Thread | None = None
-        self._entities: list[object] = []
-        self.log.info("connecting (%s mode) to %s", options.mode, ", ".join(options.connect) or "nothing")
-        self.session = open_session(options)
-        self._status_publisher = self.session.declare_publisher(keys.status(name))
-        self._token: zenoh.LivelinessToken | None = None
+
+    def count(self, *, received: int = 0, published: int = 0) -> None:
+        with self._lock:
+            self.received += received
+            self.published += published
+
+    def error(self, text: str, *, rejected: bool) -> None:
+        """Note the last error; ``rejected``: it was an input that was dropped."""
+        with self._lock:
+            self.rejected += rejected
+            self.last_error = text
+
+    def update(self, state: ServiceState | None = None, detail: str | None = None) -> bool:
+        """Set the state and/or detail; True when either changed."""
+        with self._lock:
+            changed = (state is not None and state != self.state) or (detail is not None and detail != self.detail)
+            self.state = state or self.state
+            self.detail = self.detail if detail is None else detail
+        return changed
+
+    def snapshot(self) -> Status:
+        with self._lock:
+            return Status(
+                service=self.service,
+                state=self.state,
+                received=self.received,
+                rejected=self.rejected,
+                published=self.published,
+                last_error=self.last_error[:512],
+                last_stamp=self.last_stamp,
+                detail=self.detail[:512],
+            )
+
+
+class CountingPublisher:
+    """A publisher that encodes messages and counts what it sent."""
+
+    def __init__(self, board: StatusBoard, publisher: Publisher) -> None:
+        self._board = board
+        self._publisher = publisher
+
+    def put(self, message: msgspec.Struct) -> None:
+        self._publisher.put(encode(message))
+        self._board.count(published=1)
+
+
+class ServiceShell:
+    """Liveliness token, status reporting and guarded subscriptions of one service, over a :class:`Transport`.
+
+    :meth:`connect` opens one over Zenoh; tests hand it a
+    :class:`~apfnav.common.transport.LoopbackTransport` instead.
+    """
+
+    def __init__(self, name: str, transport: Transport, keys: Keys) -> None:
+        self.name = name
+        self.keys = keys
+        self.transport = transport
+        self.log = setup_logging(name)
+        self.board = StatusBoard(name)
+        self.stop_event = threading.Event()
+        self._rate_limited = RateLimitedLog(self.log)
+        self._status_publisher = transport.publisher(keys.status(name), express=False)
+
+    @classmethod
+    def connect(cls, name: str, options: ConnectionOptions, keys: Keys) -> ServiceShell:
+        """A shell on a new Zenoh session for ``options``."""
+        log = setup_logging(name)
+        log.info("connecting (%s mode) to %s", options.mode, ", ".join(options.connect) or "nothing")
+        return cls(name, ZenohTransport(open_session(options)), keys)
 
     # -- lifecycle -----------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -92,30 +139,25 @@ class ServiceShell:
         signal.signal(signal.SIGTERM, _stop)
         signal.signal(signal.SIGINT, _stop)
 
-    def start_status(self) -> None:
-        """Declare the liveliness token, publish status now and every second until stopped.
+    def start_status(self, period_s: float = STATUS_PERIOD_S) -> None:
+        """Declare the liveliness token, publish status now and every ``period_s`` until stopped.
 
         Called once the service's subscriptions exist, so "alive" means "listening".
         """
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+        self.transport.declare_token(self.keys.alive(self.name))
         self.publish_status()
 
         def _loop() -> None:
-            while not self.stop_event.wait(STATUS_PERIOD_S):
+            while not self.stop_event.wait(period_s):
                 self.publish_status()
 
-        self._status_thread = threading.Thread(target=_loop, name=f"{self.name}-status", daemon=True)
-        self._status_thread.start()
+        threading.Thread(target=_loop, name=f"{self.name}-status", daemon=True).start()
 
     def close(self) -> None:
         self.stop_event.set()
         try:
             self.set_state("stopped")
-            for entity in self._entities:
-                entity.undeclare()  # type: ignore[attr-defined]
-            if self._token is not None:
-                self._token.undeclare()
-            self.session.close()
+            self.transport.close()
         except Exception as exc:  # closing a session whose router is gone may raise; nothing to save
             self.log.debug("close: %s", exc)
 
@@ -126,131 +168,98 @@ class ServiceShell:
         self.close()
 
     # -- status --------------------------------------------------------------
-    def status(self) -> Status:
-        with self._lock:
-            return Status(
-                service=self.name,
-                state=self.state,
-                received=self.received,
-                rejected=self.rejected,
-                published=self.published,
-                last_error=self.last_error[:512],
-                last_stamp=self.last_stamp,
-                detail=self.detail[:512],
-            )
-
     def publish_status(self) -> None:
         try:
-            self._status_publisher.put(encode(self.status()))
+            self._status_publisher.put(encode(self.board.snapshot()))
         except Exception as exc:  # a closed session during shutdown
             self.log.debug("status put failed: %s", exc)
 
     def set_state(self, state: ServiceState, detail: str | None = None) -> None:
-        changed = state != self.state or (detail is not None and detail != self.detail)
-        with self._lock:
-            self.state = state
-            if detail is not None:
-                self.detail = detail
-        if changed:
+        if self.board.update(state, detail):
             self.log.info("state %s%s", state, f": {detail}" if detail else "")
             self.publish_status()
 
-    def count_published(self) -> None:
-        with self._lock:
-            self.published += 1
-
     def note_stamp(self, stamp: float) -> None:
-        self.last_stamp = stamp
+        self.board.last_stamp = stamp
 
-    def reject(self, key: str, reason: str) -> None:
+    def _reject(self, key: str, reason: str) -> None:
         """Count and log (rate-limited) a payload or message that was dropped."""
-        with self._lock:
-            self.rejected += 1
-            self.last_error = f"{key}: {reason}"
+        self.board.error(f"{key}: {reason}", rejected=True)
         self._rate_limited.warning(key, f"rejected on {key}: {reason}")
 
     # -- pub/sub -------------------------------------------------------------
     def publisher(self, key: str, *, express: bool = True) -> CountingPublisher:
         """A publisher on ``key``; ``express`` sends at once instead of batching (lower latency)."""
-        pub = self.session.declare_publisher(key, express=express, priority=zenoh.Priority.INTERACTIVE_HIGH)
-        self._entities.append(pub)
-        return CountingPublisher(self, pub)
+        return CountingPublisher(self.board, self.transport.publisher(key, express=express))
 
     def subscribe(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> None:
         """Call ``handler`` with each valid message on ``key``; count and drop the rest."""
 
-        def _on_sample(sample: zenoh.Sample) -> None:
-            with self._lock:
-                self.received += 1
+        def _on_payload(_key: str, payload: bytes) -> None:
+            self.board.count(received=1)
             try:
-                message = codec.decode(sample.payload.to_bytes())
+                message = codec.decode(payload)
             except InvalidMessageError as exc:
-                self.reject(key, str(exc))
+                self._reject(key, str(exc))
                 return
-            try:
-                handler(message)
-            except InvalidMessageError as exc:  # valid encoding, invalid meaning (e.g. a backward stamp)
-                self.reject(key, str(exc))
-            except Exception as exc:  # never let one message kill the callback thread
-                self.log.exception("handler for %s failed", key)
-                with self._lock:
-                    self.last_error = f"{key}: {type(exc).__name__}: {exc}"
+            self._guarded(key, handler, message)
 
-        self._entities.append(self.session.declare_subscriber(key, _on_sample))
+        self.transport.subscribe(key, _on_payload)
 
-    def query_latest(self, key: str, codec: Codec[T], timeout_s: float = 1.0) -> T | None:
-        """Ask queryables on ``key`` for their value; the first valid reply, or None."""
+    def _guarded(self, key: str, handler: Callable[[T], None], message: T) -> None:
         try:
-            replies = self.session.get(key, timeout=timeout_s)
-            for reply in replies:
-                if reply.ok is None:
-                    continue
-                try:
-                    return codec.decode(reply.ok.payload.to_bytes())
-                except InvalidMessageError as exc:
-                    self.reject(key, f"query reply: {exc}")
-        except Exception as exc:
-            self.log.warning("query %s failed: %s", key, exc)
-        return None
+            handler(message)
+        except InvalidMessageError as exc:  # valid encoding, invalid meaning (e.g. a backward stamp)
+            self._reject(key, str(exc))
+        except Exception as exc:  # never let one message kill the callback thread
+            self.log.exception("handler for %s failed", key)
+            self.board.error(f"{key}: {type(exc).__name__}: {exc}", rejected=False)
 
     def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
         """Answer queries on ``key`` with the current payload (for late joiners)."""
-
-        def _on_query(query: zenoh.Query) -> None:
-            payload = payload_source()
-            if payload is not None:
-                query.reply(key, payload)
-
-        self._entities.append(self.session.declare_queryable(key, _on_query))
+        self.transport.serve(key, payload_source)
 
     def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
         """Call ``callback(service, alive)`` as liveliness tokens appear (with history) and vanish."""
         prefix = self.keys.alive("")
 
-        def _on_token(sample: zenoh.Sample) -> None:
+        def _on_token(key: str, alive: bool) -> None:
             try:
-                callback(str(sample.key_expr).removeprefix(prefix), sample.kind == zenoh.SampleKind.PUT)
+                callback(key.removeprefix(prefix), alive)
             except Exception:
                 self.log.exception("liveliness handler failed")
 
-        self._entities.append(
-            self.session.liveliness().declare_subscriber(self.keys.all_alive, _on_token, history=True)
-        )
+        self.transport.watch_tokens(self.keys.all_alive, _on_token)
 
-    def fetch_in_background(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> threading.Thread:
+    def fetch(self, key: str, codec: Codec[T], handler: Callable[[T], None], *, background: bool = True) -> None:
         """Query ``key`` until a valid answer arrives (the publisher may start later), then handle it."""
 
         def _fetch() -> None:
             while not self.stop_event.is_set():
-                value = self.query_latest(key, codec, timeout_s=1.0)
+                value = self._query_once(key, codec)
                 if value is not None:
-                    handler(value)
+                    self._guarded(key, handler, value)
                     return
                 self.stop_event.wait(0.2)
 
-        thread = threading.Thread(target=_fetch, name=f"{self.name}-fetch", daemon=True)
-        thread.start()
-        return thread
+        if background:
+            threading.Thread(target=_fetch, name=f"{self.name}-fetch", daemon=True).start()
+        else:
+            _fetch()
+
+    def _query_once(self, key: str, codec: Codec[T], timeout_s: float = 1.0) -> T | None:
+        """The first valid reply of the queryables on ``key``, or None."""
+        try:
+            payloads = self.transport.query(key, timeout_s)
+        except Exception as exc:
+            self.log.warning("query %s failed: %s", key, exc)
+            return None
+        for payload in payloads:
+            try:
+                return codec.decode(payload)
+            except InvalidMessageError as exc:
+                self._reject(key, f"query reply: {exc}")
+        return None
 
 
 @dataclass(frozen=True)
@@ -291,7 +300,7 @@ def run_service(name: str, args: argparse.Namespace, build: Callable[[ServiceShe
     except (ScenarioError, ConfigError, ValueError) as exc:
         print(f"apfnav {name}: {exc}", file=sys.stderr)
         return 2
-    with ServiceShell(name, setup.options, setup.keys) as shell:
+    with ServiceShell.connect(name, setup.options, setup.keys) as shell:
         shell.install_signal_handlers()
         build(shell, setup)
         shell.start_status()

@@ -40,7 +40,7 @@ class ApfService:
             self.on_goal(goal)
         shell.subscribe(keys.odom, ODOM, self.on_odom)
         self._update_state()
-        shell.fetch_in_background(keys.obstacles, OBSTACLES, self.on_obstacles)
+        shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:

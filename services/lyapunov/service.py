@@ -42,7 +42,7 @@ class LyapunovService:
         else:
             shell.set_state("waiting", "waiting for a goal")
         shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
-        shell.fetch_in_background(keys.obstacles, OBSTACLES, self.on_obstacles)
+        shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
         shell.watch_alive(self.on_alive)
         shell.subscribe(keys.odom, ODOM, self.on_odom)
         shell.subscribe(keys.desired_pose, DESIRED, self.on_desired)

@@ -114,7 +114,7 @@ class RerunBridge:
         self._route(keys.run_summary, Codec(RunSummary), core.on_summary)
         shell.subscribe(keys.all_status, Codec(Status), self._on_status)
         shell.watch_alive(lambda service, alive: self.enqueue(lambda: core.on_alive(service, alive)))
-        shell.fetch_in_background(
+        shell.fetch(
             keys.obstacles,
             Codec(ObstacleMap, OBSTACLE_MAP_MAX_PAYLOAD_BYTES),
             lambda m: self.enqueue(lambda: core.on_obstacles(m)),
@@ -151,7 +151,7 @@ class RerunBridge:
                 self.shell.log.exception("logging to rerun failed")
             self.lags_s.append(time.perf_counter() - arrived)
             if len(self.lags_s) % 250 == 0:
-                self.shell.detail = self.lag_text()
+                self.shell.board.update(detail=self.lag_text())
 
     def lag_text(self) -> str:
         pct = percentiles_us(self.lags_s)

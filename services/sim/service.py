@@ -17,10 +17,10 @@ collision, or the scenario's time limit; the summary is put on
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
@@ -29,7 +29,7 @@ from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.keys import Keys
-from apfnav.common.messages import RunSummary, Twist, summary_to_builtins
+from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
 from apfnav.common.service import ServiceShell
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
@@ -108,30 +108,55 @@ class CommandInbox:
             return command
 
 
-class SimService:
-    """Runs one episode of a scenario over Zenoh."""
+@dataclass(frozen=True)
+class EpisodeSettings:
+    """How the sim service runs its episode: the clock, and whom it waits for."""
 
-    def __init__(self, shell: ServiceShell, scenario: Scenario, config: SimConfig, args: argparse.Namespace) -> None:
+    lockstep: bool = False
+    speed: float = 1.0
+    lockstep_timeout_s: float = 0.5
+    settle_s: float = 0.5
+    wait_for: frozenset[str] = frozenset()
+    controller: str = "lyapunov"
+    time_limit_s: float | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> EpisodeSettings:
+        return cls(
+            lockstep=args.lockstep,
+            speed=args.speed,
+            lockstep_timeout_s=args.lockstep_timeout_s,
+            settle_s=args.settle_s,
+            wait_for=frozenset(args.wait_for),
+            controller=args.controller,
+            time_limit_s=args.time_limit_s,
+        )
+
+
+class SimService:
+    """Runs one episode of a scenario over a service shell."""
+
+    def __init__(self, shell: ServiceShell, scenario: Scenario, config: SimConfig, episode: EpisodeSettings) -> None:
         self.shell = shell
-        if args.time_limit_s is not None:
-            scenario = msgspec.structs.replace(scenario, time_limit_s=args.time_limit_s)
+        if episode.time_limit_s is not None:
+            scenario = msgspec.structs.replace(scenario, time_limit_s=episode.time_limit_s)
         self.sim, self.recorder = build_sim(scenario, config)
-        self.lockstep: bool = args.lockstep
-        self.speed: float = args.speed
-        self.lockstep_timeout_s: float = args.lockstep_timeout_s
-        self.settle_s: float = args.settle_s
+        self.lockstep = episode.lockstep
+        self.speed = episode.speed
+        self.lockstep_timeout_s = episode.lockstep_timeout_s
+        self.settle_s = episode.settle_s
         self.inbox = CommandInbox()
         self.lockstep_timeouts = 0
         keys = shell.keys
         self._map_payload = encode(scenario.obstacle_map())
         self._odom = shell.publisher(keys.odom)
         shell.serve(keys.obstacles, lambda: self._map_payload)
-        shell.session.put(keys.obstacles, self._map_payload)
+        shell.publisher(keys.obstacles, express=False).put(scenario.obstacle_map())
         self._summary_pub = shell.publisher(keys.run_summary, express=False)
         shell.subscribe(keys.cmd_vel, TWIST, self.inbox.offer)
-        self.controller: str = args.controller
+        self.controller = episode.controller
         self._controller_alive = threading.Event()
-        self.wait_for: set[str] = set(args.wait_for)
+        self.wait_for = set(episode.wait_for)
         self._alive: set[str] = set()
         self._alive_lock = threading.Lock()
         shell.watch_alive(self._on_alive)
@@ -232,14 +257,16 @@ class SimService:
             pacing_lateness_s=pacer.lateness_s if pacer is not None else None,
         )
 
-    def stop_robot(self) -> None:
-        """Zero the robot's speed in the published state (the episode is over)."""
+    def run_episode(self) -> RunSummary:
+        """:meth:`run`, then stop the robot in the published state and put the summary on the bus."""
+        summary = self.run()
         st = self.sim.state
         st.v = st.omega = 0.0
         self._publish_odom()
-
-    def publish_summary(self, summary: RunSummary) -> None:
         self._summary_pub.put(summary)
+        self.shell.set_state("finished", f"outcome {summary.outcome}")
+        self.shell.log.info("episode over: %s", summary_to_json(summary))
+        return summary
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -291,21 +318,12 @@ def main(args: argparse.Namespace) -> int:
     except (ScenarioError, ConfigError, ValueError) as exc:
         print(f"apfnav sim: {exc}", file=sys.stderr)
         return 2
-    config = sim_config_from_args(args)
-    with ServiceShell(SERVICE, options, keys) as shell:
+    with ServiceShell.connect(SERVICE, options, keys) as shell:
         shell.install_signal_handlers()
-        service = SimService(shell, scenario, config, args)
+        service = SimService(shell, scenario, sim_config_from_args(args), EpisodeSettings.from_args(args))
         shell.start_status()
-        summary = service.run()
-        service.stop_robot()
-        service.publish_summary(summary)
-        shell.set_state("finished", f"outcome {summary.outcome}")
-        data = summary_to_builtins(summary)
+        summary = service.run_episode()
         if args.summary is not None:
-            args.summary.parent.mkdir(parents=True, exist_ok=True)
-            tmp = args.summary.with_name(args.summary.name + ".tmp")
-            tmp.write_text(json.dumps(data, indent=2) + "\n")
-            tmp.replace(args.summary)
-        shell.log.info("episode over: %s", json.dumps(data))
+            write_summary(args.summary, summary)
         time.sleep(0.2)  # let the summary and final odometry leave before the session closes
     return 0 if summary.outcome == "reached" else 1

@@ -1,0 +1,190 @@
+"""What a service shell needs from the network, and two ways to have it.
+
+:class:`ZenohTransport` is the real one: a Zenoh session (publishers,
+subscribers, a queryable, liveliness tokens). :class:`LoopbackBus` is an
+in-memory bus with the same semantics for what apfnav uses (key expressions
+with ``*`` and ``**``, queries, liveliness with history), delivering in the
+publisher's thread; unit tests run real service shells over it, without Zenoh.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Protocol
+
+import zenoh
+
+PayloadHandler = Callable[[str, bytes], None]
+TokenHandler = Callable[[str, bool], None]
+
+
+class Publisher(Protocol):
+    def put(self, payload: bytes) -> None: ...
+
+
+class Transport(Protocol):
+    """The network as a service shell sees it: bytes in, bytes out, tokens."""
+
+    def publisher(self, key: str, *, express: bool = True) -> Publisher: ...
+
+    def subscribe(self, key_expr: str, handler: PayloadHandler) -> None: ...
+
+    def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None: ...
+
+    def query(self, key: str, timeout_s: float) -> list[bytes]: ...
+
+    def declare_token(self, key: str) -> None: ...
+
+    def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class ZenohTransport:
+    """:class:`Transport` over one Zenoh session (which it closes)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._entities: list[object] = []
+
+    def _keep(self, entity: object) -> None:
+        self._entities.append(entity)
+
+    def publisher(self, key: str, *, express: bool = True) -> Publisher:
+        # express: sent at once instead of batched (lower latency).
+        pub = self.session.declare_publisher(key, express=express, priority=zenoh.Priority.INTERACTIVE_HIGH)
+        self._keep(pub)
+        return pub
+
+    def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
+        self._keep(
+            self.session.declare_subscriber(key_expr, lambda s: handler(str(s.key_expr), s.payload.to_bytes()))
+        )
+
+    def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
+        def _on_query(query: zenoh.Query) -> None:
+            payload = payload_source()
+            if payload is not None:
+                query.reply(key, payload)
+
+        self._keep(self.session.declare_queryable(key, _on_query))
+
+    def query(self, key: str, timeout_s: float) -> list[bytes]:
+        return [reply.ok.payload.to_bytes() for reply in self.session.get(key, timeout=timeout_s) if reply.ok]
+
+    def declare_token(self, key: str) -> None:
+        self._keep(self.session.liveliness().declare_token(key))
+
+    def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
+        def _on_token(sample: zenoh.Sample) -> None:
+            handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep(self.session.liveliness().declare_subscriber(key_expr, _on_token, history=True))
+
+    def close(self) -> None:
+        for entity in reversed(self._entities):
+            entity.undeclare()  # type: ignore[attr-defined]
+        self._entities.clear()
+        self.session.close()
+
+
+def key_matches(key_expr: str, key: str) -> bool:
+    """Whether concrete ``key`` matches ``key_expr`` (``*``: one chunk, ``**``: any number of chunks)."""
+
+    def match(pattern: list[str], chunks: list[str]) -> bool:
+        if not pattern:
+            return not chunks
+        head, rest = pattern[0], pattern[1:]
+        if head == "**":
+            return any(match(rest, chunks[i:]) for i in range(len(chunks) + 1))
+        return bool(chunks) and (head == "*" or head == chunks[0]) and match(rest, chunks[1:])
+
+    return match(key_expr.split("/"), key.split("/"))
+
+
+class LoopbackBus:
+    """An in-memory network shared by :class:`LoopbackTransport` endpoints (one per service)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._subscribers: list[tuple[str, PayloadHandler]] = []
+        self._queryables: list[tuple[str, Callable[[], bytes | None]]] = []
+        self._tokens: dict[str, int] = {}
+        self._watchers: list[tuple[str, TokenHandler]] = []
+        self.log: list[tuple[str, bytes]] = []  # every put, in order: what a test asserts on
+
+    def endpoint(self) -> LoopbackTransport:
+        return LoopbackTransport(self)
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            self.log.append((key, payload))
+            handlers = [h for expr, h in self._subscribers if key_matches(expr, key)]
+        for handler in handlers:
+            handler(key, payload)
+
+    def token(self, key: str, alive: bool) -> None:
+        with self._lock:
+            count = self._tokens.get(key, 0) + (1 if alive else -1)
+            if count > 0:
+                self._tokens[key] = count
+            else:
+                self._tokens.pop(key, None)
+            handlers = [h for expr, h in self._watchers if key_matches(expr, key)]
+        for handler in handlers:
+            handler(key, alive)
+
+
+class LoopbackTransport:
+    """:class:`Transport` on a :class:`LoopbackBus`; closing it withdraws everything it declared."""
+
+    def __init__(self, bus: LoopbackBus) -> None:
+        self.bus = bus
+        self._mine: list[tuple[list, object]] = []
+        self._tokens: list[str] = []
+
+    def _declare(self, registry: list, entry: object) -> None:
+        with self.bus._lock:
+            registry.append(entry)
+        self._mine.append((registry, entry))
+
+    def publisher(self, key: str, *, express: bool = True) -> Publisher:
+        bus = self.bus
+
+        class _Publisher:
+            def put(self, payload: bytes) -> None:
+                bus.put(key, payload)
+
+        return _Publisher()
+
+    def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
+        self._declare(self.bus._subscribers, (key_expr, handler))
+
+    def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
+        self._declare(self.bus._queryables, (key, payload_source))
+
+    def query(self, key: str, timeout_s: float) -> list[bytes]:
+        with self.bus._lock:
+            sources = [source for expr, source in self.bus._queryables if key_matches(expr, key)]
+        return [payload for source in sources if (payload := source()) is not None]
+
+    def declare_token(self, key: str) -> None:
+        self._tokens.append(key)
+        self.bus.token(key, True)
+
+    def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
+        with self.bus._lock:
+            present = [key for key in self.bus._tokens if key_matches(key_expr, key)]
+            self._declare(self.bus._watchers, (key_expr, handler))
+        for key in present:  # history: the tokens already there
+            handler(key, True)
+
+    def close(self) -> None:
+        with self.bus._lock:
+            for registry, entry in self._mine:
+                registry.remove(entry)
+        self._mine.clear()
+        for key in self._tokens:
+            self.bus.token(key, False)
+        self._tokens.clear()

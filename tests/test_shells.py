@@ -1,0 +1,234 @@
+"""Service shells without Zenoh: the real shells over the in-memory loopback bus, and their pieces."""
+
+import math
+
+import msgspec
+import pytest
+
+from apfnav.common.codec import Codec, InvalidMessageError, encode
+from apfnav.common.keys import Keys
+from apfnav.common.messages import DesiredPose, Goal, Odometry, Status, Twist, summary_to_builtins
+from apfnav.common.scenario import load_scenario
+from apfnav.common.security import router_access_control
+from apfnav.common.service import ServiceShell
+from apfnav.common.transport import LoopbackBus, key_matches
+from apfnav.services.apf.service import ApfService
+from apfnav.services.graph import GraphSettings, build_controller, build_planner, run_in_process
+from apfnav.services.lyapunov.core import CommandMatcher, Controller
+from apfnav.services.lyapunov.service import LyapunovService
+from apfnav.services.sim.service import CommandInbox, EpisodeSettings, SimService
+
+KEYS = Keys()
+TIMING_FIELDS = {"wall_time_s", "steps_per_s", "loop_latency_us", "lockstep_timeouts", "overruns"}
+
+
+def shell_on(bus, name):
+    return ServiceShell(name, bus.endpoint(), KEYS)
+
+
+def graph_over_loopback(bus, scenario, settings=None):
+    """Planner and controller shells, alive and listening, then the sim shell (which puts the map)."""
+    settings = settings or GraphSettings()
+    apf_shell, lyap_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov")
+    r, tol = scenario.robot_radius, scenario.goal_tolerance_m
+    ApfService(apf_shell, build_planner(settings.planner, r, tol), scenario.goal_message())
+    LyapunovService(lyap_shell, build_controller(settings.controller, r), scenario.goal_message(), "apf")
+    apf_shell.start_status(period_s=3600)
+    lyap_shell.start_status(period_s=3600)
+    sim_shell = shell_on(bus, "sim")
+    sim = SimService(sim_shell, scenario, settings.sim, EpisodeSettings(lockstep=True, settle_s=0.0))
+    sim_shell.start_status(period_s=3600)
+    return sim, [apf_shell, lyap_shell, sim_shell]
+
+
+@pytest.mark.parametrize("name", ["paper_obstacle", "u_trap"])
+def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exactly(name):
+    scenario = load_scenario(name)
+    bus = LoopbackBus()
+    sim, shells = graph_over_loopback(bus, scenario)
+    try:
+        summary = sim.run_episode()
+    finally:
+        for shell in shells:
+            shell.close()
+    reference = summary_to_builtins(run_in_process(scenario))
+    got = summary_to_builtins(summary)
+    assert {k: v for k, v in got.items() if k not in TIMING_FIELDS} == {
+        k: v for k, v in reference.items() if k not in TIMING_FIELDS
+    }
+    # Every message crossed the bus: one odometry, desired pose and command per step (and the summary).
+    keys = [key for key, _ in bus.log]
+    assert keys.count(KEYS.cmd_vel) >= summary.steps and keys.count(KEYS.run_summary) == 1
+    assert keys.count(KEYS.desired_pose) >= summary.steps
+
+
+def test_a_shell_counts_and_drops_bad_input_and_survives_a_failing_handler():
+    bus = LoopbackBus()
+    shell = shell_on(bus, "probe")
+    seen = []
+
+    def handler(odom):
+        if odom.x > 1.0:
+            raise RuntimeError("boom")
+        seen.append(odom)
+
+    shell.subscribe(KEYS.odom, Codec(Odometry), handler)
+    pub = bus.endpoint().publisher(KEYS.odom)
+    pub.put(b"\x00garbage")
+    pub.put(encode(Twist(stamp=0.0, v=0.0, omega=0.0)))  # the wrong type
+    pub.put(encode(Odometry(stamp=0.0, x=2.0, y=0.0, theta=0.0)))  # the handler raises
+    pub.put(encode(Odometry(stamp=0.1, x=0.5, y=0.0, theta=0.0)))
+    status = shell.board.snapshot()
+    assert (status.received, status.rejected) == (4, 2)
+    assert "RuntimeError: boom" in status.last_error
+    assert [o.stamp for o in seen] == [0.1]
+
+
+def test_status_and_liveliness_go_out_on_the_bus_and_close_withdraws_the_token():
+    bus = LoopbackBus()
+    watcher, events = shell_on(bus, "watcher"), []
+    watcher.watch_alive(lambda service, alive: events.append((service, alive)))
+    statuses = []
+    watcher.subscribe(KEYS.all_status, Codec(Status), statuses.append)
+    shell = shell_on(bus, "apf")
+    shell.start_status(period_s=3600)
+    shell.set_state("running", "ok")
+    shell.close()
+    assert events == [("apf", True), ("apf", False)]
+    assert [s.state for s in statuses if s.service == "apf"] == ["starting", "running", "stopped"]
+
+
+def test_the_planner_shell_waits_for_map_and_goal_then_answers_each_odometry():
+    bus = LoopbackBus()
+    shell = shell_on(bus, "apf")
+    ApfService(shell, build_planner(GraphSettings().planner, 0.22, 0.05), goal=None)
+    answers = []
+    bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
+    pub = bus.endpoint().publisher(KEYS.odom)
+    pub.put(encode(Odometry(stamp=0.0, x=1.0, y=1.0, theta=0.0)))
+    assert answers == [] and shell.board.state == "waiting"
+    scenario = load_scenario("paper_obstacle")
+    bus.endpoint().publisher(KEYS.obstacles).put(encode(scenario.obstacle_map()))
+    bus.endpoint().publisher(KEYS.goal).put(encode(scenario.goal_message()))
+    pub.put(encode(Odometry(stamp=0.02, x=1.0, y=1.0, theta=0.0)))
+    assert [a.stamp for a in answers] == [0.02] and shell.board.state == "running"
+    pub.put(encode(Odometry(stamp=0.01, x=1.0, y=1.0, theta=0.0)))  # backwards: refused, counted
+    assert len(answers) == 1 and shell.board.rejected == 1
+
+
+# -- the sim's command inbox ---------------------------------------------------
+def test_the_inbox_takes_only_commands_answering_published_odometry_in_order():
+    inbox = CommandInbox()
+    inbox.odom_published(0.0, 1.0)
+    inbox.odom_published(0.02, 1.01)
+    with pytest.raises(InvalidMessageError, match="answers no recent odometry"):
+        inbox.offer(Twist(stamp=0.04, v=0.1, omega=0.0))
+    inbox.offer(Twist(stamp=0.02, v=0.1, omega=0.0))
+    assert inbox.take_latest().stamp == 0.02
+    assert inbox.take_latest() is None  # taken once
+    with pytest.raises(InvalidMessageError, match="older than the command in force"):
+        inbox.offer(Twist(stamp=0.0, v=0.2, omega=0.0))
+    assert len(inbox.latencies_s) == 1
+
+
+def test_the_inbox_in_lockstep_waits_for_an_answer_from_a_whole_graph():
+    inbox = CommandInbox()
+    inbox.odom_published(0.0, 0.0)
+    inbox.offer(Twist(stamp=0.0, v=0.0, omega=0.0, state="holding"))  # no planner yet: not an answer
+    assert inbox.wait_for(0.0, timeout_s=0.01) is None
+    inbox.offer(Twist(stamp=0.0, v=0.1, omega=0.0))
+    assert inbox.wait_for(0.0, timeout_s=0.01).v == 0.1
+
+
+# -- the controller's matching -------------------------------------------------
+ODOM = Odometry(stamp=0.02, x=1.0, y=1.0, theta=0.0)
+DESIRED = DesiredPose(stamp=0.02, x=1.01, y=1.0, theta=0.0)
+
+
+def matcher():
+    m = CommandMatcher(Controller())
+    m.set_goal(Goal(x=4.0, y=1.0))
+    return m
+
+
+@pytest.mark.parametrize("desired_first", [True, False])
+def test_matching_gives_the_same_command_whichever_message_arrives_first(desired_first):
+    m = matcher()
+    m.planner_alive = True
+    if desired_first:
+        assert m.on_desired(DESIRED) is None
+        command = m.on_odom(ODOM)
+    else:
+        assert m.on_odom(ODOM) is None
+        command = m.on_desired(DESIRED)
+    reference = matcher().controller.command(ODOM, DESIRED)
+    assert command == reference and command.v > 0
+
+
+def test_a_resent_odometry_gets_the_same_command_object_and_no_planner_means_hold():
+    m = matcher()
+    assert m.on_odom(ODOM).state == "holding"  # planner not alive, no desired pose
+    first = m.on_desired(DESIRED)
+    assert m.on_desired(DESIRED) is first
+    assert m.on_odom(Odometry(stamp=0.04, x=1.0, y=1.0, theta=0.0)) is None  # planner alive now: wait for it
+
+
+def test_a_stamp_back_to_zero_starts_a_new_episode_and_forgets_a_reached_goal():
+    m = CommandMatcher(Controller())
+    m.set_goal(Goal(x=1.0, y=1.0))
+    m.planner_alive = True
+    at_goal = Odometry(stamp=5.0, x=1.0, y=1.0, theta=0.0)
+    m.on_odom(at_goal)
+    assert m.on_desired(DesiredPose(stamp=5.0, x=1.0, y=1.0, theta=0.0)).state == "goal_reached"
+    restart = Odometry(stamp=0.0, x=0.0, y=0.0, theta=0.0)
+    m.on_odom(restart)
+    assert m.on_desired(DesiredPose(stamp=0.0, x=0.01, y=0.0, theta=0.0)).state == "tracking"
+
+
+# -- the access-control builder ------------------------------------------------
+def test_access_control_lets_each_identity_put_only_on_its_own_keys():
+    acl = router_access_control("fleet/r1")
+    rules = {rule["id"]: rule for rule in acl["rules"]}
+    policies = {subject: policy["rules"] for policy in acl["policies"] for subject in policy["subjects"]}
+    assert acl["default_permission"] == "deny"
+
+    def may_put(identity, key):
+        granted = policies.get(identity, []) + policies["authenticated"]
+        return any(
+            "put" in rules[r].get("messages", [])
+            and "ingress" in rules[r]["flows"]
+            and any(key_matches(expr, key) for expr in rules[r]["key_exprs"])
+            for r in granted
+        )
+
+    assert may_put("lyapunov", "fleet/r1/cmd_vel") and not may_put("apf", "fleet/r1/cmd_vel")
+    assert may_put("sim", "fleet/r1/odom") and not may_put("operator", "fleet/r1/odom")
+    assert may_put("operator", "fleet/r1/goal") and not may_put("lyapunov", "fleet/r1/goal")
+    assert may_put("apf", "fleet/r1/status/apf")
+    assert not may_put("sim", "robot/odom")  # another namespace: nobody
+    subjects = {s["id"]: s.get("cert_common_names") for s in acl["subjects"]}
+    assert subjects["lyapunov"] == ["lyapunov"] and subjects["authenticated"] is None
+
+
+def test_key_expressions_match_like_zenoh():
+    assert key_matches("robot/status/*", "robot/status/apf")
+    assert not key_matches("robot/status/*", "robot/status/apf/x")
+    assert key_matches("robot/**", "robot/status/apf") and key_matches("robot/**", "robot")
+    assert not key_matches("robot/odom", "robot/odometry")
+
+
+def test_loopback_query_asks_every_queryable_on_the_key():
+    bus = LoopbackBus()
+    bus.endpoint().serve(KEYS.obstacles, lambda: b"map")
+    bus.endpoint().serve(KEYS.goal, lambda: b"goal")
+    assert bus.endpoint().query(KEYS.obstacles, 1.0) == [b"map"]
+
+
+def test_summary_round_trips_through_its_json_into_the_struct():
+    from apfnav.common.messages import summary_from_json, summary_to_json
+
+    summary = run_in_process(load_scenario("paper_no_obstacle"))
+    assert summary_from_json(summary_to_json(summary)) == summary
+    with pytest.raises(msgspec.ValidationError):
+        summary_from_json('{"scenario": "x"}')
+    assert math.isfinite(summary.final_x)
