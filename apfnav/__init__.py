@@ -1,16 +1,17 @@
 """apfnav: APF obstacle avoidance + Lyapunov control for a TurtleBot3 Waffle Pi, over Zenoh.
 
-The distribution installs ``common/`` and ``services/`` as ``apfnav.common`` and
-``apfnav.services`` (see pyproject.toml), so the generic folder names never
-clash with other distributions. In a source checkout that is not installed,
-the two folders sit beside this one; extending ``__path__`` makes the same
-``apfnav.common`` imports work there too.
+The distribution installs ``common/``, ``services/`` and ``tools/`` as
+``apfnav.common``, ``apfnav.services`` and ``apfnav.tools`` (see pyproject.toml),
+so the generic folder names never clash with other distributions. In a source
+checkout the three folders sit beside this one; :mod:`apfnav._layout` maps the
+same names onto them there, exactly those three and nothing else.
 """
 
 from pathlib import Path
 
-_here = Path(__file__).resolve().parent
-if not (_here / "common").is_dir() and (_here.parent / "common" / "__init__.py").is_file():
-    __path__.append(str(_here.parent))
+from apfnav import _layout
+
+if not (Path(__file__).resolve().parent / "common").is_dir():
+    _layout.map_source_checkout(Path(__file__).resolve().parent.parent)
 
 __version__ = "0.1.0"

@@ -12,18 +12,18 @@ from collections.abc import Sequence
 
 #: command -> (module with add_arguments(parser) and main(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("apfnav.services.launcher.service", "run a scenario end to end (router + sim + apf + lyapunov)"),
+    "run": ("apfnav.tools.run", "run a scenario end to end (router + sim + apf + lyapunov)"),
     "router": ("apfnav.services.router.service", "the Zenoh router every service connects to"),
     "sim": ("apfnav.services.sim.service", "the Waffle Pi simulator (owns sim time, publishes odom)"),
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
     "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
     "bridge": ("apfnav.services.rerun_bridge.service", "log the robot's topics to Rerun (file, viewer, web)"),
-    "report": ("apfnav.services.rerun_bridge.report", "PNG figures of a recorded run (trajectory, Figs. 10-11)"),
-    "view": ("apfnav.services.rerun_bridge.view", "serve a recording in the web viewer (or open it natively)"),
-    "goal": ("apfnav.services.launcher.goal", "publish a new goal"),
-    "certs": ("apfnav.services.launcher.certs", "make the secure profile's CA and certificates"),
-    "health": ("apfnav.services.launcher.health", "exit 0 if a service is alive (for healthchecks)"),
-    "bench": ("apfnav.services.bench.service", "measure latency, throughput, APF cost and navigation quality"),
+    "report": ("apfnav.tools.report", "PNG figures of a recorded run (trajectory, Figs. 10-11)"),
+    "view": ("apfnav.tools.view", "serve a recording in the web viewer (or open it natively)"),
+    "goal": ("apfnav.tools.goal", "publish a new goal"),
+    "certs": ("apfnav.tools.certs", "make the secure profile's CA and certificates"),
+    "health": ("apfnav.tools.health", "exit 0 if a service is alive (for healthchecks)"),
+    "bench": ("apfnav.tools.bench.cli", "measure latency, throughput, APF cost and navigation quality"),
 }
 
 

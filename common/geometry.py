@@ -31,15 +31,14 @@ def wrap_angle(angle_rad: float) -> float:
 
 
 def circle_clearances(
-    x: float, y: float, cx: np.ndarray, cy: np.ndarray, grown_radii_m: np.ndarray
+    dx: np.ndarray, dy: np.ndarray, grown_radii_m: np.ndarray, dist_sq: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(G1): (clearance d_i, n_x, n_y) of a body at (x, y) to circles whose radii are already grown by r_b.
+    """(G1): (clearance d_i, n_x, n_y) for offsets (dx, dy) = p − c_i to circles whose radii are grown by r_b.
 
-    The distance is √(dx² + dy²) (the same bits as the planner's squared-distance preselection).
+    The distance is √(dx² + dy²); ``dist_sq`` passes dx² + dy² when the caller has it already
+    (the planner's preselection does), so it is not computed twice.
     """
-    dx = x - cx
-    dy = y - cy
-    dist = np.sqrt(dx * dx + dy * dy)
+    dist = np.sqrt(dx * dx + dy * dy if dist_sq is None else dist_sq)
     safe = np.maximum(dist, _TINY_M)
     return dist - grown_radii_m, dx / safe, dy / safe
 

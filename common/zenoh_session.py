@@ -118,6 +118,13 @@ def add_connection_args(parser: argparse.ArgumentParser, *, default_mode: str = 
     )
 
 
+def given_router_endpoints(args: argparse.Namespace) -> tuple[str, ...]:
+    """The router endpoints the user named: every ``--connect``, else ``$APFNAV_ROUTER`` (comma-separated)."""
+    if args.connect:
+        return tuple(args.connect)
+    return tuple(e.strip() for e in os.environ.get(ROUTER_ENV, "").split(",") if e.strip())
+
+
 def options_from_args(args: argparse.Namespace, identity: str = "operator") -> ConnectionOptions:
     """The :class:`ConnectionOptions` the shared flags describe; ``identity`` names the command's certificate."""
     validate_namespace(args.ns)
@@ -133,9 +140,8 @@ def options_from_args(args: argparse.Namespace, identity: str = "operator") -> C
         extra.append((key, value))
     connect = tuple(args.connect)
     if not connect and mode != "router":
-        env = os.environ.get(ROUTER_ENV, "")
         default = DEFAULT_ROUTER_ENDPOINT.replace("tcp/", "tls/") if secure else DEFAULT_ROUTER_ENDPOINT
-        connect = tuple(e.strip() for e in env.split(",") if e.strip()) or (default,)
+        connect = given_router_endpoints(args) or (default,)
     return ConnectionOptions(
         mode=mode,
         connect=connect,
@@ -148,6 +154,25 @@ def options_from_args(args: argparse.Namespace, identity: str = "operator") -> C
         identity=args.identity or identity,
         namespace=args.ns,
     )
+
+
+def connection_argv(options: ConnectionOptions) -> list[str]:
+    """The shared flags that give a child process the same network as ``options`` (less listen and identity,
+    which are each process's own)."""
+    argv = ["--mode", options.mode, "--ns", options.namespace]
+    for endpoint in options.connect:
+        argv += ["--connect", endpoint]
+    if options.config_file is not None:
+        argv += ["--config", str(options.config_file)]
+    for key, value in options.extra:
+        argv += ["--cfg", f"{key}:{value}"]
+    if options.multicast_scouting:
+        argv.append("--scouting")
+    if not options.gossip:
+        argv.append("--no-gossip")
+    if options.secure_dir is not None:
+        argv += ["--secure", str(options.secure_dir)]
+    return argv
 
 
 def _default_listen(mode: str, secure: bool) -> tuple[str, ...]:

@@ -90,8 +90,11 @@ def test_vectorised_field_matches_the_equations_obstacle_by_obstacle(obstacles, 
     config = ApfConfig(goal_factor_n=n, goal_factor_rho_ref_m=rho_ref)
     fx, fy = planner_with(obstacles, config).forces(x, y).net
     rx, ry = loop_reference_forces(obstacles, x, y, config)
-    assert fx == pytest.approx(rx, rel=1e-9, abs=1e-9)
-    assert fy == pytest.approx(ry, rel=1e-9, abs=1e-9)
+    # Opposing obstacles cancel: round-off scales with the largest term, not with the sum.
+    terms = [abs(v) for o in obstacles for v in loop_reference_forces([o], x, y, config)]
+    tolerance = 1e-9 * (1.0 + max(terms))
+    assert fx == pytest.approx(rx, rel=1e-9, abs=tolerance)
+    assert fy == pytest.approx(ry, rel=1e-9, abs=tolerance)
 
 
 def test_vortex_is_tangential_and_turns_towards_the_goal_side():

@@ -161,7 +161,7 @@ class ApfPlanner:
         np.add(d2, self._tmp, out=d2)
         np.less(d2, self._reach_sq, out=self._mask)
         idx = np.flatnonzero(self._mask)
-        clearance, nx, ny = circle_clearances(x, y, self._cx[idx], self._cy[idx], self._grown[idx])
+        clearance, nx, ny = circle_clearances(dx[idx], dy[idx], self._grown[idx], d2[idx])
         d = np.maximum(clearance, self.config.min_clearance_m)
         inside = d < self.config.q_star_m
         return d[inside], nx[inside], ny[inside]

@@ -127,7 +127,7 @@ class CollisionMonitor:
             return False
         ux, uy = math.copysign(1.0, v) * math.cos(theta), math.copysign(1.0, v) * math.sin(theta)
         if self._cx.size:
-            clearance, nx, ny = circle_clearances(x, y, self._cx, self._cy, self._grown)
+            clearance, nx, ny = circle_clearances(x - self._cx, y - self._cy, self._grown)
             # n_i points from the obstacle to the robot: moving against it is moving towards the obstacle.
             if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True

@@ -114,7 +114,7 @@ class WaffleSim:
         r = self.scenario.robot_radius
         obstacle = math.inf
         if self._cx.size:
-            obstacle = float(np.min(circle_clearances(x, y, self._cx, self._cy, self._grown)[0]))
+            obstacle = float(np.min(circle_clearances(x - self._cx, y - self._cy, self._grown)[0]))
         return obstacle, bounds_clearance(x, y, self.scenario.workspace, r)
 
     def step(self) -> StepResult:

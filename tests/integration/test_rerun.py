@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from apfnav.common.processes import apfnav_argv
-from apfnav.services.rerun_bridge.report import read_recording
+from apfnav.tools.report import read_recording
 from tests.integration.conftest import run_launcher
 
 pytestmark = pytest.mark.integration

@@ -25,7 +25,7 @@ import zenoh
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import Codec, encode
 from apfnav.common.messages import DesiredPose, Odometry, Twist
-from apfnav.common.zenoh_session import ConnectionOptions, open_session
+from apfnav.common.zenoh_session import add_connection_args, open_session, options_from_args
 
 ODOM = Codec(Odometry)
 DESIRED = Codec(DesiredPose)
@@ -133,16 +133,15 @@ def run_source(session: zenoh.Session, ns: str, steps: int, rate_hz: float, lock
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m apfnav.services.bench.nodes")
+    parser = argparse.ArgumentParser(prog="python -m apfnav.tools.bench.nodes")
     parser.add_argument("role", choices=("ping", "pong", "relay-planner", "relay-controller", "source"))
-    parser.add_argument("--connect", required=True)
-    parser.add_argument("--mode", choices=("peer", "client"), default="peer")
-    parser.add_argument("--ns", default="bench")
     parser.add_argument("--count", type=int, default=1000)
     parser.add_argument("--rate-hz", type=float, default=50.0)
     parser.add_argument("--lockstep", action="store_true")
+    add_connection_args(parser)
+    parser.set_defaults(ns="bench")  # its own keys, whatever $APFNAV_NS says
     args = parser.parse_args(argv)
-    with open_session(ConnectionOptions(mode=args.mode, connect=(args.connect,))) as session:
+    with open_session(options_from_args(args)) as session:
         if args.role == "pong":
             run_pong(session, args.ns)
         elif args.role.startswith("relay-"):

@@ -21,12 +21,23 @@ from pathlib import Path
 import numpy as np
 
 from apfnav.common.codec import Codec, encode
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Status, Twist, Workspace
-from apfnav.common.processes import ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
+from apfnav.common.messages import (
+    DesiredPose,
+    Goal,
+    ObstacleMap,
+    Odometry,
+    RunSummary,
+    Status,
+    Twist,
+    Workspace,
+    summary_from_json,
+)
+from apfnav.common.processes import ProcessGroup, apfnav_argv
 from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, load_scenario
 from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.services.apf.core import ApfPlanner
-from apfnav.services.bench.core import (
+from apfnav.services.graph import run_in_process, start_graph, start_router
+from apfnav.tools.bench.core import (
     latency_block,
     median_call_us,
     navigation_row,
@@ -34,12 +45,11 @@ from apfnav.services.bench.core import (
     ratio,
     render_report,
 )
-from apfnav.services.graph import run_in_process
 
 SECTIONS = ("transport", "control_loop", "lockstep", "apf", "codec", "navigation")
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
 APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
-NODES = [sys.executable, "-m", "apfnav.services.bench.nodes"]
+NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,12 +68,7 @@ class Bench:
         return ProcessGroup(env=self.env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
 
     def _router(self, group: ProcessGroup) -> str:
-        port = free_loopback_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
-        group.start("router", apfnav_argv("router", "--listen", endpoint))
-        if not wait_for_port("127.0.0.1", port, 15.0):
-            raise RuntimeError("bench router did not start")
-        return endpoint
+        return start_router(group).endpoint
 
     def _node_result(self, group: ProcessGroup, name: str, argv: list[str], timeout_s: float) -> dict:
         process = group.start(name, argv)
@@ -87,19 +92,14 @@ class Bench:
             results[label] = latency_block(data["one_way_s"])
         return results
 
-    def _real_graph(self, *sim_args: str, timeout_s: float) -> dict:
+    def _real_graph(self, *sim_args: str, timeout_s: float) -> RunSummary:
         """Router, planner, controller and sim on paper_obstacle; the sim's run summary."""
         with self._group() as group, tempfile.TemporaryDirectory() as tmp:
-            endpoint = self._router(group)
-            common = ["--connect", endpoint]
-            group.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
-            group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
             summary_path = Path(tmp) / "summary.json"
-            sim = group.start(
-                "sim", apfnav_argv("sim", "paper_obstacle", *sim_args, "--summary", str(summary_path), *common)
-            )
-            sim.popen.wait(timeout=timeout_s)
-            return json.loads(summary_path.read_text())
+            connection = ["--connect", self._router(group)]
+            sim_args = (*sim_args, "--summary", str(summary_path))
+            start_graph(group, "paper_obstacle", connection, sim_args=sim_args)["sim"].popen.wait(timeout=timeout_s)
+            return summary_from_json(summary_path.read_bytes())
 
     def _bare_loop(self, *source_args: str, timeout_s: float) -> dict:
         """The bare-Zenoh loop of the same shape (two relays and a source); the source's samples."""
@@ -118,8 +118,8 @@ class Bench:
         timeout = sim_seconds * 4 + 60
         summary = self._real_graph("--speed", "1", "--time-limit-s", str(sim_seconds), timeout_s=timeout)
         bare = self._bare_loop("--count", str(steps), timeout_s=timeout)
-        lat = summary["loop_latency_us"] or {}
-        apfnav = {"p50_us": lat.get("p50"), "p99_us": lat.get("p99"), "max_us": lat.get("max"), "n": summary["steps"]}
+        lat = summary.loop_latency_us
+        apfnav = {"p50_us": lat and lat.p50, "p99_us": lat and lat.p99, "max_us": lat and lat.max, "n": summary.steps}
         bare_block = latency_block(bare["latency_s"])
         dora = self.dora(steps, lockstep=False)
         dora_block = latency_block(dora["latency_s"]) if dora else None
@@ -131,13 +131,13 @@ class Bench:
             "p50_ratio": ratio(apfnav["p50_us"], bare_block and bare_block["p50_us"]),
             "p99_ratio": ratio(apfnav["p99_us"], bare_block and bare_block["p99_us"]),
         }
-        pacing_raw = summary.get("pacing_lateness_us") or {}
+        late = summary.pacing_lateness_us
         pacing = {
-            "lateness_p50_us": pacing_raw.get("p50"),
-            "lateness_p99_us": pacing_raw.get("p99"),
-            "lateness_max_us": pacing_raw.get("max"),
-            "overruns": summary.get("overruns"),
-            "steps": summary.get("steps"),
+            "lateness_p50_us": late and late.p50,
+            "lateness_p99_us": late and late.p99,
+            "lateness_max_us": late and late.max,
+            "overruns": summary.overruns,
+            "steps": summary.steps,
         }
         return loop, pacing
 
@@ -151,7 +151,7 @@ class Bench:
             return None
         if not cli.exists():
             return None
-        from apfnav.services.bench.dora_loop import WARM_UP_STEPS, dataflow_yaml
+        from apfnav.tools.bench.dora_loop import WARM_UP_STEPS, dataflow_yaml
 
         with tempfile.TemporaryDirectory(prefix="apfnav-dora-") as tmp:
             flow = Path(tmp) / "dataflow.yml"
@@ -174,12 +174,12 @@ class Bench:
         in_process = run_in_process(load_scenario("paper_obstacle"))
         dora = self.dora(steps, lockstep=True)
         return {
-            "apfnav_steps_per_s": summary["steps_per_s"],
+            "apfnav_steps_per_s": summary.steps_per_s,
             "bare_steps_per_s": round(bare["steps_per_s"], 1),
             "dora_steps_per_s": round(dora["steps_per_s"], 1) if dora else None,
-            "ratio_vs_dora": ratio(summary["steps_per_s"], dora and dora["steps_per_s"]),
+            "ratio_vs_dora": ratio(summary.steps_per_s, dora and dora["steps_per_s"]),
             "in_process_steps_per_s": in_process.steps_per_s,
-            "ratio": ratio(summary["steps_per_s"], bare["steps_per_s"]),
+            "ratio": ratio(summary.steps_per_s, bare["steps_per_s"]),
         }
 
     # 4 --------------------------------------------------------------------
@@ -227,7 +227,7 @@ class Bench:
                 text=True,
                 timeout=scenario.time_limit_s + 120,
             )
-            rows.append(navigation_row(scenario, json.loads(done.stdout.strip().splitlines()[-1])))
+            rows.append(navigation_row(scenario, summary_from_json(done.stdout.strip().splitlines()[-1])))
         return {"suite": str(suite), "rows": rows, "totals": navigation_totals(rows)}
 
 

@@ -33,7 +33,7 @@ def dataflow_yaml(steps: int, lockstep: bool) -> str:
         lines = [
             f"  - id: {role}",
             f"    path: {sys.executable}",
-            f"    args: -m apfnav.services.bench.dora_loop {role} {steps} {'lockstep' if lockstep else 'paced'}",
+            f"    args: -m apfnav.tools.bench.dora_loop {role} {steps} {'lockstep' if lockstep else 'paced'}",
             "    inputs:",
         ]
         lines += [f"      {name}: {source}" for name, source in inputs.items()]

@@ -1,1 +1,0 @@
-"""``apfnav run``: one scenario end to end in separate processes."""

@@ -1,0 +1,179 @@
+"""Benchmark arithmetic and reporting: pure functions over measured samples and summaries."""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable
+
+from apfnav.common.messages import RunSummary
+from apfnav.common.scenario import Scenario
+from apfnav.common.stats import percentiles_us
+
+WAFFLE_PI_V_MAX_MPS = 0.26
+
+
+def barn_score(
+    success: bool, time_s: float | None, straight_line_m: float, v_max_mps: float = WAFFLE_PI_V_MAX_MPS
+) -> float:
+    """BARN-style score: success × T* / clip(T, 2T*, 8T*), T* = straight-line length / v_max."""
+    if not success or time_s is None or straight_line_m <= 0:
+        return 0.0
+    t_star = straight_line_m / v_max_mps
+    return t_star / min(max(time_s, 2.0 * t_star), 8.0 * t_star)
+
+
+def navigation_row(scenario: Scenario, summary: RunSummary) -> dict:
+    """One scenario's navigation-quality row from its run summary."""
+    expected = scenario.expected.outcome if scenario.expected else "reached"
+    reached = summary.outcome == "reached"
+    straight = scenario.straight_line_m
+    return {
+        "scenario": scenario.name,
+        "outcome": summary.outcome,
+        "as_expected": summary.outcome == expected,
+        "time_to_goal_s": summary.time_to_goal_s,
+        "path_length_m": round(summary.path_length_m, 3),
+        "path_ratio": round(summary.path_length_m / straight, 3) if reached else None,
+        "min_clearance_m": None if summary.min_clearance_m is None else round(summary.min_clearance_m, 3),
+        "final_error_m": round(summary.final_position_error_m, 4),
+        "dwell_s": summary.dwell_time_s,
+        "mean_abs_accel_mps2": round(summary.mean_abs_accel_mps2, 4),
+        "barn_score": round(barn_score(reached, summary.time_to_goal_s, straight), 3),
+        "collisions": summary.collisions,
+        "stalls": summary.stalls,
+    }
+
+
+def navigation_totals(rows: list[dict]) -> dict:
+    return {
+        "scenarios": len(rows),
+        "success_rate": round(sum(r["outcome"] == "reached" for r in rows) / len(rows), 3) if rows else 0.0,
+        "as_expected": sum(r["as_expected"] for r in rows),
+        "collisions": sum(r["collisions"] for r in rows),
+        "stalls": sum(r["stalls"] for r in rows),
+        "mean_barn_score": round(statistics.fmean(r["barn_score"] for r in rows), 3) if rows else 0.0,
+    }
+
+
+def median_call_us(fn: Callable[[], object], min_time_s: float = 0.2, repeats: int = 7) -> float:
+    """Median over ``repeats`` batches of the per-call time of ``fn``, µs (batches sized to ``min_time_s``)."""
+    fn()
+    calls = 1
+    while True:
+        started = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        if time.perf_counter() - started >= min_time_s / repeats or calls >= 1 << 20:
+            break
+        calls *= 2
+    batches = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        batches.append((time.perf_counter() - started) / calls)
+    return round(statistics.median(batches) * 1e6, 3)
+
+
+def latency_block(samples_s: list[float]) -> dict | None:
+    pct = percentiles_us(samples_s)
+    return None if pct is None else {"p50_us": pct.p50, "p99_us": pct.p99, "max_us": pct.max, "n": len(samples_s)}
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    if a is None or b is None or b == 0 or not math.isfinite(a) or not math.isfinite(b):
+        return None
+    return round(a / b, 2)
+
+
+def _fmt(value: object) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return str(value)
+
+
+def markdown_table(rows: list[dict], columns: list[str] | None = None) -> str:
+    if not rows:
+        return "_(no rows)_"
+    columns = columns or list(rows[0])
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(_fmt(row.get(c)) for c in columns) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _transport_section(data: dict) -> list[str]:
+    return [
+        "## 1. Transport floor (Zenoh ping-pong, one way = RTT/2)",
+        "",
+        markdown_table([{"arrangement": k, **v} for k, v in data.items()]),
+        "",
+    ]
+
+
+def _control_loop_section(c: dict) -> list[str]:
+    rows = [
+        {"loop": "apfnav services", **(c["apfnav"] or {})},
+        {"loop": "bare Zenoh loop", **(c["bare"] or {})},
+        {"loop": "dora-rs dataflow, Python nodes", **(c.get("dora") or {"n": "not installed"})},
+    ]
+    return [
+        "## 2. Control-loop latency at 50 Hz (odom k published → cmd_vel k received by the sim)",
+        "",
+        markdown_table(rows),
+        "",
+        f"ratios apfnav / bare: p50 {_fmt(c['p50_ratio'])} (target ≤ 1.2), "
+        f"p99 {_fmt(c['p99_ratio'])} (target ≤ 1.5); apfnav p50 / ping-pong one-way p50: "
+        f"{_fmt(c.get('p50_vs_pingpong'))}; apfnav p50 / dora-rs p50: {_fmt(c.get('p50_vs_dora'))}",
+        "",
+    ]
+
+
+def _lockstep_section(s: dict) -> list[str]:
+    rows = [
+        {"loop": "apfnav (paper_obstacle)", "steps_per_s": s["apfnav_steps_per_s"]},
+        {"loop": "bare Zenoh loop", "steps_per_s": s["bare_steps_per_s"]},
+        {"loop": "dora-rs dataflow, Python nodes", "steps_per_s": s.get("dora_steps_per_s") or "not installed"},
+        {"loop": "cores in one process (no transport)", "steps_per_s": s["in_process_steps_per_s"]},
+    ]
+    return [
+        "## 3. Lockstep throughput (steps/s)",
+        "",
+        markdown_table(rows),
+        "",
+        f"ratio apfnav / bare: {_fmt(s['ratio'])} (target ≥ 0.8); apfnav / dora-rs: {_fmt(s.get('ratio_vs_dora'))}",
+        "",
+    ]
+
+
+def _table_section(title: str) -> Callable[[object], list[str]]:
+    return lambda data: [title, "", markdown_table(data if isinstance(data, list) else [data]), ""]
+
+
+def _navigation_section(nav: dict) -> list[str]:
+    title = f"## 7. Navigation quality ({nav['suite']}, lockstep)"
+    return [title, "", markdown_table(nav["rows"]), "", markdown_table([nav["totals"]]), ""]
+
+
+#: Report sections in order: results key -> its renderer.
+SECTION_RENDERERS: dict[str, Callable] = {
+    "transport": _transport_section,
+    "control_loop": _control_loop_section,
+    "lockstep": _lockstep_section,
+    "apf": _table_section("## 4. APF force evaluation (core only), median µs"),
+    "codec": _table_section("## 5. Codec: encode + decode, µs"),
+    "pacing": _table_section("## 6. Real-time pacing: sim step lateness against its deadlines, whole graph at 50 Hz"),
+    "navigation": _navigation_section,
+}
+
+
+def render_report(results: dict) -> str:
+    """The whole benchmark as markdown, one table per section."""
+    out = [f"# apfnav bench ({results['mode']})", "", f"machine: {results['machine']}", ""]
+    for name, render in SECTION_RENDERERS.items():
+        if name in results["sections"]:
+            out += render(results["sections"][name])
+    return "\n".join(out)

@@ -1,0 +1,297 @@
+"""``apfnav run``: one scenario end to end, each service its own OS process.
+
+Starts a router on a free loopback port unless one is named (``--connect``,
+repeatable, or ``$APFNAV_ROUTER``), then the graph from the one graph factory
+(:func:`apfnav.services.graph.start_graph`); shows progress (sim time, distance
+to the goal, speed) on stderr; when the sim ends the episode it reads the run
+summary the sim wrote, stops every child by PID and writes/prints the summary.
+A child that dies early, a wall-clock timeout or Ctrl-C ends the run with
+outcome ``error``. Exit status: 0 reached, 1 any other outcome, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+
+from apfnav.common.argtypes import positive_float
+from apfnav.common.codec import Codec, InvalidMessageError
+from apfnav.common.keys import Keys
+from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summary_to_json, write_summary
+from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
+from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
+from apfnav.common.service import LOG_LEVEL_ENV
+from apfnav.common.transport import ZenohTransport
+from apfnav.common.zenoh_session import (
+    ConfigError,
+    ConnectionOptions,
+    add_connection_args,
+    connection_argv,
+    given_router_endpoints,
+    open_session,
+    options_from_args,
+)
+from apfnav.services.graph import GraphSettings, start_graph, start_router
+
+EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
+ODOM = Codec(Odometry)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})",
+    )
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
+    clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
+    parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
+    parser.add_argument("--json", action="store_true", help="print the summary as the last stdout line")
+    parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
+    parser.add_argument(
+        "--wall-timeout-s",
+        type=positive_float,
+        help="give up after this many wall seconds (default: from the time limit and speed)",
+    )
+    parser.add_argument("--record", type=Path, metavar="FILE.rrd", help="record the run to a Rerun file")
+    parser.add_argument("--view", action="store_true", help="watch it in Rerun's native viewer (needs a display)")
+    parser.add_argument(
+        "--serve",
+        action="store_true",
+        help="serve Rerun's web viewer on 127.0.0.1 (prints its URL; Ctrl-C ends it after the run)",
+    )
+    parser.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    parser.add_argument("--verbose", "-v", action="store_true", help="services log at INFO")
+    # --connect names a running router (repeatable; default $APFNAV_ROUTER); without one, run starts its own.
+    add_connection_args(parser)
+
+
+class Observer:
+    """The launcher's own session: the latest odometry (for the progress line) and who is alive."""
+
+    def __init__(self, transport: ZenohTransport, keys: Keys) -> None:
+        self.transport = transport
+        self.latest: Odometry | None = None
+        self._alive: set[str] = set()
+        self._changed = threading.Condition()
+        prefix = keys.alive("")
+        transport.subscribe(keys.odom, self._on_odom)
+        transport.watch_tokens(keys.all_alive, lambda key, up: self._on_token(key.removeprefix(prefix), up))
+
+    def _on_odom(self, _key: str, payload: bytes) -> None:
+        try:
+            self.latest = ODOM.decode(payload)
+        except InvalidMessageError:
+            pass  # the services count bad input; the progress line only needs good odometry
+
+    def _on_token(self, service: str, alive: bool) -> None:
+        with self._changed:
+            (self._alive.add if alive else self._alive.discard)(service)
+            self._changed.notify_all()
+
+    def wait_alive(self, service: str, timeout_s: float, stop: threading.Event) -> bool:
+        """True once ``service``'s liveliness token is seen, False after ``timeout_s`` or on ``stop``."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while service not in self._alive and not stop.is_set() and time.monotonic() < deadline:
+                self._changed.wait(0.1)
+            return service in self._alive
+
+    def progress_line(self, scenario: Scenario) -> str | None:
+        odom = self.latest
+        if odom is None:
+            return None
+        distance = math.hypot(odom.x - scenario.goal.x, odom.y - scenario.goal.y)
+        return (
+            f"t={odom.stamp:7.2f}s  distance to goal {distance:6.3f} m  "
+            f"v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
+        )
+
+
+def error_summary(scenario: Scenario, detail: str, wall_s: float, last: Odometry | None) -> RunSummary:
+    """The summary of a run that ended without the sim's: the last odometry seen (or the start) as its end."""
+    x, y, theta = (last.x, last.y, last.theta) if last else (scenario.start.x, scenario.start.y, scenario.start.theta)
+    return RunSummary(
+        scenario=scenario.name,
+        outcome="error",
+        time_to_goal_s=None,
+        sim_time_s=last.stamp if last else 0.0,
+        path_length_m=0.0,
+        min_clearance_m=None,
+        final_position_error_m=math.hypot(x - scenario.goal.x, y - scenario.goal.y),
+        final_heading_rad=theta,
+        final_x=x,
+        final_y=y,
+        collisions=0,
+        stalls=0,
+        steps=0,
+        wall_time_s=round(wall_s, 3),
+        steps_per_s=0.0,
+        loop_latency_us=None,
+        detail=detail,
+    )
+
+
+def _metres(value: float | None) -> str:
+    return "—" if value is None else f"{value:.4f} m"
+
+
+def format_summary(summary: RunSummary) -> str:
+    lat = summary.loop_latency_us
+    return "\n".join(
+        [
+            f"scenario         {summary.scenario}",
+            f"outcome          {summary.outcome}" + (f"  ({summary.detail})" if summary.detail else ""),
+            f"time to goal     {summary.time_to_goal_s} s (sim)",
+            f"sim time         {summary.sim_time_s} s",
+            f"path length      {summary.path_length_m:.3f} m",
+            f"min clearance    {_metres(summary.min_clearance_m)}",
+            f"final error      {_metres(summary.final_position_error_m)}",
+            f"collisions       {summary.collisions}   stalls {summary.stalls}",
+            f"steps/s          {summary.steps_per_s}   wall {summary.wall_time_s} s",
+            f"loop latency     p50 {lat and lat.p50} us  p99 {lat and lat.p99} us",
+        ]
+    )
+
+
+class Launch:
+    """One ``apfnav run``: the processes, the observer session, and how the run ended."""
+
+    def __init__(self, args: argparse.Namespace, scenario: Scenario, options: ConnectionOptions) -> None:
+        self.args = args
+        self.scenario = scenario
+        self.options = options
+        self.keys = Keys(options.namespace)
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.started = time.perf_counter()
+        self.watching = bool(args.record or args.view or args.serve)
+        env = dict(os.environ)
+        env.setdefault(LOG_LEVEL_ENV, "INFO" if args.verbose else "WARNING")
+        self.group = ProcessGroup(env=env)
+        self.observer: Observer | None = None
+
+    def on_signal(self, signum: int, _frame: object) -> None:
+        self.stop_reason = f"stopped by signal {signum}"
+        self.stop.set()
+
+    def connect(self) -> None:
+        """Start a router unless one was named; open the observer session on it."""
+        if not given_router_endpoints(self.args):
+            router = start_router(self.group, str(self.options.secure_dir) if self.options.secure_dir else None)
+            self.options = dataclasses.replace(self.options, connect=(router.endpoint,))
+        try:
+            self.observer = Observer(ZenohTransport(open_session(self.options)), self.keys)
+        except ConfigError as exc:
+            print(f"apfnav run: progress display off: {exc}", file=sys.stderr)
+
+    def start(self, summary_path: Path) -> ManagedProcess:
+        """The bridge first when watching (it must see the first step), then the graph; the sim process."""
+        args, scenario = self.args, str(self.args.scenario)
+        connection = connection_argv(self.options)
+        wait_for: list[str] = []
+        if self.watching:
+            sinks = [*(["--save", str(args.record)] if args.record else []), *(["--spawn"] if args.view else [])]
+            sinks += ["--serve"] if args.serve else []
+            self.group.start("bridge", apfnav_argv("bridge", "--scenario", scenario, *sinks, *connection))
+            if self.observer is None or not self.observer.wait_alive("rerun_bridge", 60.0, self.stop):
+                raise RuntimeError("the Rerun bridge did not come up")
+            wait_for = ["--wait-for", "rerun_bridge"]  # record from the very first step
+        settings = GraphSettings.without_remedies() if args.no_remedies else GraphSettings()
+        clock = ["--lockstep"] if args.lockstep else ["--speed", str(args.speed)]
+        sim_args = [*clock, *wait_for, "--summary", str(summary_path)]
+        return start_graph(self.group, scenario, connection, settings, sim_args=sim_args)["sim"]
+
+    def monitor(self, sim: ManagedProcess) -> None:
+        """Until the sim exits, another child dies, the wall timeout passes or a signal comes; progress lines."""
+        args = self.args
+        speed = 20.0 if args.lockstep else args.speed  # lockstep runs at least this fast
+        wall_timeout = args.wall_timeout_s or self.scenario.time_limit_s / speed + 60.0
+        next_line = time.monotonic() + 1.0
+        while not self.stop.is_set() and sim.exited() is None:
+            dead = self.group.first_exited(exclude=("sim",))
+            if dead is not None:
+                self.stop_reason = f"{dead.name} exited early with status {dead.exited()}"
+                return
+            if time.perf_counter() - self.started > wall_timeout:
+                self.stop_reason = f"no result within {wall_timeout:.0f} wall seconds"
+                return
+            if not args.quiet and self.observer is not None and time.monotonic() >= next_line:
+                line = self.observer.progress_line(self.scenario)
+                if line:
+                    print(line, file=sys.stderr, flush=True)
+                next_line += 1.0
+            self.stop.wait(0.05)
+
+    def close_bridge(self) -> None:
+        """Let the last messages reach the bridge, keep serving when asked, then let it flush."""
+        if not self.watching:
+            return
+        self.stop.wait(1.0)
+        if self.args.serve and not self.stop.is_set():
+            print("apfnav run: run over; the web viewer keeps serving until Ctrl-C", file=sys.stderr, flush=True)
+            while not self.stop.is_set() and self.group.get("bridge").exited() is None:
+                self.stop.wait(0.2)
+        self.group.get("bridge").stop(timeout_s=60.0)  # it flushes the recording on SIGTERM
+
+    def result(self, summary_path: Path) -> RunSummary:
+        """The sim's summary (its detail replaced by why the run was cut short, if it was), or an error summary."""
+        summary = None
+        if summary_path.exists():
+            try:
+                summary = summary_from_json(summary_path.read_bytes())
+            except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                self.stop_reason = self.stop_reason or f"unreadable summary from the sim: {exc}"
+        if summary is not None and not (summary.outcome == "error" and self.stop_reason):
+            return summary
+        if summary is not None:
+            return msgspec.structs.replace(summary, detail=self.stop_reason)
+        last = self.observer.latest if self.observer else None
+        wall = time.perf_counter() - self.started
+        return error_summary(self.scenario, self.stop_reason or "the sim ended without a summary", wall, last)
+
+    def run(self) -> RunSummary:
+        with tempfile.TemporaryDirectory(prefix="apfnav-run-") as tmp, self.group:
+            summary_path = Path(tmp) / "summary.json"
+            try:
+                self.connect()
+                self.monitor(self.start(summary_path))
+            except RuntimeError as exc:
+                self.stop_reason = str(exc)
+            else:
+                self.close_bridge()
+            if self.observer is not None:
+                self.observer.transport.close()
+            self.group.stop_all()
+            return self.result(summary_path)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+        options = options_from_args(args)
+        if options.mode == "router":
+            raise ValueError("--mode router: the services are peers or clients of a router, not routers")
+    except (ScenarioError, ConfigError, ValueError) as exc:
+        print(f"apfnav run: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    launch = Launch(args, scenario, options)
+    signal.signal(signal.SIGINT, launch.on_signal)
+    signal.signal(signal.SIGTERM, launch.on_signal)
+    summary = launch.run()
+    if args.summary is not None:
+        write_summary(args.summary, summary)
+    print(summary_to_json(summary) if args.json else format_summary(summary), flush=True)
+    return EXIT_REACHED if summary.outcome == "reached" else EXIT_OTHER
