@@ -1,27 +1,39 @@
 """Checking a run summary against a scenario's expected envelope (shared by the tests)."""
 
+from apfnav.common.messages import RunSummary
 from apfnav.common.scenario import Scenario
 
+#: Fields that depend on the machine's speed, not on the robot's motion.
+TIMING_FIELDS = {"wall_time_s", "steps_per_s", "loop_latency_us", "lockstep_timeouts", "overruns", "pacing_lateness_us"}
 
-def envelope_violations(summary: dict, scenario: Scenario) -> list[str]:
+
+def motion_of(summary: RunSummary) -> dict:
+    """The summary without its timing fields: what must be identical between equivalent runs."""
+    from apfnav.common.messages import summary_to_builtins
+
+    return {k: v for k, v in summary_to_builtins(summary).items() if k not in TIMING_FIELDS}
+
+
+def envelope_violations(summary: RunSummary, scenario: Scenario) -> list[str]:
     """Every way ``summary`` misses ``scenario.expected`` (empty: it meets it)."""
     expected = scenario.expected
     assert expected is not None, f"{scenario.name} has no [expected] section"
+    assert summary is not None, "no summary"
     problems = []
-    if summary["outcome"] != expected.outcome:
-        problems.append(f"outcome {summary['outcome']} != {expected.outcome} ({summary.get('detail')})")
-    if summary["collisions"]:
-        problems.append(f"{summary['collisions']} collisions")
+    if summary.outcome != expected.outcome:
+        problems.append(f"outcome {summary.outcome} != {expected.outcome} ({summary.detail})")
+    if summary.collisions:
+        problems.append(f"{summary.collisions} collisions")
     if expected.outcome == "reached":
-        ttg = summary["time_to_goal_s"]
+        ttg = summary.time_to_goal_s
         if ttg is None or (expected.max_time_s is not None and ttg > expected.max_time_s):
             problems.append(f"time to goal {ttg} > {expected.max_time_s}")
-        if summary["final_position_error_m"] is None or summary["final_position_error_m"] > expected.goal_tolerance_m:
-            problems.append(f"final error {summary['final_position_error_m']} > {expected.goal_tolerance_m}")
-    elif expected.max_time_s is not None and summary["sim_time_s"] > expected.max_time_s:
-        problems.append(f"{expected.outcome} reported at {summary['sim_time_s']} s > {expected.max_time_s}")
+        if summary.final_position_error_m > expected.goal_tolerance_m:
+            problems.append(f"final error {summary.final_position_error_m} > {expected.goal_tolerance_m}")
+    elif expected.max_time_s is not None and summary.sim_time_s > expected.max_time_s:
+        problems.append(f"{expected.outcome} reported at {summary.sim_time_s} s > {expected.max_time_s}")
     if expected.min_clearance_m is not None and (
-        summary["min_clearance_m"] is None or summary["min_clearance_m"] < expected.min_clearance_m
+        summary.min_clearance_m is None or summary.min_clearance_m < expected.min_clearance_m
     ):
-        problems.append(f"clearance {summary['min_clearance_m']} < {expected.min_clearance_m}")
+        problems.append(f"clearance {summary.min_clearance_m} < {expected.min_clearance_m}")
     return problems

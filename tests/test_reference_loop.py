@@ -2,7 +2,6 @@
 
 import pytest
 
-from apfnav.common.messages import summary_to_builtins
 from apfnav.common.scenario import bundled_scenario_names, load_scenario
 from apfnav.services.graph import GraphSettings, run_in_process
 from tests.envelope import envelope_violations
@@ -13,14 +12,14 @@ NO_REMEDY_NEEDED = ["paper_no_obstacle", "paper_obstacle", "narrow_gap"]
 @pytest.mark.parametrize("name", bundled_scenario_names())
 def test_scenario_meets_its_envelope_with_the_remedies_on(name):
     scenario = load_scenario(name)
-    summary = summary_to_builtins(run_in_process(scenario))
+    summary = run_in_process(scenario)
     assert envelope_violations(summary, scenario) == []
 
 
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)
 def test_scenario_meets_its_envelope_with_the_plain_khatib_field(name):
     scenario = load_scenario(name)
-    summary = summary_to_builtins(run_in_process(scenario, GraphSettings.without_remedies()))
+    summary = run_in_process(scenario, GraphSettings.without_remedies())
     assert envelope_violations(summary, scenario) == []
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.keys import Keys
-from apfnav.common.messages import DesiredPose, Goal, Odometry, Status, Twist, summary_to_builtins
+from apfnav.common.messages import DesiredPose, Goal, Odometry, Status, Twist
 from apfnav.common.scenario import load_scenario
 from apfnav.common.security import router_access_control
 from apfnav.common.service import ServiceShell
@@ -17,9 +17,9 @@ from apfnav.services.graph import GraphSettings, build_controller, build_planner
 from apfnav.services.lyapunov.core import CommandMatcher, Controller
 from apfnav.services.lyapunov.service import LyapunovService
 from apfnav.services.sim.service import CommandInbox, EpisodeSettings, SimService
+from tests.envelope import motion_of
 
 KEYS = Keys()
-TIMING_FIELDS = {"wall_time_s", "steps_per_s", "loop_latency_us", "lockstep_timeouts", "overruns"}
 
 
 def shell_on(bus, name):
@@ -51,11 +51,7 @@ def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exac
     finally:
         for shell in shells:
             shell.close()
-    reference = summary_to_builtins(run_in_process(scenario))
-    got = summary_to_builtins(summary)
-    assert {k: v for k, v in got.items() if k not in TIMING_FIELDS} == {
-        k: v for k, v in reference.items() if k not in TIMING_FIELDS
-    }
+    assert motion_of(summary) == motion_of(run_in_process(scenario))
     # Every message crossed the bus: one odometry, desired pose and command per step (and the summary).
     keys = [key for key, _ in bus.log]
     assert keys.count(KEYS.cmd_vel) >= summary.steps and keys.count(KEYS.run_summary) == 1

@@ -1,6 +1,5 @@
 """Fault injection with real processes: kills, restarts, a router restart, a garbage flood."""
 
-import json
 import os
 import random
 import signal
@@ -11,146 +10,86 @@ import msgspec
 import pytest
 import zenoh
 
-from apfnav.common.codec import Codec, InvalidMessageError, encode
+from apfnav.common.codec import encode
 from apfnav.common.keys import Keys
-from apfnav.common.messages import DesiredPose, Odometry, Status, Twist
-from apfnav.common.processes import apfnav_argv, free_loopback_port, wait_for_port
+from apfnav.common.messages import DesiredPose, Status, Twist, summary_from_json
 from apfnav.common.scenario import load_scenario
-from apfnav.common.zenoh_session import ConnectionOptions, open_session
+from apfnav.services.graph import start_graph
 from tests.envelope import envelope_violations
+from tests.integration.conftest import GraphWatcher
 
 pytestmark = pytest.mark.integration
 KEYS = Keys()
-ODOM = Codec(Odometry)
-STATUS = Codec(Status)
 SCENARIO = "paper_obstacle"
 SPEED = "3"
 
 
-class OdomRecorder:
-    """Every odometry the sim publishes, as (stamp, v), plus the services' latest status."""
-
-    def __init__(self, session: zenoh.Session):
-        self.samples: list[tuple[float, float]] = []
-        self.status: dict[str, Status] = {}
-        self._lock = threading.Lock()
-        session.declare_subscriber(KEYS.odom, self._on_odom)
-        session.declare_subscriber(KEYS.all_status, self._on_status)
-
-    def _on_odom(self, sample):
-        try:
-            odom = ODOM.decode(sample.payload.to_bytes())
-        except InvalidMessageError:
-            return  # the garbage flood also lands here
-        with self._lock:
-            self.samples.append((odom.stamp, odom.v))
-
-    def _on_status(self, sample):
-        try:
-            status = STATUS.decode(sample.payload.to_bytes())
-        except InvalidMessageError:
-            return
-        with self._lock:
-            self.status[status.service] = status
-
-    def latest(self) -> tuple[float, float]:
-        with self._lock:
-            return self.samples[-1] if self.samples else (0.0, 0.0)
-
-    def wait_until(self, predicate, timeout_s=60.0):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self._lock:
-                samples = list(self.samples)
-            found = predicate(samples)
-            if found is not None:
-                return found
-            time.sleep(0.02)
-        raise AssertionError("condition not reached in time")
-
-    def after(self, stamp):
-        with self._lock:
-            return [s for s in self.samples if s[0] > stamp]
+def start_graph_without_sim(processes, endpoint, *, mode="peer"):
+    connection = ["--connect", endpoint, "--mode", mode]
+    start_graph(processes, SCENARIO, connection, members=("apf", "lyapunov"))
+    return connection
 
 
-def start_graph(processes, endpoint, *, mode="peer"):
-    common = ["--connect", endpoint, "--mode", mode]
-    argv = {
-        "apf": apfnav_argv("apf", "--scenario", SCENARIO, *common),
-        "lyapunov": apfnav_argv("lyapunov", "--scenario", SCENARIO, *common),
-    }
-    for name, args in argv.items():
-        processes.start(name, args)
-    return argv, common
-
-
-def start_sim(processes, common, summary_path):
-    return processes.start(
-        "sim", apfnav_argv("sim", SCENARIO, "--speed", SPEED, "--summary", str(summary_path), *common)
-    )
+def start_sim(processes, connection, summary_path):
+    sim_args = ("--speed", SPEED, "--summary", str(summary_path))
+    return start_graph(processes, SCENARIO, connection, sim_args=sim_args, members=("sim",))["sim"]
 
 
 def finish(sim, summary_path, timeout_s=120.0):
     sim.popen.wait(timeout=timeout_s)
-    return json.loads(summary_path.read_text())
+    return summary_from_json(summary_path.read_bytes())
 
 
 @pytest.mark.parametrize("victim", ["apf", "lyapunov"])
 def test_killed_service_stops_the_robot_within_half_a_second_and_the_run_recovers_after_restart(
     victim, router, processes, tmp_path, capsys
 ):
-    argv, common = start_graph(processes, router)
-    with open_session(ConnectionOptions(mode="peer", connect=(router,))) as session:
-        recorder = OdomRecorder(session)
-        sim = start_sim(processes, common, tmp_path / "summary.json")
-        recorder.wait_until(lambda s: True if s and s[-1][0] > 5.0 and s[-1][1] > 0.1 else None)
+    connection = start_graph_without_sim(processes, router)
+    with GraphWatcher.open(router) as watcher:
+        sim = start_sim(processes, connection, tmp_path / "summary.json")
+        watcher.wait_until(lambda w: w.samples and w.samples[-1][0] > 5.0 and w.samples[-1][1] > 0.1)
+        victim_argv = processes.get(victim).popen.args
         processes.get(victim).kill()  # SIGKILL: no goodbye
-        killed_at, _ = recorder.latest()
-        stopped_at = recorder.wait_until(
-            lambda s: next((t for t, v in s if t > killed_at and v == 0.0), None), timeout_s=20.0
+        killed_at, _ = watcher.latest()
+        stopped_at = watcher.wait_until(
+            lambda w: next((t for t, v in w.samples if t > killed_at and v == 0.0), None), timeout_s=20.0
         )
         assert stopped_at - killed_at <= 0.5, f"robot still moving {stopped_at - killed_at:.2f} s after the kill"
-        time.sleep(1.0)
-        assert all(v == 0.0 for t, v in recorder.after(stopped_at)), "the robot moved without a full graph"
-        restarted_at, _ = recorder.latest()
-        processes.start(victim, argv[victim])
-        moving_at = recorder.wait_until(
-            lambda s: next((t for t, v in s if t > restarted_at and v > 0.0), None), timeout_s=30.0
+        watcher.wait_for_sim_time(stopped_at + 1.0)  # a second of sim time without the victim
+        assert all(v == 0.0 for t, v in watcher.after(stopped_at)), "the robot moved without a full graph"
+        restarted_at, _ = watcher.latest()
+        processes.start(victim, victim_argv)
+        moving_at = watcher.wait_until(
+            lambda w: next((t for t, v in w.samples if t > restarted_at and v > 0.0), None), timeout_s=30.0
         )
         summary = finish(sim, tmp_path / "summary.json")
-    assert summary["outcome"] == "reached" and summary["collisions"] == 0, summary
+    assert summary.outcome == "reached" and summary.collisions == 0, summary
     with capsys.disabled():
         print(
             f"\n[{victim} kill -9] stopped {stopped_at - killed_at:.2f} s (sim) after the kill; moving again "
             f"{moving_at - restarted_at:.2f} s (sim) after the restart was started; reached at "
-            f"{summary['time_to_goal_s']} s"
+            f"{summary.time_to_goal_s} s"
         )
 
 
-def test_router_restart_is_survived_with_client_sessions(processes, env, tmp_path, capsys):
-    port = free_loopback_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    router_argv = apfnav_argv("router", "--listen", endpoint)
-    processes.start("router", router_argv)
-    assert wait_for_port("127.0.0.1", port, 15.0)
-    _, common = start_graph(processes, endpoint, mode="client")
-    with open_session(ConnectionOptions(mode="client", connect=(endpoint,))) as session:
-        recorder = OdomRecorder(session)
-        sim = start_sim(processes, common, tmp_path / "summary.json")
-        recorder.wait_until(lambda s: True if s and s[-1][0] > 4.0 else None)
+def test_router_restart_is_survived_with_client_sessions(router_process, processes, tmp_path, capsys):
+    endpoint = router_process.endpoint
+    connection = start_graph_without_sim(processes, endpoint, mode="client")
+    with GraphWatcher.open(endpoint, mode="client") as watcher:
+        sim = start_sim(processes, connection, tmp_path / "summary.json")
+        watcher.wait_for_sim_time(4.0)
         processes.get("router").kill()
-        killed_at, _ = recorder.latest()
-        time.sleep(1.5)
-        processes.start("router", router_argv)
-        assert wait_for_port("127.0.0.1", port, 15.0)
-        back_at = recorder.wait_until(lambda s: next((t for t, v in s if t > killed_at + 0.1), None), timeout_s=30)
-        moving_at = recorder.wait_until(lambda s: next((t for t, v in s if t > back_at and v > 0.0), None), 30)
+        killed_at, _ = watcher.latest()
+        time.sleep(1.5)  # the fault itself: the router stays down this long
+        router_process.start(processes)
+        back_at = watcher.wait_until(lambda w: next((t for t, v in w.samples if t > killed_at + 0.1), None), 30)
+        moving_at = watcher.wait_until(lambda w: next((t for t, v in w.samples if t > back_at and v > 0.0), None), 30)
         summary = finish(sim, tmp_path / "summary.json")
-    assert summary["outcome"] == "reached" and summary["collisions"] == 0, summary
+    assert summary.outcome == "reached" and summary.collisions == 0, summary
     with capsys.disabled():
         print(
             f"\n[router kill -9, 1.5 s down] odometry seen again at {back_at:.2f} s (sim), moving at "
-            f"{moving_at:.2f} s; reached at {summary['time_to_goal_s']} s (undisturbed: ~22 s)"
+            f"{moving_at:.2f} s; reached at {summary.time_to_goal_s} s (undisturbed: ~22 s)"
         )
 
 
@@ -216,35 +155,41 @@ class GarbageFlood(threading.Thread):
 
 
 def test_a_garbage_flood_during_a_whole_run_changes_nothing(router, processes, tmp_path, capsys):
-    _, common = start_graph(processes, router)
-    with open_session(ConnectionOptions(mode="peer", connect=(router,))) as session:
-        recorder = OdomRecorder(session)
-        flood = GarbageFlood(session)
+    connection = start_graph_without_sim(processes, router)
+    with GraphWatcher.open(router) as watcher:
+        flood = GarbageFlood(watcher.transport.session)
         flood.start()
         started = time.monotonic()
-        sim = start_sim(processes, common, tmp_path / "summary.json")
+        sim = start_sim(processes, connection, tmp_path / "summary.json")
         try:
             summary = finish(sim, tmp_path / "summary.json")
         finally:
             flood.stop.set()
             flood.join(5)
         elapsed = time.monotonic() - started
-        time.sleep(1.2)  # one more status round after the run
-        status = dict(recorder.status)
+        # The counts as each service reports them after the run (status goes out every second).
+        status = watcher.wait_until(
+            lambda w: all(s in w.status and w.status[s].rejected > 100 for s in ("sim", "apf", "lyapunov"))
+            and dict(w.status),
+            timeout_s=10.0,
+            what="every service reporting the flood it rejected",
+        )
     for name in ("apf", "lyapunov"):
         assert processes.get(name).exited() is None, f"{name} died"
     assert envelope_violations(summary, load_scenario(SCENARIO)) == []
-    assert status["sim"].rejected > 100 and status["apf"].rejected > 100 and status["lyapunov"].rejected > 100
     with capsys.disabled():
         print(
             f"\n[garbage flood] {flood.sent} bad payloads in {elapsed:.1f} s ({flood.sent / elapsed:.0f}/s); "
             f"rejected: sim {status['sim'].rejected}, apf {status['apf'].rejected}, "
-            f"lyapunov {status['lyapunov'].rejected}; outcome {summary['outcome']} at {summary['time_to_goal_s']} s"
+            f"lyapunov {status['lyapunov'].rejected}; outcome {summary.outcome} at {summary.time_to_goal_s} s"
         )
 
 
 def test_sigterm_stops_a_service_promptly(router, processes):
-    service = processes.start("apf", apfnav_argv("apf", "--scenario", SCENARIO, "--connect", router))
-    time.sleep(1.0)
-    os.kill(service.pid, signal.SIGTERM)
-    assert service.popen.wait(timeout=5) == 0
+    with GraphWatcher.open(router) as watcher:
+        start_graph_without_sim(processes, router)
+        watcher.wait_until(lambda w: "apf" in w.alive, what="apf alive")
+        service = processes.get("apf")
+        os.kill(service.pid, signal.SIGTERM)
+        assert service.popen.wait(timeout=5) == 0
+        watcher.wait_until(lambda w: "apf" not in w.alive, what="apf's token withdrawn")
