@@ -101,7 +101,9 @@ class RerunBridge:
     def __init__(self, shell: ServiceShell, core: BridgeCore) -> None:
         self.shell = shell
         self.core = core
-        self._queue: queue.Queue[tuple[float, Callable[[], list[LogItem]]] | None] = queue.Queue()
+        self._queue: queue.Queue[tuple[float, Callable[[], list[LogItem]], Callable[[], None] | None] | None] = (
+            queue.Queue()
+        )
         self.lags_s: list[float] = []
         self.logged = 0
         self._last_states: dict[str, str] = {}
@@ -111,7 +113,11 @@ class RerunBridge:
         self._route(keys.odom, Codec(Odometry), core.on_odom)
         self._route(keys.desired_pose, Codec(DesiredPose), core.on_desired)
         self._route(keys.cmd_vel, Codec(Twist), core.on_command)
-        self._route(keys.run_summary, Codec(RunSummary), core.on_summary)
+        shell.subscribe(
+            keys.run_summary,
+            Codec(RunSummary),
+            lambda summary: self.enqueue(lambda: core.on_summary(summary), after=self._summary_logged),
+        )
         shell.subscribe(keys.all_status, Codec(Status), self._on_status)
         shell.watch_alive(lambda service, alive: self.enqueue(lambda: core.on_alive(service, alive)))
         shell.fetch(
@@ -122,8 +128,13 @@ class RerunBridge:
         self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)
         self._worker.start()
 
-    def enqueue(self, convert: Callable[[], list[LogItem]]) -> None:
-        self._queue.put((time.perf_counter(), convert))
+    def enqueue(self, convert: Callable[[], list[LogItem]], after: Callable[[], None] | None = None) -> None:
+        """Convert and log on the worker thread; then call ``after`` (also there)."""
+        self._queue.put((time.perf_counter(), convert, after))
+
+    def _summary_logged(self) -> None:
+        # Said in the status at once, so whoever ends the recording knows the run is in it.
+        self.shell.set_state("running", "logged the run summary")
 
     def _route(self, key: str, codec: Codec, convert: Callable) -> None:
         self.shell.subscribe(key, codec, lambda message: self.enqueue(lambda: convert(message)))
@@ -138,7 +149,7 @@ class RerunBridge:
             entry = self._queue.get()
             if entry is None:
                 return
-            arrived, convert = entry
+            arrived, convert, after = entry
             try:
                 for item in convert():
                     if item.static:
@@ -147,6 +158,8 @@ class RerunBridge:
                         rr.set_time(TIMELINE, duration=item.time_s or 0.0)
                         rr.log(item.entity_path, item.archetype)
                     self.logged += 1
+                if after is not None:
+                    after()
             except Exception:
                 self.shell.log.exception("logging to rerun failed")
             self.lags_s.append(time.perf_counter() - arrived)

@@ -19,7 +19,6 @@ starts the four long-lived services, runs their healthchecks with
 """
 
 import contextlib
-import json
 import os
 import shutil
 import socket
@@ -32,6 +31,7 @@ from pathlib import Path
 
 import pytest
 
+from apfnav.common.messages import summary_from_json
 from tests.integration.conftest import REPO
 
 # Builds an image and runs five containers (about 1.5 min on a fresh machine): deselected from the
@@ -341,7 +341,7 @@ def test_compose_runs_paper_obstacle_to_the_goal_under_podman(podman, project, c
         mountpoint = run(
             ["podman", "volume", "inspect", "--format", "{{.Mountpoint}}", f"{project}_recordings"], podman, 30
         ).stdout.strip()
-        summary = json.loads((Path(mountpoint) / "summary.json").read_text())
+        summary = summary_from_json((Path(mountpoint) / "summary.json").read_bytes())
         latency = summary.get("loop_latency_us") or {}
         timings["loop latency (clients through the router)"] = (
             f"p50 {latency.get('p50')} us, p99 {latency.get('p99')} us"
@@ -354,7 +354,7 @@ def test_compose_runs_paper_obstacle_to_the_goal_under_podman(podman, project, c
         with capsys.disabled():
             print(f"\n[podman] {', '.join(f'{k}: {v}' for k, v in timings.items())}")
 
-    assert summary["scenario"] == "paper_obstacle"
-    assert summary["outcome"] == "reached", summary
-    assert summary["collisions"] == 0
-    assert summary["speed"] == 5.0
+    assert summary.scenario == "paper_obstacle"
+    assert summary.outcome == "reached", summary
+    assert summary.collisions == 0
+    assert summary.speed == 5.0

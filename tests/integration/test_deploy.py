@@ -1,6 +1,5 @@
 """Deployment: the compose file, and services on separate hosts (network namespaces) through one router."""
 
-import json
 import os
 import shutil
 import subprocess
@@ -9,7 +8,9 @@ import uuid
 import pytest
 import yaml
 
+from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
+from apfnav.services.graph import GraphSettings, member_argv
 from tests.integration.conftest import REPO
 
 pytestmark = pytest.mark.integration
@@ -106,22 +107,26 @@ def test_paper_scenario_across_four_hosts_through_one_router(hosts, processes, t
     router = f"tcp/{hosts.address['router']}:7447"
     processes.start("router", hosts.argv("router", apfnav_argv("router", "--listen", router)))
 
-    def on(host: str, *args: str) -> list[str]:
-        # Each peer listens on its own host's address, so gossip can link the peers directly.
-        return hosts.argv(host, apfnav_argv(*args, "--connect", router, "--listen", f"tcp/{hosts.address[host]}:0"))
-
-    processes.start("apf", on("apf", "apf", "--scenario", "paper_obstacle"))
-    processes.start("lyapunov", on("lyapunov", "lyapunov", "--scenario", "paper_obstacle"))
     summary_path = tmp_path / "summary.json"
-    sim = processes.start("sim", on("sim", "sim", "paper_obstacle", "--speed", "5", "--summary", str(summary_path)))
+    sim_args = ("--speed", "5", "--summary", str(summary_path))
+
+    def on(host: str) -> list[str]:
+        # Each peer listens on its own host's address, so gossip can link the peers directly.
+        connection = ["--connect", router, "--listen", f"tcp/{hosts.address[host]}:0"]
+        extra = sim_args if host == "sim" else ()
+        return hosts.argv(host, member_argv(host, "paper_obstacle", connection, GraphSettings(), *extra))
+
+    processes.start("apf", on("apf"))
+    processes.start("lyapunov", on("lyapunov"))
+    sim = processes.start("sim", on("sim"))
     assert sim.popen.wait(timeout=120) == 0
-    summary = json.loads(summary_path.read_text())
-    assert summary["outcome"] == "reached" and summary["collisions"] == 0
-    lat = summary["loop_latency_us"]
+    summary = summary_from_json(summary_path.read_bytes())
+    assert summary.outcome == "reached" and summary.collisions == 0
+    lat = summary.loop_latency_us
     with capsys.disabled():
         print(
-            f"\n[4 namespaces, real time x5] loop latency p50 {lat['p50']} us, p99 {lat['p99']} us; "
-            f"time to goal {summary['time_to_goal_s']} s"
+            f"\n[4 namespaces, real time x5] loop latency p50 {lat.p50} us, p99 {lat.p99} us; "
+            f"time to goal {summary.time_to_goal_s} s"
         )
 
 

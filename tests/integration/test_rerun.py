@@ -1,16 +1,18 @@
 """The Rerun bridge: a recorded run reads back complete; late joining; dying harmlessly; the web viewer."""
 
-import json
 import re
+import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
+from apfnav.services.graph import start_graph
 from apfnav.tools.report import read_recording
-from tests.integration.conftest import run_launcher
+from tests.integration.conftest import GraphWatcher, run_launcher
 
 pytestmark = pytest.mark.integration
 
@@ -53,23 +55,21 @@ def test_a_recorded_run_has_every_entity_one_v_row_per_command_and_the_final_pos
     missing = [p for p in ENTITY_PATHS if p not in rec.rows]
     assert missing == []
     # One command answers each step's odometry, plus the goal_reached answer that ended the run.
-    assert rec.rows["plots/v"] == summary["steps"] + 1
+    assert rec.rows["plots/v"] == summary.steps + 1
     t_robot, xy = rec.positions["world/robot"]
     # Rerun stores 2-D positions as float32: ~5e-7 m of rounding at 4.5 m.
-    assert xy[-1] == pytest.approx([summary["final_x"], summary["final_y"]], abs=1e-6)
-    assert t_robot[-1] == pytest.approx(summary["sim_time_s"])
+    assert xy[-1] == pytest.approx([summary.final_x, summary.final_y], abs=1e-6)
+    assert t_robot[-1] == pytest.approx(summary.sim_time_s)
     for entity in ("world/robot", "plots/v", "world/forces/net"):
         assert rec.timelines[entity] == {"sim_time"}
     t_v, v = rec.scalars["plots/v"]
-    assert np.all(np.diff(t_v) > 0) and t_v[-1] == pytest.approx(summary["sim_time_s"])
+    assert np.all(np.diff(t_v) > 0) and t_v[-1] == pytest.approx(summary.sim_time_s)
     assert np.max(np.abs(v)) <= 0.26 + 1e-9
     assert len(rec.static_points["world/obstacles"][0]) == 1
     assert any("reached" in text for text in rec.texts)
 
 
 def test_report_writes_the_trajectory_and_both_figures(recorded_run, env, tmp_path):
-    import subprocess
-
     path, _ = recorded_run
     done = subprocess.run(
         apfnav_argv("report", str(path), "--out", str(tmp_path)), env=env, capture_output=True, text=True, timeout=120
@@ -79,42 +79,47 @@ def test_report_writes_the_trajectory_and_both_figures(recorded_run, env, tmp_pa
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the doomed one was SIGKILLed mid-write
 def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, processes, tmp_path, capsys):
     common = ["--connect", router]
-    processes.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
-    processes.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
-    doomed = processes.start("doomed", apfnav_argv("bridge", "--save", str(tmp_path / "doomed.rrd"), *common))
     summary_path = tmp_path / "summary.json"
-    sim = processes.start(
-        "sim", apfnav_argv("sim", "paper_obstacle", "--speed", "1", "--summary", str(summary_path), *common)
-    )
-    time.sleep(3.0)
-    doomed.kill()
-    time.sleep(2.0)
-    import subprocess
-
-    late = subprocess.Popen(
-        apfnav_argv("bridge", "--scenario", "paper_obstacle", "--save", str(tmp_path / "late.rrd"), *common),
-        env=processes.env,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        sim.popen.wait(timeout=120)
-        time.sleep(1.0)
-        late.terminate()
-        _, stderr = late.communicate(timeout=60)
-    finally:
-        late.kill()
-    summary = json.loads(summary_path.read_text())
-    assert summary["outcome"] == "reached" and summary["collisions"] == 0
+    with GraphWatcher.open(router) as watcher:
+        start_graph(processes, "paper_obstacle", common, members=("apf", "lyapunov"))
+        doomed = processes.start("doomed", apfnav_argv("bridge", "--save", str(tmp_path / "doomed.rrd"), *common))
+        watcher.wait_until(lambda w: "rerun_bridge" in w.alive, what="the doomed bridge up")
+        sim_args = ("--speed", "1", "--summary", str(summary_path))
+        sim = start_graph(processes, "paper_obstacle", common, sim_args=sim_args, members=("sim",))["sim"]
+        watcher.wait_for_sim_time(2.0)
+        doomed.kill()  # mid-run, while it is logging
+        watcher.wait_until(lambda w: "rerun_bridge" not in w.alive, what="the doomed bridge's token gone")
+        killed_at = watcher.wait_for_sim_time(watcher.latest()[0] + 1.0)  # the graph ran on without it
+        late = subprocess.Popen(
+            apfnav_argv("bridge", "--scenario", "paper_obstacle", "--save", str(tmp_path / "late.rrd"), *common),
+            env=processes.env,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            sim.popen.wait(timeout=120)
+            watcher.wait_until(
+                lambda w: "rerun_bridge" in w.status and "run summary" in w.status["rerun_bridge"].detail,
+                what="the late bridge logging the run summary",
+            )
+            late.terminate()
+            _, stderr = late.communicate(timeout=60)
+        finally:
+            late.kill()
+    summary = summary_from_json(summary_path.read_bytes())
+    assert summary.outcome == "reached" and summary.collisions == 0
+    assert read_recording(tmp_path / "doomed.rrd").rows.get("world/robot", 0) > 0  # it was up and logging
     rec = read_recording(tmp_path / "late.rrd")
     assert len(rec.static_points["world/obstacles"][0]) == 1  # the map, although its put came long before
     t_robot, _ = rec.positions["world/robot"]
-    assert t_robot[0] > 2.0  # it joined mid-run ...
-    assert t_robot[-1] == pytest.approx(summary["sim_time_s"])  # ... and saw everything to the end
+    assert t_robot[0] > killed_at  # it joined mid-run ...
+    assert t_robot[-1] == pytest.approx(summary.sim_time_s)  # ... and saw everything to the end
+    assert any("reached" in text for text in rec.texts)
     t_v, _ = rec.scalars["plots/v"]
-    expected_commands = round((summary["sim_time_s"] - t_v[0]) / 0.02) + 1
+    expected_commands = round((summary.sim_time_s - t_v[0]) / 0.02) + 1
     assert len(t_v) >= expected_commands - 2, "the bridge dropped commands"
     lag = re.search(r"lag p50 ([\d.]+) us, p99 ([\d.]+) us", stderr)
     assert lag, stderr[-2000:]
@@ -135,6 +140,12 @@ CHROMIUM_FLAGS = [
     # The viewer asks for web fonts from outside; only loopback may be reached.
     "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
 ]
+
+
+def red_pixels(pixels):
+    """Pixels of the obstacles' red (shaded, so a hue test rather than an exact colour)."""
+    r, g, b = pixels[..., 0], pixels[..., 1], pixels[..., 2]
+    return int(np.count_nonzero((r > 110) & (g < 0.5 * r) & (b < 0.5 * r)))
 
 
 def screenshot_pixels(png_path):
@@ -162,16 +173,18 @@ def test_the_web_viewer_shows_a_recorded_run_in_a_real_browser(recorded_run, pro
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(web_viewer_url("127.0.0.1", web_port, grpc_port), wait_until="load", timeout=60_000)
             page.wait_for_selector("canvas", timeout=60_000)
-            # The wasm viewer needs real seconds to load and lay out; virtual time does not help.
-            page.wait_for_timeout(20_000)
-            page.screenshot(path=str(screenshot))
+            # The wasm viewer needs real seconds to load and lay out: screenshot until the map is drawn.
+            deadline = time.monotonic() + 90.0
+            while True:
+                page.screenshot(path=str(screenshot))
+                red = red_pixels(screenshot_pixels(screenshot))
+                if red > 300 or time.monotonic() > deadline:
+                    break
+                page.wait_for_timeout(1_000)
         finally:
             browser.close()
     pixels = screenshot_pixels(screenshot)
-    r, g, b = pixels[..., 0], pixels[..., 1], pixels[..., 2]
-    # Content, not a loading screen or a blank page: the obstacle disk is drawn in its red
-    # (shaded, so a hue test rather than an exact colour) ...
-    red = np.count_nonzero((r > 110) & (g < 0.5 * r) & (b < 0.5 * r))
+    # Content, not a loading screen or a blank page: the obstacle disk is drawn in its red.
     assert red > 300, f"no obstacle drawn ({red} red pixels); see {screenshot}"
     # ... and the page is not one flat colour (the viewer's panels are mostly white; plots and text add the rest).
     _, counts = np.unique(pixels.reshape(-1, 3), axis=0, return_counts=True)

@@ -9,13 +9,12 @@ import zenoh
 
 from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.keys import Keys
-from apfnav.common.messages import Odometry, Twist, summary_to_builtins
-from apfnav.common.processes import apfnav_argv, free_loopback_port, wait_for_port
+from apfnav.common.messages import Odometry, Twist, summary_from_json
 from apfnav.common.scenario import load_scenario
 from apfnav.common.security import IDENTITIES, make_certificates
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.services.graph import run_in_process
-from tests.integration.test_stack import motion_of
+from apfnav.services.graph import run_in_process, start_graph, start_router
+from tests.envelope import motion_of
 
 pytestmark = [
     pytest.mark.integration,
@@ -52,22 +51,16 @@ class Hijacker:
 
 
 def run_graph(processes, endpoint, tmp_path, extra):
-    common = ["--connect", endpoint, *extra]
-    processes.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", *common))
-    processes.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "paper_obstacle", *common))
     summary_path = tmp_path / "summary.json"
-    sim = processes.start(
-        "sim", apfnav_argv("sim", "paper_obstacle", "--lockstep", "--summary", str(summary_path), *common)
-    )
-    sim.popen.wait(timeout=120)
-    return json.loads(summary_path.read_text())
+    sim_args = ("--lockstep", "--summary", str(summary_path))
+    graph = start_graph(processes, "paper_obstacle", ["--connect", endpoint, *extra], sim_args=sim_args)
+    graph["sim"].popen.wait(timeout=120)
+    return summary_from_json(summary_path.read_bytes())
 
 
 def test_without_a_certificate_nobody_gets_in(certs, processes):
-    port = free_loopback_port()
-    processes.start("router", apfnav_argv("router", "--secure", str(certs), "--listen", f"tls/127.0.0.1:{port}"))
-    assert wait_for_port("127.0.0.1", port, 15)
-    for endpoint, tls in ((f"tls/127.0.0.1:{port}", True), (f"tcp/127.0.0.1:{port}", False)):
+    router = start_router(processes, str(certs))
+    for endpoint, tls in ((router.endpoint, True), (router.endpoint.replace("tls/", "tcp/"), False)):
         config = zenoh.Config()
         config.insert_json5("mode", '"client"')
         config.insert_json5("scouting/multicast/enabled", "false")
@@ -81,18 +74,15 @@ def test_without_a_certificate_nobody_gets_in(certs, processes):
 
 
 def test_a_valid_certificate_without_the_controller_identity_cannot_drive_the_robot(certs, processes, tmp_path):
-    port = free_loopback_port()
-    endpoint = f"tls/127.0.0.1:{port}"
-    processes.start("router", apfnav_argv("router", "--secure", str(certs), "--listen", endpoint))
-    assert wait_for_port("127.0.0.1", port, 15)
+    endpoint = start_router(processes, str(certs)).endpoint
     options = ConnectionOptions(mode="client", connect=(endpoint,), secure_dir=certs, identity="visitor")
     with open_session(options) as session:
         hijacker = Hijacker(session)
         summary = run_graph(processes, endpoint, tmp_path, ["--secure", str(certs)])
     assert hijacker.sent > 500  # it saw the odometry and answered every step
-    reference = summary_to_builtins(run_in_process(load_scenario("paper_obstacle")))
+    reference = run_in_process(load_scenario("paper_obstacle"))
     # Reached on exactly the planned path: not one forged command got through the router.
-    assert motion_of(summary) == motion_of(reference) | {"clock": "lockstep", "speed": 0.0}
+    assert motion_of(summary) == motion_of(reference)
 
 
 def test_the_same_attack_without_the_secure_profile_does_take_over(router, processes, tmp_path):
@@ -101,12 +91,12 @@ def test_the_same_attack_without_the_secure_profile_does_take_over(router, proce
         hijacker = Hijacker(session)
         summary = run_graph(processes, router, tmp_path, [])
     assert hijacker.sent > 0
-    reference = summary_to_builtins(run_in_process(load_scenario("paper_obstacle")))
-    assert motion_of(summary) != motion_of(reference) | {"clock": "lockstep", "speed": 0.0}
+    reference = run_in_process(load_scenario("paper_obstacle"))
+    assert motion_of(summary) != motion_of(reference)
 
 
 def test_the_launcher_runs_the_whole_graph_in_the_secure_profile(certs, env):
     from tests.integration.conftest import run_launcher
 
     rc, summary, stderr = run_launcher(env, "paper_no_obstacle", "--lockstep", "--secure", str(certs))
-    assert (rc, summary["outcome"]) == (0, "reached"), stderr[-2000:]
+    assert (rc, summary.outcome) == (0, "reached"), stderr[-2000:]

@@ -1,13 +1,14 @@
 """The built wheel works from outside the repository, under the apfnav namespace only."""
 
-import json
 import shutil
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import pytest
 
+from apfnav.common.messages import summary_from_json
 from tests.integration.conftest import REPO
 
 pytestmark = pytest.mark.integration
@@ -43,6 +44,18 @@ def test_wheel_puts_everything_under_the_apfnav_namespace(installed_wheel):
     assert "apfnav/services/sim/core.py" in names
 
 
+def test_every_package_folder_of_the_checkout_ships_in_the_wheel(installed_wheel):
+    wheel, _ = installed_wheel
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for folder in ("apfnav", "common", "services", "tools"):
+        for init in (REPO / folder).rglob("__init__.py"):
+            relative = init.relative_to(REPO)
+            inside = relative if folder == "apfnav" else Path("apfnav") / relative
+            assert inside.as_posix() in names, f"{relative.parent} is not in the wheel: add it to pyproject.toml"
+            for module in init.parent.glob("*.py"):
+                assert (inside.parent / module.name).as_posix() in names, f"{module} is missing from the wheel"
+
+
 def test_installed_wheel_runs_a_scenario_from_another_directory(installed_wheel, env, tmp_path):
     _, target = installed_wheel
     run_env = env | {"PYTHONPATH": str(target)}
@@ -64,4 +77,4 @@ def test_installed_wheel_runs_a_scenario_from_another_directory(installed_wheel,
         timeout=120,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    assert json.loads(done.stdout.splitlines()[-1])["outcome"] == "reached"
+    assert summary_from_json(done.stdout.splitlines()[-1]).outcome == "reached"
