@@ -40,6 +40,18 @@ def finish(sim, summary_path, timeout_s=120.0):
     return summary_from_json(summary_path.read_bytes())
 
 
+def finish_reached(sim, summary_path):
+    """The sim's summary, which must say the goal was reached without a collision."""
+    summary = finish(sim, summary_path)
+    assert summary.outcome == "reached" and summary.collisions == 0, summary
+    return summary
+
+
+def report(capsys, line):
+    with capsys.disabled():
+        print(f"\n{line}")
+
+
 @pytest.mark.parametrize("victim", ["apf", "lyapunov"])
 def test_killed_service_stops_the_robot_within_half_a_second_and_the_run_recovers_after_restart(
     victim, router, processes, tmp_path, capsys
@@ -62,14 +74,12 @@ def test_killed_service_stops_the_robot_within_half_a_second_and_the_run_recover
         moving_at = watcher.wait_until(
             lambda w: next((t for t, v in w.samples if t > restarted_at and v > 0.0), None), timeout_s=30.0
         )
-        summary = finish(sim, tmp_path / "summary.json")
-    assert summary.outcome == "reached" and summary.collisions == 0, summary
-    with capsys.disabled():
-        print(
-            f"\n[{victim} kill -9] stopped {stopped_at - killed_at:.2f} s (sim) after the kill; moving again "
-            f"{moving_at - restarted_at:.2f} s (sim) after the restart was started; reached at "
-            f"{summary.time_to_goal_s} s"
-        )
+        summary = finish_reached(sim, tmp_path / "summary.json")
+    report(
+        capsys,
+        f"[{victim} kill -9] stopped {stopped_at - killed_at:.2f} s (sim) after the kill; moving again "
+        f"{moving_at - restarted_at:.2f} s (sim) after the restart was started; reached at {summary.time_to_goal_s} s",
+    )
 
 
 def test_router_restart_is_survived_with_client_sessions(router_process, processes, tmp_path, capsys):
@@ -84,13 +94,12 @@ def test_router_restart_is_survived_with_client_sessions(router_process, process
         router_process.start(processes)
         back_at = watcher.wait_until(lambda w: next((t for t, v in w.samples if t > killed_at + 0.1), None), 30)
         moving_at = watcher.wait_until(lambda w: next((t for t, v in w.samples if t > back_at and v > 0.0), None), 30)
-        summary = finish(sim, tmp_path / "summary.json")
-    assert summary.outcome == "reached" and summary.collisions == 0, summary
-    with capsys.disabled():
-        print(
-            f"\n[router kill -9, 1.5 s down] odometry seen again at {back_at:.2f} s (sim), moving at "
-            f"{moving_at:.2f} s; reached at {summary.time_to_goal_s} s (undisturbed: ~22 s)"
-        )
+        summary = finish_reached(sim, tmp_path / "summary.json")
+    report(
+        capsys,
+        f"[router kill -9, 1.5 s down] odometry seen again at {back_at:.2f} s (sim), moving at "
+        f"{moving_at:.2f} s; reached at {summary.time_to_goal_s} s (undisturbed: ~22 s)",
+    )
 
 
 def garbage_payloads(rng: random.Random) -> list[bytes]:
@@ -177,12 +186,12 @@ def test_a_garbage_flood_during_a_whole_run_changes_nothing(router, processes, t
     for name in ("apf", "lyapunov"):
         assert processes.get(name).exited() is None, f"{name} died"
     assert envelope_violations(summary, load_scenario(SCENARIO)) == []
-    with capsys.disabled():
-        print(
-            f"\n[garbage flood] {flood.sent} bad payloads in {elapsed:.1f} s ({flood.sent / elapsed:.0f}/s); "
-            f"rejected: sim {status['sim'].rejected}, apf {status['apf'].rejected}, "
-            f"lyapunov {status['lyapunov'].rejected}; outcome {summary.outcome} at {summary.time_to_goal_s} s"
-        )
+    report(
+        capsys,
+        f"[garbage flood] {flood.sent} bad payloads in {elapsed:.1f} s ({flood.sent / elapsed:.0f}/s); "
+        f"rejected: sim {status['sim'].rejected}, apf {status['apf'].rejected}, "
+        f"lyapunov {status['lyapunov'].rejected}; outcome {summary.outcome} at {summary.time_to_goal_s} s",
+    )
 
 
 def test_sigterm_stops_a_service_promptly(router, processes):

@@ -72,38 +72,37 @@ def cmdline(pid):
         return f.read().split(b"\0")
 
 
-def test_ctrl_c_stops_every_process_and_reports_an_error_outcome(env, marker, router):
-    with GraphWatcher.open(router) as watcher:
-        launcher = start_launcher(env, "paper_obstacle", "--speed", "1", "--connect", router)
-        try:
-            watcher.wait_for_sim_time(1.0)  # the graph is up and the robot under way
-            launcher.send_signal(signal.SIGINT)
-            out, _ = launcher.communicate(timeout=30)
-        finally:
-            launcher.kill()
-    assert launcher.returncode == 1
-    summary = summary_from_json(out.strip().splitlines()[-1])
-    assert summary.outcome == "error" and "signal" in summary.detail
-    assert summary.sim_time_s >= 1.0  # the sim's own summary, cut short: where the robot really was
-    assert [p for p in pids_with_marker(marker) if cmdline(p)[3:4] != [b"router"]] == []
-
-
-def test_a_child_that_dies_ends_the_run_with_an_error_and_no_orphans(env, marker, router):
+def interrupt_a_run(env, marker, router, interrupt):
+    """Start ``apfnav run`` on ``router``, ``interrupt(watcher, launcher)`` once the robot is under way;
+    the summary it printed. Afterwards no process of the run is left (the fixture's router is not its)."""
     with GraphWatcher.open(router) as watcher:
         launcher = start_launcher(env, "paper_obstacle", "--speed", "1", "--connect", router)
         try:
             watcher.wait_until(lambda w: {"sim", "apf", "lyapunov"} <= w.alive, what="the graph alive")
-            watcher.wait_for_sim_time(0.5)
-            children = [pid for pid in pids_with_marker(marker) if pid != launcher.pid]
-            apf = next(pid for pid in children if cmdline(pid)[3:4] == [b"apf"])
-            subprocess.run(["kill", "-9", str(apf)], check=True)
+            watcher.wait_for_sim_time(1.0)
+            interrupt(launcher)
             out, _ = launcher.communicate(timeout=30)
         finally:
             launcher.kill()
     assert launcher.returncode == 1
-    summary = summary_from_json(out.strip().splitlines()[-1])
-    assert summary.outcome == "error" and "apf exited" in summary.detail
     assert [p for p in pids_with_marker(marker) if cmdline(p)[3:4] != [b"router"]] == []
+    return summary_from_json(out.strip().splitlines()[-1])
+
+
+def test_ctrl_c_stops_every_process_and_reports_an_error_outcome(env, marker, router):
+    summary = interrupt_a_run(env, marker, router, lambda launcher: launcher.send_signal(signal.SIGINT))
+    assert summary.outcome == "error" and "signal" in summary.detail
+    assert summary.sim_time_s >= 1.0  # the sim's own summary, cut short: where the robot really was
+
+
+def test_a_child_that_dies_ends_the_run_with_an_error_and_no_orphans(env, marker, router):
+    def kill_apf(launcher):
+        children = [pid for pid in pids_with_marker(marker) if pid != launcher.pid]
+        apf = next(pid for pid in children if cmdline(pid)[3:4] == [b"apf"])
+        subprocess.run(["kill", "-9", str(apf)], check=True)
+
+    summary = interrupt_a_run(env, marker, router, kill_apf)
+    assert summary.outcome == "error" and "apf exited" in summary.detail
 
 
 def test_launcher_takes_the_router_from_the_environment_and_connect_more_than_once(env, router):
