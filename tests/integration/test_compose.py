@@ -342,9 +342,9 @@ def test_compose_runs_paper_obstacle_to_the_goal_under_podman(podman, project, c
             ["podman", "volume", "inspect", "--format", "{{.Mountpoint}}", f"{project}_recordings"], podman, 30
         ).stdout.strip()
         summary = summary_from_json((Path(mountpoint) / "summary.json").read_bytes())
-        latency = summary.get("loop_latency_us") or {}
+        latency = summary.loop_latency_us
         timings["loop latency (clients through the router)"] = (
-            f"p50 {latency.get('p50')} us, p99 {latency.get('p99')} us"
+            f"p50 {latency and latency.p50} us, p99 {latency and latency.p99} us"
         )
         recording = Path(mountpoint) / "run.rrd"
         assert recording.exists() and recording.stat().st_size > 0, "the bridge wrote no recording"
