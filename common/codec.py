@@ -13,19 +13,21 @@ from typing import Generic, TypeVar
 
 import msgspec
 
-from .messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Status, Twist
+from .messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RunSummary, Status, Twist
 
 T = TypeVar("T")
 
 #: Every tagged message. Decoding against the union makes the tag mandatory and
 #: lets a wrong-type error name both types (msgspec accepts a missing tag when
 #: decoding a single tagged Struct).
-AnyMessage = Odometry | DesiredPose | Twist | Goal | ObstacleMap | Status | RunSummary
+AnyMessage = Odometry | DesiredPose | Twist | Goal | ObstacleMap | Status | RunSummary | LaserScan
 
 #: Ordinary messages are ~100-300 bytes; anything far larger is garbage or an attack.
 DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
 #: An obstacle map of 10^5 circles is ~2.7 MB of MessagePack.
 OBSTACLE_MAP_MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
+#: A scan of the most beams a LaserScan may have (10^5 ranges, 9 bytes each).
+SCAN_MAX_PAYLOAD_BYTES = 1024 * 1024
 
 _ENCODER = msgspec.msgpack.Encoder()
 

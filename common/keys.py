@@ -53,6 +53,10 @@ class Keys:
         return f"{self.namespace}/goal"
 
     @property
+    def scan(self) -> str:
+        return f"{self.namespace}/scan"
+
+    @property
     def obstacles(self) -> str:
         return f"{self.namespace}/obstacles"
 

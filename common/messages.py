@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
+import numpy as np
 
 # Bounds are generous physical limits; their job is to reject NaN/inf (which
 # fail every comparison) and garbage, not to enforce robot limits.
@@ -109,16 +110,61 @@ class Workspace(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class ObstacleMap(msgspec.Struct, tag=True, frozen=True):
-    """Circle obstacles as parallel arrays (compact for 10^5 circles) plus the bounds."""
+    """Static circles and walls (segments) as parallel arrays (compact for 10^5 circles), plus the bounds.
+
+    The walls were added with defaults, so an older reader still decodes the map (and ignores them).
+    Moving obstacles are never listed: only the lidar sees them.
+    """
 
     workspace: Workspace
     xs: list[Metres] = []
     ys: list[Metres] = []
     radii: list[PositiveMetres] = []
+    wall_x1: list[Metres] = []
+    wall_y1: list[Metres] = []
+    wall_x2: list[Metres] = []
+    wall_y2: list[Metres] = []
 
     def __post_init__(self) -> None:
         if not (len(self.xs) == len(self.ys) == len(self.radii)):
             raise ValueError("obstacle arrays xs, ys, radii differ in length")
+        if not (len(self.wall_x1) == len(self.wall_y1) == len(self.wall_x2) == len(self.wall_y2)):
+            raise ValueError("wall arrays wall_x1, wall_y1, wall_x2, wall_y2 differ in length")
+
+
+class LaserScan(msgspec.Struct, tag=True, frozen=True):
+    """One lidar sweep (design.md's ``robot/scan``), taken from the pose of the odometry at ``stamp``.
+
+    ``ranges_m[k]`` is the range of the beam at angle_min + k·increment (sensor frame,
+    counter-clockwise from the heading), from the sensor ``offset_x_m`` ahead of the body's
+    centre (negative: behind it). REP 117: +inf is no return within range, −inf a return nearer
+    than range_min; NaN and negative ranges are refused. ``angle_max_rad`` (as in ROS's
+    LaserScan) makes the beam count checkable: it must be (angle_max − angle_min)/increment + 1.
+    """
+
+    stamp: Stamp
+    angle_min_rad: Radians
+    angle_max_rad: Radians
+    angle_increment_rad: Annotated[float, msgspec.Meta(gt=0.0, le=7.0)]
+    range_min_m: Annotated[float, msgspec.Meta(ge=0.0, le=1e4)]
+    range_max_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)]
+    ranges_m: Annotated[list[float], msgspec.Meta(min_length=1, max_length=100_000)]
+    offset_x_m: Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)] = 0.0
+
+    def __post_init__(self) -> None:
+        span = self.angle_max_rad - self.angle_min_rad
+        expected = span / self.angle_increment_rad + 1.0
+        if span < 0.0 or abs(expected - len(self.ranges_m)) > 1e-3 * max(1.0, expected):
+            raise ValueError(
+                f"{len(self.ranges_m)} ranges for angles {self.angle_min_rad}..{self.angle_max_rad} "
+                f"every {self.angle_increment_rad} rad (expected {expected:.3f})"
+            )
+        if self.range_min_m >= self.range_max_m:
+            raise ValueError("range_min_m must be below range_max_m")
+        ranges = np.asarray(self.ranges_m)
+        finite = np.isfinite(ranges)
+        if np.isnan(ranges).any() or (ranges[finite] < 0.0).any() or (ranges[finite] > 1e6).any():
+            raise ValueError("ranges must be 0..1e6 m, +inf (no return) or -inf (too near); NaN is never sent")
 
 
 ServiceState = Literal["starting", "waiting", "running", "holding", "stalled", "stopped", "finished", "error"]

@@ -47,6 +47,57 @@ class Circle(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     radius: PositiveMetres
 
 
+class Wall(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A line segment: blocks the body and the lidar's beams."""
+
+    x1: Metres
+    y1: Metres
+    x2: Metres
+    y2: Metres
+
+    @property
+    def length_m(self) -> float:
+        return math.hypot(self.x2 - self.x1, self.y2 - self.y1)
+
+
+Waypoint = Annotated[list[Metres], msgspec.Meta(min_length=2, max_length=2)]
+Speed = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]
+
+
+class Mover(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A moving circle: constant (vx, vy) reflected at the workspace bounds, or back and forth along waypoints.
+
+    The sim moves it and the lidar sees it; the ObstacleMap never lists it.
+    """
+
+    x: Metres
+    y: Metres
+    radius: PositiveMetres
+    vx: Speed | None = None
+    vy: Speed | None = None
+    waypoints: list[Waypoint] | None = None
+    speed: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] | None = None
+
+
+class Lidar(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The simulated 2-D lidar (defaults: TurtleBot3's LDS-01)."""
+
+    rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=1000.0)] = 5.0
+    beams: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 360
+    range_min_m: Annotated[float, msgspec.Meta(ge=0.0, le=1e3)] = 0.12
+    range_max_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e3)] = 3.5
+    noise_std_m: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.01
+    offset_x_m: Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)] = -0.064
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 1
+
+    def __post_init__(self) -> None:
+        if self.range_min_m >= self.range_max_m:
+            raise ValueError("lidar range_min_m must be below range_max_m")
+
+
+ObstacleSource = Literal["map", "scan"]
+
+
 class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The envelope a run should meet; read by tests and benchmarks, ignored by services."""
 
@@ -54,6 +105,12 @@ class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_time_s: PositiveSeconds | None = None
     min_clearance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1e6)] | None = None
     goal_tolerance_m: PositiveMetres = 0.05
+    #: The planner's obstacle source the scenario is meant for; None: both (movers need the scan).
+    obstacles: ObstacleSource | None = None
+
+    @property
+    def modes(self) -> tuple[ObstacleSource, ...]:
+        return ("map", "scan") if self.obstacles is None else (self.obstacles,)
 
 
 class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -65,6 +122,9 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     robot_radius: PositiveMetres = WAFFLE_PI_RADIUS_M
     time_limit_s: PositiveSeconds = 120.0
     obstacles: list[Circle] = []
+    walls: list[Wall] = []
+    movers: list[Mover] = []
+    lidar: Lidar = Lidar()
     expected: Expected | None = None
 
     @property
@@ -75,11 +135,16 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return Goal(x=self.goal.x, y=self.goal.y, theta=self.goal.theta, tolerance_m=self.goal_tolerance_m)
 
     def obstacle_map(self) -> ObstacleMap:
+        """What the map tells the planner: the static circles and the walls (never the movers)."""
         return ObstacleMap(
             workspace=self.workspace,
             xs=[c.x for c in self.obstacles],
             ys=[c.y for c in self.obstacles],
             radii=[c.radius for c in self.obstacles],
+            wall_x1=[w.x1 for w in self.walls],
+            wall_y1=[w.y1 for w in self.walls],
+            wall_x2=[w.x2 for w in self.walls],
+            wall_y2=[w.y2 for w in self.walls],
         )
 
     @property
@@ -101,6 +166,37 @@ def _check_geometry(scenario: Scenario) -> None:
     for i, c in enumerate(scenario.obstacles):
         if math.hypot(scenario.start.x - c.x, scenario.start.y - c.y) < c.radius + r:
             raise ValueError(f"start overlaps obstacle {i} - at `$.obstacles[{i}]`")
+    for i, wall in enumerate(scenario.walls):
+        if wall.length_m < 1e-6:
+            raise ValueError(f"wall {i} has zero length - at `$.walls[{i}]`")
+        if _segment_distance(scenario.start.x, scenario.start.y, wall) < r:
+            raise ValueError(f"start overlaps wall {i} - at `$.walls[{i}]`")
+    for i, mover in enumerate(scenario.movers):
+        _check_mover(scenario, i, mover)
+
+
+def _segment_distance(x: float, y: float, wall: Wall) -> float:
+    sx, sy = wall.x2 - wall.x1, wall.y2 - wall.y1
+    t = max(0.0, min(1.0, ((x - wall.x1) * sx + (y - wall.y1) * sy) / (sx * sx + sy * sy)))
+    return math.hypot(x - (wall.x1 + t * sx), y - (wall.y1 + t * sy))
+
+
+def _check_mover(scenario: Scenario, i: int, mover: Mover) -> None:
+    at = f"`$.movers[{i}]`"
+    by_velocity = mover.vx is not None or mover.vy is not None
+    by_waypoints = mover.waypoints is not None or mover.speed is not None
+    if by_velocity == by_waypoints:
+        which = "both" if by_velocity else "neither"
+        raise ValueError(f"mover {i} needs either vx/vy or waypoints with a speed, not {which} - at {at}")
+    if by_waypoints and (not mover.waypoints or mover.speed is None):
+        raise ValueError(f"mover {i}: waypoints need a speed and at least one point - at {at}")
+    ws = scenario.workspace
+    r = mover.radius
+    if not (ws.x_min + r < mover.x < ws.x_max - r and ws.y_min + r < mover.y < ws.y_max - r):
+        raise ValueError(f"mover {i} does not fit inside the workspace at its start - at {at}")
+    for j, wall in enumerate(scenario.walls):
+        if _segment_distance(mover.x, mover.y, wall) < mover.radius:
+            raise ValueError(f"mover {i} starts inside wall {j} - at {at}")
 
 
 def parse_scenario(data: bytes | str, source: str, fmt: Literal["toml", "json"]) -> Scenario:

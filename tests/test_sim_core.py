@@ -85,7 +85,7 @@ def test_a_collision_stops_the_robot_at_contact_and_is_counted():
             break
     assert collided and sim.collisions == 1
     assert sim.state.v == 0.0
-    assert sim.clearances(sim.state.x, sim.state.y)[0] >= 0.0  # stopped outside the obstacle
+    assert sim.clearances(sim.state.x, sim.state.y, sim.stamp).circles >= 0.0  # stopped outside the obstacle
 
 
 def test_stamps_are_exact_multiples_of_the_period():

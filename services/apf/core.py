@@ -5,7 +5,8 @@ clearances) and :mod:`apfnav.common.field` ((A2)–(A7)); this module keeps only
 what one evaluation needs between calls: the obstacle buffers, the goal, the
 stall detector, the stamp order and the last answer.
 
-(A1) clearance d_i = max(‖p − c_i‖ − r_i − r_b, d_min): (G1) clamped, so the field stays finite in contact.
+(A1) clearance d_i = max(‖p − c_i‖ − r_i − r_b, d_min): (G1) clamped, so the field stays finite in contact;
+     a wall is one term at its nearest point, d_j = max(dist(p, segment_j) − r_b, d_min) (G2).
 
 Without (A5) the field is conservative: F = −∇U with U = U_att + f(ρ) Σ U_rep,i.
 All obstacles are evaluated in one pass of numpy over preallocated buffers.
@@ -30,7 +31,7 @@ from apfnav.common.field import (
     repulsive_magnitudes,
     vortex_force,
 )
-from apfnav.common.geometry import circle_clearances
+from apfnav.common.geometry import circle_clearances, segment_clearances
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry
 
 
@@ -111,6 +112,7 @@ class ApfPlanner:
         self.config = config or ApfConfig()
         self.goal: Goal | None = None
         self.set_obstacles(np.empty(0), np.empty(0), np.empty(0))
+        self.set_walls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
         self._stall = StallDetector(
             self.config.stall_window_s, self.config.stall_progress_m, self.config.goal_tolerance_m
         )
@@ -133,12 +135,19 @@ class ApfPlanner:
         self._tmp = np.empty(n)
         self._mask = np.empty(n, dtype=bool)
 
+    def set_walls(self, x1: np.ndarray, y1: np.ndarray, x2: np.ndarray, y2: np.ndarray) -> None:
+        """Replace the wall set: each segment is one repulsive term from its nearest point (G2)."""
+        self._walls = tuple(np.ascontiguousarray(v, dtype=float) for v in (x1, y1, x2, y2))
+
     def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
-        self.set_obstacles(np.asarray(obstacle_map.xs), np.asarray(obstacle_map.ys), np.asarray(obstacle_map.radii))
+        m = obstacle_map
+        self.set_obstacles(np.asarray(m.xs), np.asarray(m.ys), np.asarray(m.radii))
+        self.set_walls(np.asarray(m.wall_x1), np.asarray(m.wall_y1), np.asarray(m.wall_x2), np.asarray(m.wall_y2))
 
     @property
     def obstacle_count(self) -> int:
-        return len(self._cx)
+        """Circles plus walls: the repulsive terms the field may have."""
+        return len(self._cx) + len(self._walls[0])
 
     def set_goal(self, goal: Goal) -> None:
         if self.goal != goal:
@@ -162,6 +171,10 @@ class ApfPlanner:
         np.less(d2, self._reach_sq, out=self._mask)
         idx = np.flatnonzero(self._mask)
         clearance, nx, ny = circle_clearances(dx[idx], dy[idx], self._grown[idx], d2[idx])
+        if self._walls[0].size:
+            wall_clearance, wall_nx, wall_ny = segment_clearances(x, y, *self._walls, self.config.robot_radius_m)
+            clearance = np.concatenate([clearance, wall_clearance])
+            nx, ny = np.concatenate([nx, wall_nx]), np.concatenate([ny, wall_ny])
         d = np.maximum(clearance, self.config.min_clearance_m)
         inside = d < self.config.q_star_m
         return d[inside], nx[inside], ny[inside]

@@ -27,7 +27,7 @@ import numpy as np
 
 from apfnav.common.episode import AnswerCache, StampOrder
 from apfnav.common.field import at_rest, check_goal, heading_error
-from apfnav.common.geometry import approaching_bounds, circle_clearances, wrap_angle
+from apfnav.common.geometry import approaching_bounds, circle_clearances, segment_clearances, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState, Workspace
 
 
@@ -113,13 +113,18 @@ class CollisionMonitor:
         self.stop_distance_m = stop_distance_m
         self.robot_radius_m = robot_radius_m
         self._cx = self._cy = self._grown = np.empty(0)
+        self._walls: tuple[np.ndarray, ...] = (np.empty(0),) * 4
         self._workspace: Workspace | None = None
 
     def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
-        self._cx = np.asarray(obstacle_map.xs, dtype=float)
-        self._cy = np.asarray(obstacle_map.ys, dtype=float)
-        self._grown = np.asarray(obstacle_map.radii, dtype=float) + self.robot_radius_m
-        self._workspace = obstacle_map.workspace
+        m = obstacle_map
+        self.set_circles(np.asarray(m.xs, dtype=float), np.asarray(m.ys, dtype=float), np.asarray(m.radii, dtype=float))
+        self._walls = tuple(np.asarray(v, dtype=float) for v in (m.wall_x1, m.wall_y1, m.wall_x2, m.wall_y2))
+        self._workspace = m.workspace
+
+    def set_circles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
+        """The circles to watch (scan mode: the returns as points of radius 0)."""
+        self._cx, self._cy, self._grown = xs, ys, radii + self.robot_radius_m
 
     def blocks(self, x: float, y: float, theta: float, v: float) -> bool:
         """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone."""
@@ -129,6 +134,10 @@ class CollisionMonitor:
         if self._cx.size:
             clearance, nx, ny = circle_clearances(x - self._cx, y - self._cy, self._grown)
             # n_i points from the obstacle to the robot: moving against it is moving towards the obstacle.
+            if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
+                return True
+        if self._walls[0].size:
+            clearance, nx, ny = segment_clearances(x, y, *self._walls, self.robot_radius_m)
             if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True
         if self._workspace is None:

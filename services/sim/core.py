@@ -2,7 +2,8 @@
 
 The plant is the unicycle ẋ = v cos φ, ẏ = v sin φ, φ̇ = ω, integrated exactly
 under a zero-order hold of (v, ω) over each period ((G4) :func:`~apfnav.common.geometry.arc_step`);
-collisions and clearances are (G1) and (G3) of :mod:`apfnav.common.geometry`. Commands
+collisions and clearances are (G1)–(G3) of :mod:`apfnav.common.geometry`, to circles,
+walls, movers (placed at each sim time by :mod:`apfnav.common.world`) and the bounds. Commands
 are limited to the Waffle Pi's 0.26 m/s and 1.82 rad/s and, optionally, to an
 acceleration limit (1.0 m/s² linear, as in the TurtleBot3 Gazebo diff drive).
 A command older than ``cmd_timeout_s`` of sim time is replaced by a stop, like
@@ -21,6 +22,7 @@ from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
 from apfnav.common.messages import Odometry, Outcome, RunSummary, Twist
 from apfnav.common.scenario import Scenario
 from apfnav.common.stats import percentiles_us
+from apfnav.common.world import MoverPaths, StaticWorld
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -61,12 +63,33 @@ class RobotState:
 
 
 @dataclass
+class Clearances:
+    """The body's clearances at one pose and time, metres (inf: nothing of that kind)."""
+
+    circles: float
+    walls: float
+    movers: float
+    bounds: float
+
+    @property
+    def obstacles(self) -> float:
+        """What the summary's min_clearance_m covers: circles, walls and movers."""
+        return min(self.circles, self.walls, self.movers)
+
+    def touched(self) -> str | None:
+        """What the body overlaps, if anything."""
+        for name, value in (("an obstacle", self.circles), ("a wall", self.walls), ("a mover", self.movers)):
+            if value < 0.0:
+                return name
+        return "the workspace bound" if self.bounds < 0.0 else None
+
+
+@dataclass
 class StepResult:
     """What one step did."""
 
     collided: bool
-    obstacle_clearance_m: float  # smallest body-to-circle clearance after the step (inf: none)
-    wall_clearance_m: float
+    clearances: Clearances
 
 
 class WaffleSim:
@@ -78,9 +101,8 @@ class WaffleSim:
         s = scenario.start
         self.state = RobotState(s.x, s.y, s.theta)
         self.step_index = 0
-        self._cx = np.array([c.x for c in scenario.obstacles], dtype=float)
-        self._cy = np.array([c.y for c in scenario.obstacles], dtype=float)
-        self._grown = np.array([c.radius for c in scenario.obstacles], dtype=float) + scenario.robot_radius
+        self.world = StaticWorld.of(scenario)
+        self.movers = MoverPaths.of(scenario)
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf
         self.collisions = 0
@@ -109,13 +131,22 @@ class WaffleSim:
             return 0.0, 0.0
         return self._last_command.v, self._last_command.omega
 
-    def clearances(self, x: float, y: float) -> tuple[float, float]:
-        """(smallest body-to-circle clearance, smallest body-to-wall clearance) at (x, y), metres."""
-        r = self.scenario.robot_radius
-        obstacle = math.inf
-        if self._cx.size:
-            obstacle = float(np.min(circle_clearances(x - self._cx, y - self._cy, self._grown)[0]))
-        return obstacle, bounds_clearance(x, y, self.scenario.workspace, r)
+    def mover_clearance(self, x: float, y: float, t_s: float) -> float:
+        """Smallest (G1) clearance to a mover where it is at sim time ``t_s`` (inf: none)."""
+        if not self.movers.count:
+            return math.inf
+        mx, my = self.movers.positions(t_s)
+        return float(np.min(circle_clearances(x - mx, y - my, self.movers.radii + self.scenario.robot_radius)[0]))
+
+    def clearances(self, x: float, y: float, t_s: float) -> Clearances:
+        """The body's clearances at (x, y) at sim time ``t_s``."""
+        world = self.world
+        return Clearances(
+            circles=world.circle_clearance(x, y),
+            walls=world.wall_clearance(x, y),
+            movers=self.mover_clearance(x, y, t_s),
+            bounds=bounds_clearance(x, y, self.scenario.workspace, self.scenario.robot_radius),
+        )
 
     def step(self) -> StepResult:
         """Advance one period under the command in force; a collision stops the robot at contact."""
@@ -129,9 +160,9 @@ class WaffleSim:
         v = _slew(v_cmd, st.v, lin)
         omega = _slew(omega_cmd, st.omega, ang)
         x, y, theta = arc_step(st.x, st.y, st.theta, v, omega, dt)
-        obstacle, wall = self.clearances(x, y)
-        collided = obstacle < 0.0 or wall < 0.0
         self.step_index += 1
+        clearances = self.clearances(x, y, self.stamp)
+        collided = clearances.touched() is not None
         if collided:
             # The body stops at contact: keep the last free pose, zero the speed.
             self.collisions += 1
@@ -139,7 +170,7 @@ class WaffleSim:
             self._last_command = None
         else:
             st.x, st.y, st.theta, st.v, st.omega = x, y, theta, v, omega
-        return StepResult(collided=collided, obstacle_clearance_m=obstacle, wall_clearance_m=wall)
+        return StepResult(collided=collided, clearances=clearances)
 
 
 @dataclass
@@ -167,7 +198,7 @@ class RunRecorder:
 
     def record_step(self, before: RobotState, after: RobotState, result: StepResult, stamp: float) -> None:
         self.path_length_m += math.hypot(after.x - before.x, after.y - before.y)
-        self.min_clearance_m = min(self.min_clearance_m, result.obstacle_clearance_m)
+        self.min_clearance_m = min(self.min_clearance_m, result.clearances.obstacles)
         self.total_abs_dv_mps += abs(after.v - before.v)
         distance = self.goal_distance(after.x, after.y)
         if distance > self.goal_tolerance_m and abs(after.v) < self.dwell_speed_mps:
@@ -175,7 +206,7 @@ class RunRecorder:
         if self.time_to_goal_s is None and distance <= self.goal_tolerance_m:
             self.time_to_goal_s = stamp
         if result.collided and self.outcome is None:
-            self.finish("collision", f"body touched {'a wall' if result.wall_clearance_m < 0 else 'an obstacle'}")
+            self.finish("collision", f"body touched {result.clearances.touched()}")
 
     def record_command(self, command: Twist) -> None:
         """Let the controller's state end the run (reached or stalled)."""
