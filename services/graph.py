@@ -21,9 +21,15 @@ import msgspec
 from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
-from apfnav.common.scenario import Scenario
-from apfnav.services.apf.core import ApfConfig, ApfPlanner
-from apfnav.services.lyapunov.core import DEFAULT_STOP_DISTANCE_M, CollisionMonitor, Controller, LyapunovConfig
+from apfnav.common.scenario import ObstacleSource, Scenario
+from apfnav.services.apf.core import ApfConfig, ApfPlanner, scan_feed
+from apfnav.services.lyapunov.core import (
+    DEFAULT_STOP_DISTANCE_M,
+    CollisionMonitor,
+    Controller,
+    LyapunovConfig,
+    monitor_scan_feed,
+)
 from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
 
 StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
@@ -56,16 +62,21 @@ class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True
 
 
 class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Everything that decides what the graph computes (not how it is transported or paced)."""
+    """Everything that decides what the graph computes (not how it is transported or paced).
+
+    ``obstacles``: where planner and collision monitor take the obstacles from, the map
+    (``robot/obstacles``: static circles and walls) or the lidar (``robot/scan``: everything, movers too).
+    """
 
     sim: SimConfig = SimConfig()
     planner: PlannerSettings = PlannerSettings()
     controller: ControllerSettings = ControllerSettings()
+    obstacles: ObstacleSource = "map"
 
     @classmethod
-    def without_remedies(cls) -> GraphSettings:
+    def without_remedies(cls, obstacles: ObstacleSource = "map") -> GraphSettings:
         """The plain Khatib field: no Ge–Cui factor, no vortex."""
-        return cls(planner=PlannerSettings(goal_factor=False, vortex=False))
+        return cls(planner=PlannerSettings(goal_factor=False, vortex=False), obstacles=obstacles)
 
 
 # -- the cores ---------------------------------------------------------------
@@ -88,21 +99,31 @@ def run_in_process(
 ) -> RunSummary:
     """The whole loop in one process with lockstep semantics and no transport, to the episode's end.
 
-    Step k: odometry k → APF desired pose → Lyapunov command → the sim applies it for
-    one period, exactly what a lockstep run over Zenoh does.
+    Step k: (the scan of step k, when the lidar fires) → odometry k → APF desired pose →
+    Lyapunov command → the sim applies it for one period, exactly what a lockstep run over
+    Zenoh does, in either obstacle mode.
     """
     settings = settings or GraphSettings()
     sim, recorder = build_sim(scenario, settings.sim)
     planner = build_planner(settings.planner, scenario.robot_radius, scenario.goal_tolerance_m)
     controller = build_controller(settings.controller, scenario.robot_radius)
-    obstacle_map, goal = scenario.obstacle_map(), scenario.goal_message()
-    planner.set_obstacle_map(obstacle_map)
+    goal = scenario.goal_message()
     planner.set_goal(goal)
-    controller.monitor.set_obstacle_map(obstacle_map)
     controller.set_goal(goal)
+    feeds = []
+    if settings.obstacles == "scan":
+        feeds = [scan_feed(planner), monitor_scan_feed(controller.monitor)]
+    else:
+        planner.set_obstacle_map(scenario.obstacle_map())
+        controller.monitor.set_obstacle_map(scenario.obstacle_map())
     started = time.perf_counter()
     while recorder.outcome is None:
         odom = sim.odometry()
+        scan = sim.scan() if feeds else None
+        for feed in feeds:
+            if scan is not None:
+                feed.on_scan(scan)
+            feed.on_odom(odom)
         desired = planner.step(odom)
         command = controller.command(odom, desired)
         if observer is not None:
@@ -115,6 +136,15 @@ def run_in_process(
 
 
 # -- settings <-> flags --------------------------------------------------------
+def add_obstacle_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--obstacles",
+        choices=("map", "scan"),
+        default="map",
+        help="take obstacles from the map (robot/obstacles) or from the lidar alone (robot/scan); default map",
+    )
+
+
 def add_planner_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-goal-factor", action="store_true", help="turn the Ge-Cui goal-distance factor off")
     parser.add_argument("--no-vortex", action="store_true", help="turn the goal-side vortex off")
@@ -222,6 +252,7 @@ def member_argv(
     if name == "sim":
         return apfnav_argv("sim", scenario, *sim_argv(settings.sim), *extra, *connection)
     own = {"apf": planner_argv(settings.planner), "lyapunov": controller_argv(settings.controller)}
+    own = {name: [*flags, "--obstacles", settings.obstacles] for name, flags in own.items()}
     if name not in own:
         raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov)")
     return apfnav_argv(name, "--scenario", scenario, *own[name], *extra, *connection)

@@ -41,7 +41,7 @@ from apfnav.common.zenoh_session import (
     open_session,
     options_from_args,
 )
-from apfnav.services.graph import GraphSettings, start_graph, start_router
+from apfnav.services.graph import GraphSettings, add_obstacle_arguments, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
 ODOM = Codec(Odometry)
@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     parser.add_argument("--json", action="store_true", help="print the summary as the last stdout line")
     parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
+    add_obstacle_arguments(parser)
     parser.add_argument(
         "--wall-timeout-s",
         type=positive_float,
@@ -210,6 +211,7 @@ class Launch:
                 raise RuntimeError("the Rerun bridge did not come up")
             wait_for = ["--wait-for", "rerun_bridge"]  # record from the very first step
         settings = GraphSettings.without_remedies() if args.no_remedies else GraphSettings()
+        settings = msgspec.structs.replace(settings, obstacles=args.obstacles)
         clock = ["--lockstep"] if args.lockstep else ["--speed", str(args.speed)]
         sim_args = [*clock, *wait_for, "--summary", str(summary_path)]
         return start_graph(self.group, scenario, connection, settings, sim_args=sim_args)["sim"]

@@ -33,6 +33,7 @@ from apfnav.common.field import (
 )
 from apfnav.common.geometry import circle_clearances, segment_clearances
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry
+from apfnav.common.scan import PlacedScan, ScanFeed
 
 
 class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -94,6 +95,10 @@ class StallDetector:
         self._best_at_s = 0.0
         self.stalled = False
 
+    def restart_window(self, stamp_s: float) -> None:
+        """The world changed: progress is measured afresh from ``stamp_s`` (not a stall yet)."""
+        self._best_at_s = max(self._best_at_s, stamp_s)
+
     def update(self, stamp_s: float, goal_distance_m: float) -> bool:
         if goal_distance_m <= self.tolerance_m:
             self._best_m, self._best_at_s = goal_distance_m, stamp_s
@@ -148,6 +153,10 @@ class ApfPlanner:
     def obstacle_count(self) -> int:
         """Circles plus walls: the repulsive terms the field may have."""
         return len(self._cx) + len(self._walls[0])
+
+    def note_world_change(self, stamp_s: float) -> None:
+        """(S5): the obstacles seen near the robot moved; a standstill now is waiting, not a local minimum."""
+        self._stall.restart_window(stamp_s)
 
     def set_goal(self, goal: Goal) -> None:
         if self.goal != goal:
@@ -267,3 +276,20 @@ class ApfPlanner:
                 stalled=stalled,
             )
         )
+
+
+def scan_feed(planner: ApfPlanner, scan_period_s: float = 0.2) -> ScanFeed:
+    """Scan mode: the planner's obstacles become the representatives (S4) of each placed scan.
+
+    Returns farther from the body's centre than q* + r_b + 2 v_cap · scan period cannot
+    exert a force before the next scan arrives, so they are not kept.
+    """
+    cfg = planner.config
+    reach = cfg.q_star_m + cfg.robot_radius_m + 2.0 * cfg.v_cap_mps * scan_period_s
+
+    def apply(placed: PlacedScan) -> None:
+        planner.set_obstacles(placed.rep_xs, placed.rep_ys, np.zeros(len(placed.rep_xs)))
+        if placed.changed:
+            planner.note_world_change(placed.stamp)
+
+    return ScanFeed(reach, apply)

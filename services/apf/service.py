@@ -1,7 +1,10 @@
 """The APF's Zenoh shell: odometry in, desired pose out.
 
-The obstacle map comes from the sim (a query at start, for a late joiner, then
-the ``<ns>/obstacles`` topic for updates); the goal from ``--scenario`` or the
+With ``--obstacles map`` (the default) the obstacle map comes from the sim (a
+query at start, for a late joiner, then the ``<ns>/obstacles`` topic for
+updates); with ``--obstacles scan`` the planner never reads the map (it neither
+subscribes to nor queries ``<ns>/obstacles``) and takes its obstacles from
+``<ns>/scan`` alone ((S1)–(S5) of :mod:`apfnav.common.scan`). The goal from ``--scenario`` or the
 ``<ns>/goal`` topic (the newest wins). Until both are known, odometry is left
 unanswered (state ``waiting``). A stall is reported in the status (state
 ``stalled``) and in every desired pose from then on.
@@ -12,35 +15,48 @@ from __future__ import annotations
 import argparse
 import threading
 
-from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
-from apfnav.common.messages import Goal, ObstacleMap, Odometry
+from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, SCAN_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
+from apfnav.common.scenario import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.apf.core import ApfPlanner
-from apfnav.services.graph import add_planner_arguments, build_planner, planner_from_args
+from apfnav.services.apf.core import ApfPlanner, scan_feed
+from apfnav.services.graph import add_obstacle_arguments, add_planner_arguments, build_planner, planner_from_args
 
 SERVICE = "apf"
 ODOM = Codec(Odometry)
 GOAL = Codec(Goal)
 OBSTACLES = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
+SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 
 
 class ApfService:
-    def __init__(self, shell: ServiceShell, planner: ApfPlanner, goal: Goal | None) -> None:
+    def __init__(
+        self, shell: ServiceShell, planner: ApfPlanner, goal: Goal | None, obstacles: ObstacleSource = "map"
+    ) -> None:
         self.shell = shell
         self.planner = planner
         self._lock = threading.Lock()
-        self._have_map = False
+        self._scan_feed = scan_feed(planner) if obstacles == "scan" else None
+        self._have_map = obstacles == "scan"  # the scan is the world: nothing to wait for
         self._stalled = False
         keys = shell.keys
         self._desired = shell.publisher(keys.desired_pose)
-        shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
+        if self._scan_feed is None:
+            shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
+        else:
+            shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
         if goal is not None:
             self.on_goal(goal)
         shell.subscribe(keys.odom, ODOM, self.on_odom)
         self._update_state()
-        shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
+        if self._scan_feed is None:
+            shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
+
+    def on_scan(self, scan: LaserScan) -> None:
+        with self._lock:
+            self._scan_feed.on_scan(scan)  # type: ignore[union-attr]
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
@@ -58,7 +74,8 @@ class ApfService:
         if self._stalled:
             self.shell.set_state("stalled", "local minimum: no progress towards the goal")
         elif self._have_map and self.planner.goal is not None:
-            self.shell.set_state("running", f"{self.planner.obstacle_count} obstacles")
+            source = "from the scan" if self._scan_feed is not None else f"{self.planner.obstacle_count} obstacles"
+            self.shell.set_state("running", source)
         else:
             missing = [what for what, ok in (("map", self._have_map), ("goal", self.planner.goal)) if not ok]
             self.shell.set_state("waiting", "waiting for " + " and ".join(missing))
@@ -67,6 +84,8 @@ class ApfService:
         with self._lock:
             if not self._have_map or self.planner.goal is None:
                 return
+            if self._scan_feed is not None:
+                self._scan_feed.on_odom(odom)
             desired = self.planner.step(odom)
         self._desired.put(desired)
         self.shell.note_stamp(odom.stamp)
@@ -78,6 +97,7 @@ class ApfService:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     add_planner_arguments(parser)
+    add_obstacle_arguments(parser)
     add_connection_args(parser)
 
 
@@ -85,6 +105,7 @@ def main(args: argparse.Namespace) -> int:
     settings = planner_from_args(args)
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
-        return ApfService(shell, build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m), setup.goal)
+        planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
+        return ApfService(shell, planner, setup.goal, args.obstacles)
 
     return run_service(SERVICE, args, build)

@@ -29,6 +29,7 @@ from apfnav.common.episode import AnswerCache, StampOrder
 from apfnav.common.field import at_rest, check_goal, heading_error
 from apfnav.common.geometry import approaching_bounds, circle_clearances, segment_clearances, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState, Workspace
+from apfnav.common.scan import PlacedScan, ScanFeed
 
 
 class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -281,3 +282,12 @@ class CommandMatcher:
     def _answer(self, odom: Odometry, desired: DesiredPose) -> Twist:
         cached = self._answers.get(odom.stamp)
         return cached if cached is not None else self._answers.put(self.controller.command(odom, desired))
+
+
+def monitor_scan_feed(monitor: CollisionMonitor, margin_m: float = 0.3) -> ScanFeed:
+    """Scan mode: the collision monitor watches every return near the body as a point (radius 0)."""
+
+    def apply(placed: PlacedScan) -> None:
+        monitor.set_circles(placed.xs, placed.ys, np.zeros(len(placed.xs)))
+
+    return ScanFeed(monitor.stop_distance_m + monitor.robot_radius_m + margin_m, apply)

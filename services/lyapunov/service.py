@@ -14,26 +14,41 @@ from __future__ import annotations
 import argparse
 import threading
 
-from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist
+from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, SCAN_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
+from apfnav.common.scenario import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.graph import add_controller_arguments, build_controller, controller_from_args
-from apfnav.services.lyapunov.core import CommandMatcher, Controller
+from apfnav.services.graph import (
+    add_controller_arguments,
+    add_obstacle_arguments,
+    build_controller,
+    controller_from_args,
+)
+from apfnav.services.lyapunov.core import CommandMatcher, Controller, monitor_scan_feed
 
 SERVICE = "lyapunov"
 ODOM = Codec(Odometry)
 DESIRED = Codec(DesiredPose)
 GOAL = Codec(Goal)
 OBSTACLES = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
+SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 
 
 class LyapunovService:
-    def __init__(self, shell: ServiceShell, controller: Controller, goal: Goal | None, planner: str) -> None:
+    def __init__(
+        self,
+        shell: ServiceShell,
+        controller: Controller,
+        goal: Goal | None,
+        planner: str,
+        obstacles: ObstacleSource = "map",
+    ) -> None:
         self.shell = shell
         self.matcher = CommandMatcher(controller)
         self.planner = planner
         self._lock = threading.Lock()
+        self._scan_feed = monitor_scan_feed(controller.monitor) if obstacles == "scan" else None
         keys = shell.keys
         self._cmd = shell.publisher(keys.cmd_vel)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
@@ -41,8 +56,11 @@ class LyapunovService:
             self.on_goal(goal)
         else:
             shell.set_state("waiting", "waiting for a goal")
-        shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
-        shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
+        if self._scan_feed is None:
+            shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
+            shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
+        else:
+            shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.watch_alive(self.on_alive)
         shell.subscribe(keys.odom, ODOM, self.on_odom)
         shell.subscribe(keys.desired_pose, DESIRED, self.on_desired)
@@ -66,8 +84,14 @@ class LyapunovService:
         elif self.matcher.controller.goal is not None:
             self.shell.set_state("running", "planner back")
 
+    def on_scan(self, scan: LaserScan) -> None:
+        with self._lock:
+            self._scan_feed.on_scan(scan)  # type: ignore[union-attr]
+
     def on_odom(self, odom: Odometry) -> None:
         with self._lock:
+            if self._scan_feed is not None:
+                self._scan_feed.on_odom(odom)
             command = self.matcher.on_odom(odom)
         self._publish(command)
 
@@ -87,6 +111,7 @@ class LyapunovService:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     add_controller_arguments(parser)
+    add_obstacle_arguments(parser)
     add_connection_args(parser)
 
 
@@ -94,6 +119,7 @@ def main(args: argparse.Namespace) -> int:
     settings = controller_from_args(args)
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> LyapunovService:
-        return LyapunovService(shell, build_controller(settings, setup.robot_radius_m), setup.goal, settings.planner)
+        controller = build_controller(settings, setup.robot_radius_m)
+        return LyapunovService(shell, controller, setup.goal, settings.planner, args.obstacles)
 
     return run_service(SERVICE, args, build)

@@ -19,10 +19,11 @@ import msgspec
 import numpy as np
 
 from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
-from apfnav.common.messages import Odometry, Outcome, RunSummary, Twist
+from apfnav.common.messages import LaserScan, Odometry, Outcome, RunSummary, Twist
 from apfnav.common.scenario import Scenario
 from apfnav.common.stats import percentiles_us
 from apfnav.common.world import MoverPaths, StaticWorld
+from apfnav.services.sim.lidar import LidarModel
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -106,11 +107,25 @@ class WaffleSim:
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf
         self.collisions = 0
+        self.lidar = LidarModel(scenario)
+        # The lidar rate in whole sim steps (LDS-01's 5 Hz at 50 Hz: every 10th step).
+        self.scan_every_steps = max(1, round(self.config.rate_hz / scenario.lidar.rate_hz))
+        self._scan: LaserScan | None = None
 
     @property
     def stamp(self) -> float:
         """Sim time of the current state; k·dt exactly, so repeated runs stamp identically."""
         return self.step_index * self.config.period_s
+
+    def scan(self) -> LaserScan | None:
+        """The scan taken at the current step when the lidar fires on it (cast once per step), else None."""
+        if self.step_index % self.scan_every_steps:
+            return None
+        if self._scan is None or self._scan.stamp != self.stamp:
+            st = self.state
+            mx, my = self.movers.positions(self.stamp)
+            self._scan = self.lidar.scan(self.stamp, st.x, st.y, st.theta, mx, my, self.movers.radii)
+        return self._scan
 
     def odometry(self) -> Odometry:
         st = self.state

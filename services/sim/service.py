@@ -150,6 +150,7 @@ class SimService:
         keys = shell.keys
         self._map_payload = encode(scenario.obstacle_map())
         self._odom = shell.publisher(keys.odom)
+        self._scan = shell.publisher(keys.scan)
         shell.serve(keys.obstacles, lambda: self._map_payload)
         shell.publisher(keys.obstacles, express=False).put(scenario.obstacle_map())
         self._summary_pub = shell.publisher(keys.run_summary, express=False)
@@ -173,6 +174,10 @@ class SimService:
             self.shell.log.warning("controller %s is gone: stopping the robot", service)
 
     def _publish_odom(self) -> None:
+        """The scan of this step first, when the lidar fires on it (a re-send re-sends the same scan)."""
+        scan = self.sim.scan()
+        if scan is not None:
+            self._scan.put(scan)
         odom = self.sim.odometry()
         self.inbox.odom_published(odom.stamp, time.perf_counter())
         self._odom.put(odom)

@@ -1,0 +1,212 @@
+"""From a lidar scan to obstacles in the world: what the planner and the collision monitor use in scan mode.
+
+(S1) A scan is placed in the world with the pose of the odometry it was taken
+     from (same stamp): return k lies at o + r_k (cos(θ + a_k), sin(θ + a_k)), o the
+     sensor (offset_x ahead of the body's centre). +inf (no return) is dropped; −inf
+     (nearer than range_min) is kept at range_min: something is there, at most that near.
+(S2) Only returns within ``reach_m`` of the body's centre are kept: farther ones can
+     exert no force (the field acts inside q* of the body's surface).
+(S3) The kept returns are split into objects where consecutive beams are not
+     neighbours or their points lie more than ``gap_m`` apart; an object is split
+     again where its distance from the robot falls by more than ``prominence_m``
+     after rising (a corner between two faces, or two objects touching).
+(S4) Each piece is represented by its return nearest to the robot, as a point
+     obstacle of radius 0. For a convex obstacle that point is (up to the 1° beam
+     spacing and the noise) the point of its surface nearest the body, so its
+     clearance and normal are the map's (G1)/(G2): one term per object, however
+     many beams see it — a pillar seen by 30 beams pushes like the pillar from the map.
+(S5) The world changed near the robot when at least ``CHANGED_POINTS`` kept returns lie
+     more than ``CHANGED_M`` from every kept return of the scan two before (0.4 s at 5 Hz:
+     a mover at 0.2 m/s has moved 8 cm; a static surface's returns differ by the noise,
+     √2 σ ≈ 1.4 cm). A local minimum is a property of a still field: the planner does
+     not call a stall while the world it sees is moving.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .episode import StampOrder
+from .messages import LaserScan, Odometry
+
+#: Points farther apart than this along the scan belong to different objects, m.
+GAP_M = 0.15
+#: A fall in distance larger than this after a rise starts a new face, m (5 σ of LDS-01's noise).
+PROMINENCE_M = 0.05
+#: (S5): a return this far from all returns of the scan two before is new or has moved, m.
+CHANGED_M = 0.04
+#: (S5): this many such returns mean the world near the robot changed.
+CHANGED_POINTS = 5
+
+
+@dataclass(frozen=True)
+class PlacedScan:
+    """A scan in the world frame: every kept return, and one representative point per object."""
+
+    stamp: float
+    xs: np.ndarray
+    ys: np.ndarray
+    rep_xs: np.ndarray
+    rep_ys: np.ndarray
+    #: (S5): something near the robot moved or appeared since the scan two before.
+    changed: bool = False
+    #: The returns a little beyond the reach too, to compare later scans against (S5).
+    wide_xs: np.ndarray | None = None
+    wide_ys: np.ndarray | None = None
+
+
+def world_changed(xs: np.ndarray, ys: np.ndarray, before_xs: np.ndarray, before_ys: np.ndarray) -> bool:
+    """(S5) for the kept returns (xs, ys) against those of an earlier scan."""
+    if not len(xs):
+        return False
+    if not len(before_xs):
+        return len(xs) >= CHANGED_POINTS
+    gap_sq = (xs[:, None] - before_xs[None, :]) ** 2 + (ys[:, None] - before_ys[None, :]) ** 2
+    return int(np.count_nonzero(gap_sq.min(axis=1) > CHANGED_M * CHANGED_M)) >= CHANGED_POINTS
+
+
+def scan_points(scan: LaserScan, x: float, y: float, theta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S1): (world x, world y, beam index) of every return of ``scan`` taken at pose (x, y, θ)."""
+    ranges = np.asarray(scan.ranges_m, dtype=float)
+    beam = np.flatnonzero(ranges != np.inf)
+    r = np.maximum(ranges[beam], scan.range_min_m)  # −inf: at most range_min away
+    angles = theta + scan.angle_min_rad + beam * scan.angle_increment_rad
+    ox, oy = x + scan.offset_x_m * np.cos(theta), y + scan.offset_x_m * np.sin(theta)
+    return ox + r * np.cos(angles), oy + r * np.sin(angles), beam
+
+
+def _piece_minima(d: np.ndarray, lo: int, hi: int, prominence_m: float, out: list[int]) -> None:
+    """(S3)/(S4) on d[lo:hi]: its nearest return, then the same on what lies beyond a prominent fall."""
+    if hi <= lo:
+        return
+    i = lo + int(np.argmin(d[lo:hi]))
+    out.append(i)
+    right = d[i:hi]
+    fall = np.flatnonzero(np.maximum.accumulate(right) - right > prominence_m)
+    if fall.size:
+        _piece_minima(d, i + int(fall[0]), hi, prominence_m, out)
+    left = d[lo : i + 1][::-1]
+    fall = np.flatnonzero(np.maximum.accumulate(left) - left > prominence_m)
+    if fall.size:
+        _piece_minima(d, lo, i - int(fall[0]) + 1, prominence_m, out)
+
+
+def representatives(
+    xs: np.ndarray,
+    ys: np.ndarray,
+    beam: np.ndarray,
+    beams: int,
+    x: float,
+    y: float,
+    gap_m: float = GAP_M,
+    prominence_m: float = PROMINENCE_M,
+) -> np.ndarray:
+    """(S3)/(S4): indices of the one nearest return of each object piece, for kept returns in beam order."""
+    n = len(xs)
+    if n == 0:
+        return np.empty(0, dtype=np.int64)
+    d = np.hypot(xs - x, ys - y)
+    # Break after i when return i + 1 (cyclically) is not the next beam or lies too far from i.
+    following = np.roll(np.arange(n), -1)
+    step = np.mod(beam[following] - beam, beams)
+    apart = np.hypot(xs[following] - xs, ys[following] - ys)
+    breaks = np.flatnonzero((step != 1) | (apart > gap_m))
+    if breaks.size == 0:  # one object all round
+        order = np.arange(n)
+        bounds = [0, n]
+    else:  # start just after a break, so no object wraps round the end of the arrays
+        first = int(breaks[-1]) + 1
+        order = np.roll(np.arange(n), -first)
+        bounds = [0, *((breaks - first) % n + 1).tolist()]
+        bounds = sorted(set(bounds) | {n})
+    d = d[order]
+    chosen: list[int] = []
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        _piece_minima(d, lo, hi, prominence_m, chosen)
+    return order[np.array(sorted(chosen), dtype=np.int64)]
+
+
+#: (S5) compares against the returns of an earlier scan out to this much beyond the reach, m
+#: (the robot moves between scans; a return entering the reach was there before).
+WIDE_MARGIN_M = 0.5
+
+
+def place_scan(scan: LaserScan, pose: Odometry, reach_m: float) -> PlacedScan:
+    """(S1)–(S4) for ``scan`` taken at ``pose``: the returns within ``reach_m`` and their representatives."""
+    xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta)
+    distance = np.hypot(xs - pose.x, ys - pose.y)
+    wide = distance <= reach_m + WIDE_MARGIN_M
+    keep = distance <= reach_m
+    xs_in, ys_in, beam_in = xs[keep], ys[keep], beam[keep]
+    chosen = representatives(xs_in, ys_in, beam_in, len(scan.ranges_m), pose.x, pose.y)
+    return PlacedScan(scan.stamp, xs_in, ys_in, xs_in[chosen], ys_in[chosen], wide_xs=xs[wide], wide_ys=ys[wide])
+
+
+class ScanPlacer:
+    """Pairs scans with the odometry of their stamp, and hands out each placed scan once.
+
+    A scan is placed when an odometry *newer* than it arrives (its own pose is
+    then in the buffer): whichever of a scan and its odometry arrives first, the
+    scan taken at step k is used from step k + 1 on. That keeps lockstep runs
+    deterministic without relying on the order of two keys, and costs one
+    control period (20 ms) of latency on a 5 Hz sensor.
+    """
+
+    def __init__(self, reach_m: float, buffer: int = 64) -> None:
+        self.reach_m = reach_m
+        self._buffer = buffer
+        self._poses: OrderedDict[float, Odometry] = OrderedDict()
+        self._pending: LaserScan | None = None
+        self._history: deque[PlacedScan] = deque(maxlen=2)
+        self._scan_stamps = StampOrder(strict=True)
+        self._odom_stamps = StampOrder()
+        self.latest: PlacedScan | None = None
+
+    def on_scan(self, scan: LaserScan) -> None:
+        """Take a scan (refused with InvalidMessageError if its stamp goes backwards, other than to 0)."""
+        self._scan_stamps.observe(scan.stamp)
+        self._pending = scan
+
+    def on_odom(self, odom: Odometry) -> PlacedScan | None:
+        """Remember the pose; the newly placed scan when one older than ``odom`` has its pose now."""
+        if self._odom_stamps.observe(odom.stamp):  # a new episode: the old world is gone
+            self._poses.clear()
+            self._history.clear()
+            self.latest = None
+            if self._pending is not None and self._pending.stamp > 0.0:
+                self._pending = None
+        placed = None
+        pending = self._pending
+        if pending is not None and pending.stamp < odom.stamp and pending.stamp in self._poses:
+            placed = place_scan(pending, self._poses[pending.stamp], self.reach_m)
+            if len(self._history) == 2:
+                before = self._history[0]
+                changed = world_changed(placed.xs, placed.ys, before.wide_xs, before.wide_ys)
+                placed = replace(placed, changed=changed)
+            self._history.append(placed)
+            self.latest = placed
+            self._pending = None
+        self._poses[odom.stamp] = odom
+        while len(self._poses) > self._buffer:
+            self._poses.popitem(last=False)
+        return placed
+
+
+class ScanFeed:
+    """Scan mode for a core: each newly placed scan is handed to ``apply`` (the planner's or the monitor's)."""
+
+    def __init__(self, reach_m: float, apply: Callable[[PlacedScan], None]) -> None:
+        self.placer = ScanPlacer(reach_m)
+        self._apply = apply
+
+    def on_scan(self, scan: LaserScan) -> None:
+        self.placer.on_scan(scan)
+
+    def on_odom(self, odom: Odometry) -> None:
+        placed = self.placer.on_odom(odom)
+        if placed is not None:
+            self._apply(placed)
