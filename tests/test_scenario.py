@@ -40,10 +40,61 @@ def test_every_shipped_scenario_loads_with_its_expected_envelope():
 
 
 @pytest.mark.skipif(not SHARED_SUITE.is_dir(), reason="../shared/scenarios is not beside this checkout")
-def test_the_repo_copy_of_the_suite_is_in_sync_with_shared():
-    shared = {p.name: p.read_bytes() for p in SHARED_SUITE.glob("*.toml")}
-    ours = {p.name: p.read_bytes() for p in bundled_scenario_dir().glob("*.toml")}
+def test_the_repo_copy_of_the_suite_is_in_sync_with_shared_next_included():
+    """Every shared scenario is in the repo with the same bytes: in the suite once apfnav can run it,
+    in next/ until then; nothing waits in the repo's next/ that shared has not."""
+    ours_dir = bundled_scenario_dir()
+    shared = {p.name: p.read_bytes() for p in [*SHARED_SUITE.glob("*.toml"), *SHARED_SUITE.glob("next/*.toml")]}
+    ours = {p.name: p.read_bytes() for p in [*ours_dir.glob("*.toml"), *ours_dir.glob("next/*.toml")]}
     assert ours == shared
+    assert {p.name for p in ours_dir.glob("next/*.toml")} <= {p.name for p in SHARED_SUITE.glob("next/*.toml")}
+    assert {p.name for p in SHARED_SUITE.glob("*.toml")} <= {p.name for p in ours_dir.glob("*.toml")}
+
+
+def test_the_suite_has_walls_and_movers_and_next_holds_what_cannot_run_yet():
+    assert {"corridor_walls", "crossing_mover"} <= set(bundled_scenario_names())
+    assert load_scenario("crossing_mover").expected.modes == ("scan",)
+    assert load_scenario("corridor_walls").expected.modes == ("map", "scan")
+    room_door = load_scenario(bundled_scenario_dir() / "next" / "room_door.toml")  # loads; needs a route to run
+    assert len(room_door.walls) == 5
+    with pytest.raises(ScenarioError, match="robots"):  # fleets: another issue
+        load_scenario(bundled_scenario_dir() / "next" / "fleet_swap2.toml")
+
+
+WORLD = GOOD + """
+[[walls]]
+x1 = 2.0
+y1 = 0.5
+x2 = 2.0
+y2 = 3.0
+"""
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ("[[walls]]\nx1 = 3.0\ny1 = 3.0\nx2 = 3.0\ny2 = 3.0\n", r"wall 1 has zero length - at `\$.walls\[1\]`"),
+        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\n", r"mover 0 needs either vx/vy or waypoints.*neither"),
+        (
+            "[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\nvx = 0.1\nwaypoints = [[3.0, 4.0]]\nspeed = 0.1\n",
+            r"mover 0 .*both",
+        ),
+        ("[[movers]]\nx = 2.1\ny = 2.0\nradius = 0.2\nvy = 0.1\n", r"mover 0 starts inside wall 0 - at `\$.movers"),
+        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\nwaypoints = [[3.0, 4.0]]\n", r"waypoints need a speed"),
+        ("[[walls]]\nx1 = 0.5\ny1 = 1.0\nx2 = 1.5\ny2 = 1.0\n", r"start overlaps wall 1"),
+        ("[lidar]\nrange_min_m = 4.0\n", r"range_min_m must be below range_max_m"),
+    ],
+)
+def test_bad_walls_movers_and_lidar_are_refused_naming_the_field(tmp_path, extra, message):
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(write(tmp_path, WORLD + extra))
+
+
+def test_walls_go_on_the_map_and_movers_never_do(tmp_path):
+    scenario = load_scenario(write(tmp_path, WORLD + "[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\nvy = 0.1\n"))
+    obstacle_map = scenario.obstacle_map()
+    assert (obstacle_map.wall_x1, obstacle_map.wall_y2) == ([2.0], [3.0])
+    assert obstacle_map.xs == [] and len(scenario.movers) == 1
 
 
 def test_defaults_are_the_waffle_pi_and_two_minutes(tmp_path):

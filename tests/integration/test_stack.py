@@ -8,7 +8,7 @@ import pytest
 
 from apfnav.common.messages import summary_from_json
 from apfnav.common.scenario import bundled_scenario_names, load_scenario
-from apfnav.services.graph import run_in_process
+from apfnav.services.graph import GraphSettings, run_in_process
 from tests.envelope import envelope_violations, motion_of
 from tests.integration.conftest import REPO, GraphWatcher, pids_with_marker, run_launcher
 
@@ -17,11 +17,14 @@ pytestmark = pytest.mark.integration
 NO_REMEDY_NEEDED = ["paper_no_obstacle", "paper_obstacle", "narrow_gap"]
 
 
-@pytest.mark.parametrize("clock", [["--lockstep"], ["--speed", "8"]], ids=["lockstep", "realtime-x8"])
-@pytest.mark.parametrize("name", bundled_scenario_names())
-def test_every_scenario_meets_its_envelope(env, name, clock):
+SUITE_MODES = [(name, mode) for name in bundled_scenario_names() for mode in load_scenario(name).expected.modes]
+
+
+@pytest.mark.parametrize("clock", [["--lockstep"], ["--speed", "4"]], ids=["lockstep", "realtime-x4"])
+@pytest.mark.parametrize(("name", "mode"), SUITE_MODES)
+def test_every_scenario_meets_its_envelope_in_every_mode_it_supports(env, name, mode, clock):
     scenario = load_scenario(name)
-    rc, summary, stderr = run_launcher(env, name, *clock)
+    rc, summary, stderr = run_launcher(env, name, "--obstacles", mode, *clock)
     assert envelope_violations(summary, scenario) == [], stderr[-2000:]
     assert rc == (0 if scenario.expected.outcome == "reached" else 1)
     assert summary.loop_latency_us.p50 > 0 and summary.loop_latency_us.p99 >= summary.loop_latency_us.p50
@@ -34,10 +37,12 @@ def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name)
     assert rc == 0
 
 
-def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path):
-    _, first, _ = run_launcher(env, "paper_obstacle", "--lockstep", "--summary", str(tmp_path / "a.json"))
-    _, second, _ = run_launcher(env, "paper_obstacle", "--lockstep")
-    reference = run_in_process(load_scenario("paper_obstacle"))
+@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan")])
+def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path, name, mode):
+    """In scan mode with the lidar's noise on, too."""
+    _, first, _ = run_launcher(env, name, "--lockstep", "--obstacles", mode, "--summary", str(tmp_path / "a.json"))
+    _, second, _ = run_launcher(env, name, "--lockstep", "--obstacles", mode)
+    reference = run_in_process(load_scenario(name), GraphSettings(obstacles=mode))
     assert first.outcome == "reached"
     assert motion_of(first) == motion_of(second)
     assert motion_of(first) == motion_of(reference)
