@@ -143,6 +143,9 @@ class LoopbackTransport:
         self.bus = bus
         self._mine: list[tuple[list, object]] = []
         self._tokens: list[str] = []
+        #: Every key expression this endpoint subscribed to or queried: what a test asserts on.
+        self.subscribed: list[str] = []
+        self.queried: list[str] = []
 
     def _declare(self, registry: list, entry: object) -> None:
         with self.bus._lock:
@@ -159,12 +162,14 @@ class LoopbackTransport:
         return _Publisher()
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
+        self.subscribed.append(key_expr)
         self._declare(self.bus._subscribers, (key_expr, handler))
 
     def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
         self._declare(self.bus._queryables, (key, payload_source))
 
     def query(self, key: str, timeout_s: float) -> list[bytes]:
+        self.queried.append(key)
         with self.bus._lock:
             sources = [source for expr, source in self.bus._queryables if key_matches(expr, key)]
         return [payload for source in sources if (payload := source()) is not None]

@@ -1,6 +1,7 @@
 """Service shells without Zenoh: the real shells over the in-memory loopback bus, and their pieces."""
 
 import math
+import time
 
 import msgspec
 import pytest
@@ -30,9 +31,9 @@ def graph_over_loopback(bus, scenario, settings=None):
     """Planner and controller shells, alive and listening, then the sim shell (which puts the map)."""
     settings = settings or GraphSettings()
     apf_shell, lyap_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov")
-    r, tol = scenario.robot_radius, scenario.goal_tolerance_m
-    ApfService(apf_shell, build_planner(settings.planner, r, tol), scenario.goal_message())
-    LyapunovService(lyap_shell, build_controller(settings.controller, r), scenario.goal_message(), "apf")
+    r, tol, goal = scenario.robot_radius, scenario.goal_tolerance_m, scenario.goal_message()
+    ApfService(apf_shell, build_planner(settings.planner, r, tol), goal, settings.obstacles)
+    LyapunovService(lyap_shell, build_controller(settings.controller, r), goal, "apf", settings.obstacles)
     apf_shell.start_status(period_s=3600)
     lyap_shell.start_status(period_s=3600)
     sim_shell = shell_on(bus, "sim")
@@ -41,17 +42,18 @@ def graph_over_loopback(bus, scenario, settings=None):
     return sim, [apf_shell, lyap_shell, sim_shell]
 
 
-@pytest.mark.parametrize("name", ["paper_obstacle", "u_trap"])
-def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exactly(name):
+@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("u_trap", "map"), ("crossing_mover", "scan")])
+def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exactly(name, mode):
     scenario = load_scenario(name)
     bus = LoopbackBus()
-    sim, shells = graph_over_loopback(bus, scenario)
+    settings = GraphSettings(obstacles=mode)
+    sim, shells = graph_over_loopback(bus, scenario, settings)
     try:
         summary = sim.run_episode()
     finally:
         for shell in shells:
             shell.close()
-    assert motion_of(summary) == motion_of(run_in_process(scenario))
+    assert motion_of(summary) == motion_of(run_in_process(scenario, settings))
     # Every message crossed the bus: one odometry, desired pose and command per step (and the summary).
     keys = [key for key, _ in bus.log]
     assert keys.count(KEYS.cmd_vel) >= summary.steps and keys.count(KEYS.run_summary) == 1
@@ -228,3 +230,30 @@ def test_summary_round_trips_through_its_json_into_the_struct():
     with pytest.raises(msgspec.ValidationError):
         summary_from_json('{"scenario": "x"}')
     assert math.isfinite(summary.final_x)
+
+
+def test_in_scan_mode_the_planner_and_controller_never_read_the_map():
+    scenario = load_scenario("crossing_mover")
+    bus = LoopbackBus()
+    sim, shells = graph_over_loopback(bus, scenario, GraphSettings(obstacles="scan"))
+    try:
+        summary = sim.run_episode()
+    finally:
+        for shell in shells:
+            shell.close()
+    apf, lyapunov, _ = (shell.transport for shell in shells)
+    for transport in (apf, lyapunov):
+        assert KEYS.obstacles not in transport.subscribed and KEYS.obstacles not in transport.queried
+        assert KEYS.scan in transport.subscribed
+    assert summary.outcome == "reached"
+    # The control: in map mode the same shells do subscribe to and query the map.
+    _, map_shells = graph_over_loopback(LoopbackBus(), scenario, GraphSettings(obstacles="map"))
+    try:
+        assert KEYS.obstacles in map_shells[0].transport.subscribed
+        deadline = time.monotonic() + 10.0
+        while KEYS.obstacles not in map_shells[0].transport.queried and time.monotonic() < deadline:
+            time.sleep(0.01)  # the map query runs on its own thread
+        assert KEYS.obstacles in map_shells[0].transport.queried
+    finally:
+        for shell in map_shells:
+            shell.close()
