@@ -78,15 +78,10 @@ def read_recording(path: Path) -> Recording:
     return rec
 
 
-def write_report(recording: Recording, out: Path, title: str) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
+def _trajectory_figure(recording: Recording, path: Path, title: str) -> None:
+    """The map (circles, walls, bounds), the movers' tracks, the robot's path, start and goal."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
-
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
 
     fig, ax = plt.subplots(figsize=(6, 5.5))
     if "world/obstacles" in recording.static_points:
@@ -96,6 +91,13 @@ def write_report(recording: Recording, out: Path, title: str) -> list[Path]:
                 ax.add_patch(Circle((x, y), r, color="tab:red", alpha=0.6))
     for strip in recording.strips.get("world/bounds", []):
         ax.plot(strip[:, 0], strip[:, 1], color="black", linewidth=1)
+    for i, strip in enumerate(recording.strips.get("world/walls", [])):
+        ax.plot(strip[:, 0], strip[:, 1], color="dimgray", linewidth=3, label="walls" if i == 0 else None)
+    movers = sorted(e for e in recording.positions if e.startswith("world/movers/"))
+    for i, entity in enumerate(movers):
+        _, track = recording.positions[entity]
+        ax.plot(track[:, 0], track[:, 1], ":", color="tab:orange", label="movers' tracks" if i == 0 else None)
+        ax.plot(*track[-1], "o", color="tab:orange", markersize=8)
     if "world/robot" in recording.positions:
         _, xy = recording.positions["world/robot"]
         ax.plot(xy[:, 0], xy[:, 1], color="tab:blue", label="robot path")
@@ -109,25 +111,38 @@ def write_report(recording: Recording, out: Path, title: str) -> list[Path]:
     ax.set_ylabel("y [m]")
     ax.set_title(f"{title}: trajectory")
     ax.legend(loc="lower right")
-    written.append(out / "trajectory.png")
-    fig.savefig(written[-1], dpi=110, bbox_inches="tight")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
+
+def _time_series_figure(recording: Recording, path: Path, title: str, entities: list[str], caption: str) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(entities), 1, figsize=(7, 1.8 * len(entities)), sharex=True)
+    for ax, entity in zip(axes, entities, strict=True):
+        t, value = recording.scalars.get(f"plots/{entity}", (np.array([]), np.array([])))
+        ax.plot(t, value, linewidth=1)
+        ax.set_ylabel(entity)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"{title}: {caption}")
+    axes[-1].set_xlabel("sim time [s]")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def write_report(recording: Recording, out: Path, title: str) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out.mkdir(parents=True, exist_ok=True)
+    _trajectory_figure(recording, out / "trajectory.png", title)
+    written = [out / "trajectory.png"]
     for name, entities, caption in (
         ("errors.png", ["d", "alpha", "psi", "lyapunov_V"], "controller errors and Lyapunov value (paper Fig. 10)"),
         ("velocities.png", ["v", "omega"], "commands (paper Fig. 11)"),
     ):
-        fig, axes = plt.subplots(len(entities), 1, figsize=(7, 1.8 * len(entities)), sharex=True)
-        for ax, entity in zip(axes, entities, strict=True):
-            t, value = recording.scalars.get(f"plots/{entity}", (np.array([]), np.array([])))
-            ax.plot(t, value, linewidth=1)
-            ax.set_ylabel(entity)
-            ax.grid(alpha=0.3)
-        axes[0].set_title(f"{title}: {caption}")
-        axes[-1].set_xlabel("sim time [s]")
+        _time_series_figure(recording, out / name, title, entities, caption)
         written.append(out / name)
-        fig.savefig(written[-1], dpi=110, bbox_inches="tight")
-        plt.close(fig)
     return written
 
 

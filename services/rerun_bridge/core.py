@@ -4,7 +4,9 @@ Each ``on_*`` method takes one decoded message and returns the :class:`LogItem`
 list to log, so the conversion is testable without a viewer. Entity paths are
 a contract others rely on (README "Watching it in Rerun"):
 
-- ``world/obstacles`` (circles, static), ``world/bounds`` (static), ``world/goal``
+- ``world/obstacles`` (circles, static), ``world/walls`` (segments, static), ``world/bounds`` (static),
+  ``world/goal``, ``world/movers/<i>`` (each moving obstacle, when the bridge knows the scenario),
+  ``world/scan`` (the lidar's returns in the world frame, coloured by range)
 - ``world/robot`` (position with the body footprint as radius), ``world/robot/heading``,
   ``world/path`` (the trajectory so far), ``world/desired_pose``
 - ``world/forces/attractive|repulsive|net`` (arrows at the robot)
@@ -17,12 +19,16 @@ Times are sim seconds from the message stamps, on the ``sim_time`` timeline.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
+import numpy as np
 import rerun as rr
 
 from apfnav.common.episode import StampOrder
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Twist
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RunSummary, Twist
+from apfnav.common.scan import scan_points
+from apfnav.common.world import MoverPaths
 
 TIMELINE = "sim_time"
 #: Arrow length per newton of force, m/N (F_att is tens of newtons far from the goal).
@@ -33,6 +39,8 @@ PATH_EVERY = 10
 ROBOT_COLOR = (40, 120, 220)
 OBSTACLE_COLOR = (200, 60, 60)
 GOAL_COLOR = (40, 180, 80)
+WALL_COLOR = (90, 90, 90)
+MOVER_COLOR = (230, 140, 20)
 
 
 @dataclass(frozen=True)
@@ -43,11 +51,24 @@ class LogItem:
     static: bool = False
 
 
-class BridgeCore:
-    """Converts the stack's messages to Rerun archetypes, keeping the path and de-duplicating commands."""
+def range_colors(ranges_m: np.ndarray, range_max_m: float) -> np.ndarray:
+    """Near returns red, far ones blue (RGB, uint8)."""
+    near = np.clip(1.0 - ranges_m / range_max_m, 0.0, 1.0)
+    return np.stack([255 * near, 60 + 0 * near, 255 * (1.0 - near)], axis=1).astype(np.uint8)
 
-    def __init__(self, robot_radius_m: float = 0.22) -> None:
+
+class BridgeCore:
+    """Converts the stack's messages to Rerun archetypes, keeping the path and de-duplicating commands.
+
+    ``movers`` (from the scenario, when the bridge is given one) places the moving obstacles at
+    each odometry's stamp; a scan is drawn once the odometry of its stamp (its pose) is known.
+    """
+
+    def __init__(self, robot_radius_m: float = 0.22, movers: MoverPaths | None = None) -> None:
         self.robot_radius_m = robot_radius_m
+        self.movers = movers if movers is not None and movers.count else None
+        self._poses: OrderedDict[float, Odometry] = OrderedDict()
+        self._scans: OrderedDict[float, LaserScan] = OrderedDict()
         self._path: list[tuple[float, float]] = []
         self._last_pose: tuple[float, float, float] | None = None
         self._last_command_stamp = -1.0
@@ -69,6 +90,21 @@ class BridgeCore:
                 static=True,
             ),
             LogItem("world/bounds", rr.LineStrips2D([[*corners, corners[0]]], radii=[0.01]), static=True),
+            LogItem(
+                "world/walls",
+                rr.LineStrips2D(
+                    [
+                        [[x1, y1], [x2, y2]]
+                        for x1, y1, x2, y2 in zip(
+                            obstacle_map.wall_x1, obstacle_map.wall_y1, obstacle_map.wall_x2, obstacle_map.wall_y2,
+                            strict=True,
+                        )
+                    ],
+                    radii=[0.03],
+                    colors=[WALL_COLOR],
+                ),
+                static=True,
+            ),
         ]
 
     def on_goal(self, goal: Goal) -> list[LogItem]:
@@ -104,7 +140,32 @@ class BridgeCore:
         ]
         if self._odom_count % PATH_EVERY == 1 or len(self._path) <= 2:
             items.append(LogItem("world/path", rr.LineStrips2D([self._path], radii=[0.01]), time_s=odom.stamp))
-        return items
+        if self.movers is not None:
+            mx, my = self.movers.positions(odom.stamp)
+            for i, (x, y, r) in enumerate(zip(mx, my, self.movers.radii, strict=True)):
+                mover = rr.Points2D([[x, y]], radii=[r], colors=[MOVER_COLOR])
+                items.append(LogItem(f"world/movers/{i}", mover, time_s=odom.stamp))
+        self._poses[odom.stamp] = odom
+        while len(self._poses) > 64:
+            self._poses.popitem(last=False)
+        scan = self._scans.pop(odom.stamp, None)
+        return items + (self._scan_items(scan, odom) if scan is not None else [])
+
+    def on_scan(self, scan: LaserScan) -> list[LogItem]:
+        """The returns in the world frame, with the pose of the odometry of the scan's stamp."""
+        pose = self._poses.get(scan.stamp)
+        if pose is None:
+            self._scans[scan.stamp] = scan
+            while len(self._scans) > 8:
+                self._scans.popitem(last=False)
+            return []
+        return self._scan_items(scan, pose)
+
+    def _scan_items(self, scan: LaserScan, pose: Odometry) -> list[LogItem]:
+        xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta)
+        ranges = np.maximum(np.asarray(scan.ranges_m)[beam], scan.range_min_m)
+        points = rr.Points2D(np.stack([xs, ys], axis=1), radii=[0.015], colors=range_colors(ranges, scan.range_max_m))
+        return [LogItem("world/scan", points, time_s=scan.stamp)]
 
     def on_desired(self, desired: DesiredPose) -> list[LogItem]:
         t = desired.stamp

@@ -28,11 +28,12 @@ from pathlib import Path
 
 import rerun as rr
 
-from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, Codec
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RunSummary, Status, Twist
+from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, SCAN_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RunSummary, Status, Twist
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.stats import percentiles_us
+from apfnav.common.world import MoverPaths
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.rerun_bridge.core import TIMELINE, BridgeCore, LogItem
 
@@ -111,6 +112,7 @@ class RerunBridge:
         self._route(keys.obstacles, Codec(ObstacleMap, OBSTACLE_MAP_MAX_PAYLOAD_BYTES), core.on_obstacles)
         self._route(keys.goal, Codec(Goal), core.on_goal)
         self._route(keys.odom, Codec(Odometry), core.on_odom)
+        self._route(keys.scan, Codec(LaserScan, SCAN_MAX_PAYLOAD_BYTES), core.on_scan)
         self._route(keys.desired_pose, Codec(DesiredPose), core.on_desired)
         self._route(keys.cmd_vel, Codec(Twist), core.on_command)
         shell.subscribe(
@@ -217,7 +219,8 @@ def main(args: argparse.Namespace) -> int:
             sinks.append(rr.GrpcSink(grpc_url))
             print(f"apfnav bridge: web viewer at {web_url}", flush=True)
         rr.set_sinks(*sinks)
-        bridge = RerunBridge(shell, BridgeCore(setup.robot_radius_m))
+        movers = MoverPaths.of(setup.scenario) if setup.scenario is not None else None
+        bridge = RerunBridge(shell, BridgeCore(setup.robot_radius_m, movers))
         goal = setup.goal
         if goal is not None:
             bridge.enqueue(lambda: bridge.core.on_goal(goal))

@@ -18,7 +18,9 @@ pytestmark = pytest.mark.integration
 
 ENTITY_PATHS = [
     "world/obstacles",
+    "world/walls",
     "world/bounds",
+    "world/scan",
     "world/goal",
     "world/robot",
     "world/path",
@@ -67,6 +69,21 @@ def test_a_recorded_run_has_every_entity_one_v_row_per_command_and_the_final_pos
     assert np.max(np.abs(v)) <= 0.26 + 1e-9
     assert len(rec.static_points["world/obstacles"][0]) == 1
     assert any("reached" in text for text in rec.texts)
+    # One scan every 10 steps (5 Hz at 50 Hz), from step 0 to the last.
+    assert rec.rows["world/scan"] == summary.steps // 10 + 1
+    assert rec.timelines["world/scan"] == {"sim_time"}
+
+
+def test_a_recorded_scan_mode_run_with_a_mover_shows_the_scan_and_the_mover(tmp_path, env):
+    rc, summary, stderr = run_launcher(
+        env, "crossing_mover", "--lockstep", "--obstacles", "scan", "--record", str(tmp_path / "run.rrd")
+    )
+    assert rc == 0, stderr[-2000:]
+    rec = read_recording(tmp_path / "run.rrd")
+    assert rec.rows["world/scan"] == summary.steps // 10 + 1
+    t_mover, track = rec.positions["world/movers/0"]
+    assert t_mover[-1] == pytest.approx(summary.sim_time_s)
+    assert track[0] == pytest.approx([3.0, 0.3], abs=1e-5) and np.ptp(track[:, 1]) > 3.0  # it crossed the room
 
 
 def test_report_writes_the_trajectory_and_both_figures(recorded_run, env, tmp_path):
