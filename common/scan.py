@@ -59,20 +59,47 @@ class PlacedScan:
     wide_ys: np.ndarray | None = None
 
 
+#: (S5) looks for earlier returns on a grid of cells this big, CHANGED_M / _CELL_SPAN apart.
+_CELL_SPAN = 2
+_NEIGHBOURS = np.array(
+    [(i, j) for i in range(-_CELL_SPAN, _CELL_SPAN + 1) for j in range(-_CELL_SPAN, _CELL_SPAN + 1)], dtype=np.int64
+)
+
+
+def _cell_keys(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+    return (ix << 32) + iy  # cells of a few cm over ±10^7 m: both halves fit
+
+
 def world_changed(xs: np.ndarray, ys: np.ndarray, before_xs: np.ndarray, before_ys: np.ndarray) -> bool:
-    """(S5) for the kept returns (xs, ys) against those of an earlier scan."""
+    """(S5) for the kept returns (xs, ys) against those of an earlier scan.
+
+    "Within CHANGED_M" is tested on a grid of CHANGED_M/2 cells (an earlier return in the 5 × 5 cells
+    around a return's cell): one sort and one search, not a distance matrix.
+    """
     if not len(xs):
         return False
     if not len(before_xs):
         return len(xs) >= CHANGED_POINTS
-    gap_sq = (xs[:, None] - before_xs[None, :]) ** 2 + (ys[:, None] - before_ys[None, :]) ** 2
-    return int(np.count_nonzero(gap_sq.min(axis=1) > CHANGED_M * CHANGED_M)) >= CHANGED_POINTS
+    cell = CHANGED_M / _CELL_SPAN
+    known = _cell_keys(np.floor(before_xs / cell).astype(np.int64), np.floor(before_ys / cell).astype(np.int64))
+    known = np.sort(known)
+    ix, iy = np.floor(xs / cell).astype(np.int64), np.floor(ys / cell).astype(np.int64)
+    wanted = _cell_keys(ix[:, None] + _NEIGHBOURS[:, 0], iy[:, None] + _NEIGHBOURS[:, 1]).ravel()
+    found = known[np.minimum(np.searchsorted(known, wanted), len(known) - 1)] == wanted
+    unmatched = ~found.reshape(len(xs), -1).any(axis=1)
+    return int(np.count_nonzero(unmatched)) >= CHANGED_POINTS
 
 
-def scan_points(scan: LaserScan, x: float, y: float, theta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(S1): (world x, world y, beam index) of every return of ``scan`` taken at pose (x, y, θ)."""
+def scan_points(
+    scan: LaserScan, x: float, y: float, theta: float, within_m: float = np.inf
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S1): (world x, world y, beam index) of the returns of ``scan`` taken at pose (x, y, θ).
+
+    ``within_m`` drops, before any trigonometry, the returns that cannot lie that near the body's
+    centre (range beyond ``within_m`` plus the sensor's offset).
+    """
     ranges = np.asarray(scan.ranges_m, dtype=float)
-    beam = np.flatnonzero(ranges != np.inf)
+    beam = np.flatnonzero((ranges <= within_m + abs(scan.offset_x_m)) & (ranges != np.inf))
     r = np.maximum(ranges[beam], scan.range_min_m)  # −inf: at most range_min away
     angles = theta + scan.angle_min_rad + beam * scan.angle_increment_rad
     ox, oy = x + scan.offset_x_m * np.cos(theta), y + scan.offset_x_m * np.sin(theta)
@@ -111,18 +138,12 @@ def representatives(
         return np.empty(0, dtype=np.int64)
     d = np.hypot(xs - x, ys - y)
     # Break after i when return i + 1 (cyclically) is not the next beam or lies too far from i.
-    following = np.roll(np.arange(n), -1)
-    step = np.mod(beam[following] - beam, beams)
-    apart = np.hypot(xs[following] - xs, ys[following] - ys)
+    step = np.diff(beam, append=beam[0] + beams)
+    apart = np.hypot(np.diff(xs, append=xs[0]), np.diff(ys, append=ys[0]))
     breaks = np.flatnonzero((step != 1) | (apart > gap_m))
-    if breaks.size == 0:  # one object all round
-        order = np.arange(n)
-        bounds = [0, n]
-    else:  # start just after a break, so no object wraps round the end of the arrays
-        first = int(breaks[-1]) + 1
-        order = np.roll(np.arange(n), -first)
-        bounds = [0, *((breaks - first) % n + 1).tolist()]
-        bounds = sorted(set(bounds) | {n})
+    first = int(breaks[-1]) + 1 if breaks.size else 0  # start just after a break: no object wraps round
+    order = np.concatenate([np.arange(first, n), np.arange(first)])
+    bounds = sorted({0, n, *((breaks - first) % n + 1).tolist()})
     d = d[order]
     chosen: list[int] = []
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
@@ -137,7 +158,7 @@ WIDE_MARGIN_M = 0.5
 
 def place_scan(scan: LaserScan, pose: Odometry, reach_m: float) -> PlacedScan:
     """(S1)–(S4) for ``scan`` taken at ``pose``: the returns within ``reach_m`` and their representatives."""
-    xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta)
+    xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta, reach_m + WIDE_MARGIN_M)
     distance = np.hypot(xs - pose.x, ys - pose.y)
     wide = distance <= reach_m + WIDE_MARGIN_M
     keep = distance <= reach_m

@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from apfnav.common.scenario import bundled_scenario_names, load_scenario
+
 pytestmark = pytest.mark.integration
 
 
@@ -21,18 +23,22 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads(out.read_text())
     sections = results["sections"]
-    assert set(sections) == {"transport", "control_loop", "pacing", "lockstep", "apf", "codec", "navigation"}
+    assert set(sections) == {"transport", "control_loop", "pacing", "lockstep", "apf", "sensing", "codec", "navigation"}
     assert all(block["n"] > 0 for block in sections["transport"].values())
     assert sections["control_loop"]["apfnav"]["n"] > 0 and sections["control_loop"]["bare"]["n"] > 0
     assert sections["lockstep"]["apfnav_steps_per_s"] > 0 and sections["lockstep"]["bare_steps_per_s"] > 0
     assert [row["obstacles"] for row in sections["apf"]] == [1, 10, 100, 1000, 10000, 100000]
     assert {row["message"] for row in sections["codec"]} >= {"Odometry", "Twist", "DesiredPose"}
-    assert len(sections["navigation"]["rows"]) == 5
+    suite = [load_scenario(name) for name in bundled_scenario_names()]
+    assert len(sections["navigation"]["rows"]) == sum(len(s.expected.modes) for s in suite)  # every mode, lockstep
+    assert [row["circles"] for row in sections["sensing"]["raycast"]] == [10, 100, 1000]
+    assert all(row["median_us"] > 0 for row in sections["sensing"]["planner_from_scan"])
     for heading in (
         "Transport floor",
         "Control-loop latency",
         "Lockstep throughput",
         "APF force",
+        "Sensing",
         "Codec",
         "Real-time pacing",
         "Navigation quality",

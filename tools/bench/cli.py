@@ -9,6 +9,7 @@ percentiles, never as a single absolute pass/fail time.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -45,8 +46,9 @@ from apfnav.tools.bench.core import (
     ratio,
     render_report,
 )
+from apfnav.tools.bench.sensing import sensing
 
-SECTIONS = ("transport", "control_loop", "lockstep", "apf", "codec", "navigation")
+SECTIONS = ("transport", "control_loop", "lockstep", "apf", "sensing", "codec", "navigation")
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
 APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
 NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
@@ -198,6 +200,10 @@ class Bench:
             )
         return rows
 
+    # 4b -------------------------------------------------------------------
+    def sensing(self) -> dict:
+        return sensing(self.quick)
+
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:
         samples = [
@@ -217,17 +223,22 @@ class Bench:
 
     # 7 --------------------------------------------------------------------
     def navigation(self, suite: Path) -> dict:
+        """Every scenario in every obstacle mode it supports; lockstep, and real time x4 unless quick."""
+        clocks = [("lockstep", ["--lockstep"])] + ([] if self.quick else [("realtime x4", ["--speed", "4"])])
         rows = []
         for path in sorted(suite.glob("*.toml")) + sorted(suite.glob("*.json")):
             scenario = load_scenario(path)
-            done = subprocess.run(
-                apfnav_argv("run", str(path), "--lockstep", "--json", "--quiet"),
-                env=self.env,
-                capture_output=True,
-                text=True,
-                timeout=scenario.time_limit_s + 120,
-            )
-            rows.append(navigation_row(scenario, summary_from_json(done.stdout.strip().splitlines()[-1])))
+            modes = scenario.expected.modes if scenario.expected else ("map",)
+            for (clock, clock_args), mode in itertools.product(clocks, modes):
+                done = subprocess.run(
+                    apfnav_argv("run", str(path), *clock_args, "--obstacles", mode, "--json", "--quiet"),
+                    env=self.env,
+                    capture_output=True,
+                    text=True,
+                    timeout=scenario.time_limit_s + 120,
+                )
+                row = navigation_row(scenario, summary_from_json(done.stdout.strip().splitlines()[-1]))
+                rows.append({"scenario": row.pop("scenario"), "obstacles": mode, "clock": clock, **row})
         return {"suite": str(suite), "rows": rows, "totals": navigation_totals(rows)}
 
 

@@ -99,7 +99,7 @@ def _fmt(value: object) -> str:
 def markdown_table(rows: list[dict], columns: list[str] | None = None) -> str:
     if not rows:
         return "_(no rows)_"
-    columns = columns or list(rows[0])
+    columns = columns or list(dict.fromkeys(key for row in rows for key in row))
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(_fmt(row.get(c)) for c in columns) + " |" for row in rows]
     return "\n".join(lines)
@@ -164,6 +164,14 @@ SECTION_RENDERERS: dict[str, Callable] = {
     "control_loop": _control_loop_section,
     "lockstep": _lockstep_section,
     "apf": _table_section("## 4. APF force evaluation (core only), median µs"),
+    "sensing": lambda data: [
+        "## 4b. Sensing: the LDS ray cast and the planner from a scan, median µs",
+        "",
+        markdown_table(data["raycast"]),
+        "",
+        markdown_table(data["planner_from_scan"]),
+        "",
+    ],
     "codec": _table_section("## 5. Codec: encode + decode, µs"),
     "pacing": _table_section("## 6. Real-time pacing: sim step lateness against its deadlines, whole graph at 50 Hz"),
     "navigation": _navigation_section,
