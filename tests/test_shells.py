@@ -17,6 +17,7 @@ from apfnav.services.apf.service import ApfService
 from apfnav.services.graph import GraphSettings, build_controller, build_planner, run_in_process
 from apfnav.services.lyapunov.core import CommandMatcher, Controller
 from apfnav.services.lyapunov.service import LyapunovService
+from apfnav.services.sim.lidar import LidarModel
 from apfnav.services.sim.service import CommandInbox, EpisodeSettings, SimService
 from tests.envelope import motion_of
 
@@ -257,3 +258,28 @@ def test_in_scan_mode_the_planner_and_controller_never_read_the_map():
     finally:
         for shell in map_shells:
             shell.close()
+
+
+def test_bad_scans_are_counted_and_dropped_and_the_planner_keeps_answering():
+    bus = LoopbackBus()
+    shell = shell_on(bus, "apf")
+    scenario = load_scenario("corridor_walls")
+    ApfService(shell, build_planner(GraphSettings().planner, 0.22, 0.05), scenario.goal_message(), "scan")
+    answers = []
+    bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
+    scan_pub, odom_pub = bus.endpoint().publisher(KEYS.scan), bus.endpoint().publisher(KEYS.odom)
+    good = msgspec.msgpack.decode(encode(LidarModel(scenario).scan(1.0, 3.0, 1.5, 0.0)))
+    bad = [
+        good | {"ranges_m": good["ranges_m"][:-1]},  # the wrong beam count for its angles
+        good | {"ranges_m": [math.nan] + good["ranges_m"][1:]},
+        good | {"ranges_m": [-0.3] + good["ranges_m"][1:]},
+        good | {"stamp": 0.5},  # backward, after the good one at 1.0
+    ]
+    scan_pub.put(msgspec.msgpack.encode(good))
+    for payload in bad:
+        scan_pub.put(msgspec.msgpack.encode(payload))
+    assert shell.board.rejected == len(bad)
+    for k, stamp in enumerate((1.0, 1.02)):
+        odom_pub.put(encode(Odometry(stamp=stamp, x=3.0, y=1.5, theta=0.0)))
+        assert len(answers) == k + 1
+    assert shell.board.state == "running"
