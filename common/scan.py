@@ -16,17 +16,19 @@
      clearance and normal are the map's (G1)/(G2): one term per object, however
      many beams see it — a pillar seen by 30 beams pushes like the pillar from the map.
 (S5) The world changed near the robot when at least ``CHANGED_POINTS`` kept returns lie
-     more than ``CHANGED_M`` from every kept return of the scan two before (0.4 s at 5 Hz:
-     a mover at 0.2 m/s has moved 8 cm; a static surface's returns differ by the noise,
+     more than ``CHANGED_M`` from every return of the scan two before (0.4 s at 5 Hz: a
+     mover at 0.2 m/s has moved 8 cm; a static surface's returns differ by the noise,
      √2 σ ≈ 1.4 cm). A local minimum is a property of a still field: the planner does
-     not call a stall while the world it sees is moving.
+     not call a stall while the world it sees is moving. It is reported one scan late
+     (with the next placed scan), so working it out stays off the odometry path.
 """
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict, deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,22 +43,6 @@ PROMINENCE_M = 0.05
 CHANGED_M = 0.04
 #: (S5): this many such returns mean the world near the robot changed.
 CHANGED_POINTS = 5
-
-
-@dataclass(frozen=True)
-class PlacedScan:
-    """A scan in the world frame: every kept return, and one representative point per object."""
-
-    stamp: float
-    xs: np.ndarray
-    ys: np.ndarray
-    rep_xs: np.ndarray
-    rep_ys: np.ndarray
-    #: (S5): something near the robot moved or appeared since the scan two before.
-    changed: bool = False
-    #: The returns a little beyond the reach too, to compare later scans against (S5).
-    wide_xs: np.ndarray | None = None
-    wide_ys: np.ndarray | None = None
 
 
 #: (S5) looks for earlier returns on a grid of cells this big, CHANGED_M / _CELL_SPAN apart.
@@ -156,33 +142,113 @@ def representatives(
 WIDE_MARGIN_M = 0.5
 
 
-def place_scan(scan: LaserScan, pose: Odometry, reach_m: float) -> PlacedScan:
-    """(S1)–(S4) for ``scan`` taken at ``pose``: the returns within ``reach_m`` and their representatives."""
-    xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta, reach_m + WIDE_MARGIN_M)
-    distance = np.hypot(xs - pose.x, ys - pose.y)
+@dataclass(frozen=True)
+class PreparedScan:
+    """(S1)–(S4) in the body frame (x ahead, y left, origin at the centre), done when the scan arrives.
+
+    Object splitting depends only on the returns' positions relative to the body, so all of it is
+    done before the pose is known; placing the scan in the world is then one rotation and shift.
+    """
+
+    stamp: float
+    xs: np.ndarray
+    ys: np.ndarray
+    representatives: np.ndarray
+    wide_xs: np.ndarray
+    wide_ys: np.ndarray
+    rep_xs: np.ndarray
+    rep_ys: np.ndarray
+
+
+def prepare_scan(scan: LaserScan, reach_m: float) -> PreparedScan:
+    """(S1)–(S4) of ``scan`` in the body frame: returns within ``reach_m`` and their representatives."""
+    xs, ys, beam = scan_points(scan, 0.0, 0.0, 0.0, reach_m + WIDE_MARGIN_M)
+    distance = np.hypot(xs, ys)
     wide = distance <= reach_m + WIDE_MARGIN_M
     keep = distance <= reach_m
-    xs_in, ys_in, beam_in = xs[keep], ys[keep], beam[keep]
-    chosen = representatives(xs_in, ys_in, beam_in, len(scan.ranges_m), pose.x, pose.y)
-    return PlacedScan(scan.stamp, xs_in, ys_in, xs_in[chosen], ys_in[chosen], wide_xs=xs[wide], wide_ys=ys[wide])
+    kept_xs, kept_ys = xs[keep], ys[keep]
+    chosen = representatives(kept_xs, kept_ys, beam[keep], len(scan.ranges_m), 0.0, 0.0)
+    return PreparedScan(scan.stamp, kept_xs, kept_ys, chosen, xs[wide], ys[wide], kept_xs[chosen], kept_ys[chosen])
+
+
+def _to_world(xs: np.ndarray, ys: np.ndarray, pose: Odometry) -> tuple[np.ndarray, np.ndarray]:
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    return pose.x + c * xs - s * ys, pose.y + s * xs + c * ys
+
+
+class PlacedScan:
+    """A prepared scan placed with the pose of its stamp; each set of world points is rotated on first use
+    (the planner needs only the representatives, the monitor every kept return, (S5) the wide set)."""
+
+    def __init__(self, prepared: PreparedScan, pose: Odometry, changed: bool = False) -> None:
+        self.prepared = prepared
+        self.pose = pose
+        self.stamp = prepared.stamp
+        #: (S5): something near the robot moved or appeared (reported one scan late, see ScanPlacer).
+        self.changed = changed
+        self._kept: tuple[np.ndarray, np.ndarray] | None = None
+        self._representatives: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def xs(self) -> np.ndarray:
+        return self._kept_world()[0]
+
+    @property
+    def ys(self) -> np.ndarray:
+        return self._kept_world()[1]
+
+    def _kept_world(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._kept is None:
+            self._kept = _to_world(self.prepared.xs, self.prepared.ys, self.pose)
+        return self._kept
+
+    @property
+    def rep_xs(self) -> np.ndarray:
+        return self._representatives_world()[0]
+
+    @property
+    def rep_ys(self) -> np.ndarray:
+        return self._representatives_world()[1]
+
+    def _representatives_world(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._representatives is None:
+            self._representatives = _to_world(self.prepared.rep_xs, self.prepared.rep_ys, self.pose)
+        return self._representatives
+
+    def wide_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """The returns out to the reach plus the margin, in the world."""
+        return _to_world(self.prepared.wide_xs, self.prepared.wide_ys, self.pose)
+
+
+def place_prepared(prepared: PreparedScan, pose: Odometry) -> PlacedScan:
+    """A prepared scan in the world, with the pose of its stamp."""
+    return PlacedScan(prepared, pose)
+
+
+def place_scan(scan: LaserScan, pose: Odometry, reach_m: float) -> PlacedScan:
+    """(S1)–(S4) for ``scan`` taken at ``pose``: the returns within ``reach_m`` and their representatives."""
+    return place_prepared(prepare_scan(scan, reach_m), pose)
 
 
 class ScanPlacer:
     """Pairs scans with the odometry of their stamp, and hands out each placed scan once.
 
-    A scan is placed when an odometry *newer* than it arrives (its own pose is
-    then in the buffer): whichever of a scan and its odometry arrives first, the
-    scan taken at step k is used from step k + 1 on. That keeps lockstep runs
-    deterministic without relying on the order of two keys, and costs one
-    control period (20 ms) of latency on a 5 Hz sensor.
+    A scan is prepared ((S1)–(S4) in the body frame) when it arrives, and placed when an
+    odometry *newer* than it arrives (its own pose is then in the buffer): whichever of a scan
+    and its odometry arrives first, the scan taken at step k is used from step k + 1 on. That
+    keeps lockstep runs deterministic without relying on the order of two keys, and costs one
+    control period (20 ms) of latency on a 5 Hz sensor. (S5) for a placed scan is worked out
+    when the next scan arrives and reported with the next placement, so the odometry handler
+    does only the rotation into the world.
     """
 
     def __init__(self, reach_m: float, buffer: int = 64) -> None:
         self.reach_m = reach_m
         self._buffer = buffer
         self._poses: OrderedDict[float, Odometry] = OrderedDict()
-        self._pending: LaserScan | None = None
-        self._history: deque[PlacedScan] = deque(maxlen=2)
+        self._pending: PreparedScan | None = None
+        self._history: deque[PlacedScan] = deque(maxlen=3)
+        self._changed: dict[float, bool] = {}  # placed scan's stamp -> (S5) against the one two before
         self._scan_stamps = StampOrder(strict=True)
         self._odom_stamps = StampOrder()
         self.latest: PlacedScan | None = None
@@ -190,24 +256,31 @@ class ScanPlacer:
     def on_scan(self, scan: LaserScan) -> None:
         """Take a scan (refused with InvalidMessageError if its stamp goes backwards, other than to 0)."""
         self._scan_stamps.observe(scan.stamp)
-        self._pending = scan
+        self._pending = prepare_scan(scan, self.reach_m)
+        self._settle_change()
+
+    def _settle_change(self) -> None:
+        """(S5) for the newest placed scan, against the one placed two before it."""
+        if len(self._history) == 3 and self._history[-1].stamp not in self._changed:
+            newest, before = self._history[-1], self._history[0]
+            self._changed = {newest.stamp: world_changed(newest.xs, newest.ys, *before.wide_world())}
 
     def on_odom(self, odom: Odometry) -> PlacedScan | None:
         """Remember the pose; the newly placed scan when one older than ``odom`` has its pose now."""
         if self._odom_stamps.observe(odom.stamp):  # a new episode: the old world is gone
             self._poses.clear()
             self._history.clear()
+            self._changed.clear()
             self.latest = None
             if self._pending is not None and self._pending.stamp > 0.0:
                 self._pending = None
         placed = None
         pending = self._pending
         if pending is not None and pending.stamp < odom.stamp and pending.stamp in self._poses:
-            placed = place_scan(pending, self._poses[pending.stamp], self.reach_m)
-            if len(self._history) == 2:
-                before = self._history[0]
-                changed = world_changed(placed.xs, placed.ys, before.wide_xs, before.wide_ys)
-                placed = replace(placed, changed=changed)
+            placed = place_prepared(pending, self._poses[pending.stamp])
+            if self._history:
+                self._settle_change()  # normally done already, when this scan arrived
+                placed.changed = self._changed.get(self._history[-1].stamp, False)
             self._history.append(placed)
             self.latest = placed
             self._pending = None

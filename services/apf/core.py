@@ -134,11 +134,12 @@ class ApfPlanner:
         self._grown = np.ascontiguousarray(radii, dtype=float) + self.config.robot_radius_m
         # An obstacle matters when its centre is within grown radius + q*: compared squared, no sqrt over N.
         self._reach_sq = (self._grown + self.config.q_star_m) ** 2
-        self._dx = np.empty(n)
-        self._dy = np.empty(n)
-        self._d2 = np.empty(n)
-        self._tmp = np.empty(n)
-        self._mask = np.empty(n, dtype=bool)
+        if getattr(self, "_mask", None) is None or len(self._mask) != n:  # same count (scan mode): reuse
+            self._dx = np.empty(n)
+            self._dy = np.empty(n)
+            self._d2 = np.empty(n)
+            self._tmp = np.empty(n)
+            self._mask = np.empty(n, dtype=bool)
 
     def set_walls(self, x1: np.ndarray, y1: np.ndarray, x2: np.ndarray, y2: np.ndarray) -> None:
         """Replace the wall set: each segment is one repulsive term from its nearest point (G2)."""

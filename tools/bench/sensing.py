@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from apfnav.common.messages import Odometry, Workspace
-from apfnav.common.scan import place_scan
+from apfnav.common.scan import place_prepared, prepare_scan, world_changed
 from apfnav.common.scenario import Circle, GoalSpec, Pose2D, Scenario, Wall, load_scenario
 from apfnav.services.apf.core import scan_feed
 from apfnav.services.graph import PlannerSettings, build_planner
@@ -65,64 +65,59 @@ def raycast_rows(min_time_s: float) -> list[dict]:
 
 
 def planner_rows(min_time_s: float) -> list[dict]:
-    """The planner from a full scan: placing it (5 Hz), a step with its obstacles (50 Hz), and both."""
+    """The planner from a full scan: the scan's arrival (5 Hz) and the odometry handler (50 Hz)."""
     scenario = load_scenario("corridor_walls")
     sim = WaffleSim(scenario)
     sim.state.x, sim.state.y = 3.5, 1.5
     scan = sim.scan()
     pose = Odometry(stamp=0.0, x=3.5, y=1.5, theta=0.0)
-    placed = place_scan(scan, pose, 0.85)
-
-    def fresh() -> object:
-        planner = build_planner(PlannerSettings(), scenario.robot_radius, scenario.goal_tolerance_m)
-        planner.set_goal(scenario.goal_message())
-        return planner
-
-    stepping = fresh()
-    feed = scan_feed(stepping)
-    feed.on_scan(scan)
-    feed.on_odom(pose)
-    later = Odometry(stamp=0.02, x=3.5, y=1.5, theta=0.0)
-    feed.on_odom(later)  # placed: the planner now holds the scan's obstacles
+    planner = build_planner(PlannerSettings(), scenario.robot_radius, scenario.goal_tolerance_m)
+    planner.set_goal(scenario.goal_message())
+    feed = scan_feed(planner)
+    reach = feed.placer.reach_m
+    prepared = prepare_scan(scan, reach)
+    placed = place_prepared(prepared, pose)
     stamps = iter(range(1, 1 << 30))
 
-    def step() -> object:
-        return stepping.step(Odometry(stamp=0.02 * next(stamps), x=3.5, y=1.5, theta=0.0))
+    def odometry() -> Odometry:
+        return Odometry(stamp=0.02 * next(stamps), x=3.5, y=1.5, theta=0.0)
 
     def place_and_step() -> object:
-        planner = fresh_planners.pop()
-        feed = scan_feed(planner)
-        feed.on_scan(scan)
-        feed.on_odom(pose)
-        feed.on_odom(later)
-        return planner.step(later)
+        # What the odometry handler does on the step after a scan: rotate it into the world, step.
+        fresh = place_prepared(prepared, pose)
+        planner.set_obstacles(fresh.rep_xs, fresh.rep_ys, np.zeros(len(fresh.rep_xs)))
+        return planner.step(odometry())
 
-    fresh_planners = [fresh() for _ in range(1 << 16)]
-    place_us = median_call_us(lambda: place_scan(scan, pose, 0.85), min_time_s=min_time_s)
-    step_us = median_call_us(step, min_time_s=min_time_s)
-    both_us = median_call_us(place_and_step, min_time_s=min_time_s, repeats=5)
-    by_map = fresh()
-    by_map.set_obstacle_map(scenario.obstacle_map())
-    map_stamps = iter(range(1, 1 << 30))
-    map_us = median_call_us(
-        lambda: by_map.step(Odometry(stamp=0.02 * next(map_stamps), x=3.5, y=1.5, theta=0.0)), min_time_s=min_time_s
+    arrival_us = median_call_us(lambda: prepare_scan(scan, reach), min_time_s=min_time_s)
+    change_us = median_call_us(
+        lambda: world_changed(placed.xs, placed.ys, *placed.wide_world()), min_time_s=min_time_s
     )
+    both_us = median_call_us(place_and_step, min_time_s=min_time_s)
+    step_us = median_call_us(lambda: planner.step(odometry()), min_time_s=min_time_s)
+    by_map = build_planner(PlannerSettings(), scenario.robot_radius, scenario.goal_tolerance_m)
+    by_map.set_goal(scenario.goal_message())
+    by_map.set_obstacle_map(scenario.obstacle_map())
+    map_us = median_call_us(lambda: by_map.step(odometry()), min_time_s=min_time_s)
     return [
         {"work": "for reference: planner step from the map (1 circle, 2 walls)", "median_us": map_us},
         {
-            "work": "place a scan (S1-S5), once per scan",
+            "work": "scan arrives: (S1)-(S4) in the body frame, once per scan",
             "returns": len(placed.xs),
             "objects": len(placed.rep_xs),
-            "median_us": place_us,
+            "median_us": arrival_us,
         },
-        {"work": "planner step with the scan's obstacles, every odometry", "median_us": step_us},
+        {"work": "scan arrives: (S5) world change, once per scan", "median_us": change_us},
         {
-            "work": "a full scan in, desired pose out (both)",
+            "work": "odometry after a scan: place it, step (a full scan's obstacles)",
             "median_us": both_us,
             "target_us": PLANNER_TARGET_US,
             "met": both_us <= PLANNER_TARGET_US,
         },
-        {"work": "per control step at 5 Hz scans, 50 Hz odometry", "median_us": round(step_us + place_us / 10, 3)},
+        {"work": "odometry between scans: step", "median_us": step_us},
+        {
+            "work": "per control step, averaged (5 Hz scans, 50 Hz odometry)",
+            "median_us": round((arrival_us + change_us + both_us + 9 * step_us) / 10, 3),
+        },
     ]
 
 
