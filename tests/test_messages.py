@@ -92,6 +92,22 @@ def test_an_older_sender_without_the_optional_fields_gets_defaults():
     assert (twist.state, twist.lyapunov_v) == ("tracking", 0.0)
 
 
+def test_a_map_with_walls_decodes_in_a_reader_that_predates_walls_and_an_old_map_gets_no_walls():
+    class OldObstacleMap(msgspec.Struct, tag="ObstacleMap"):  # the message before walls were added
+        workspace: Workspace
+        xs: list[float] = []
+        ys: list[float] = []
+        radii: list[float] = []
+
+    new = ObstacleMap(
+        workspace=WS, xs=[1.0], ys=[2.0], radii=[0.3], wall_x1=[0.0], wall_y1=[1.0], wall_x2=[2.0], wall_y2=[1.0]
+    )
+    old = msgspec.msgpack.decode(encode(new), type=OldObstacleMap)
+    assert (old.xs, old.radii) == ([1.0], [0.3])
+    from_old = Codec(ObstacleMap).decode(msgspec.msgpack.encode(old))
+    assert from_old.wall_x1 == [] and from_old.xs == [1.0]
+
+
 CODECS = [Codec(t) for t in (Odometry, DesiredPose, Twist, Goal, ObstacleMap, Status)]
 
 
