@@ -154,7 +154,7 @@ def _table_section(title: str) -> Callable[[object], list[str]]:
 
 
 def _navigation_section(nav: dict) -> list[str]:
-    title = f"## 7. Navigation quality ({nav['suite']}, lockstep)"
+    title = f"## 7. Navigation quality ({nav['suite']}; every obstacle mode a scenario supports)"
     return [title, "", markdown_table(nav["rows"]), "", markdown_table([nav["totals"]]), ""]
 
 
