@@ -86,3 +86,14 @@ class RateLimitedLog:
         self._last_logged[key] = now
         suffix = f" ({suppressed} similar suppressed)" if suppressed else ""
         self._logger.warning("%s%s", message, suffix)
+
+
+# One decoder per key, built once and shared by every shell that reads that key.
+ODOMETRY = Codec(Odometry)
+DESIRED_POSE = Codec(DesiredPose)
+TWIST = Codec(Twist)
+GOAL = Codec(Goal)
+OBSTACLE_MAP = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
+SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
+STATUS = Codec(Status)
+RUN_SUMMARY = Codec(RunSummary)

@@ -22,6 +22,8 @@ from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
 from apfnav.common.scenario import ObstacleSource, Scenario
+from apfnav.common.service import add_scenario_arguments
+from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.apf.core import ApfConfig, ApfPlanner, scan_feed
 from apfnav.services.lyapunov.core import (
     DEFAULT_STOP_DISTANCE_M,
@@ -143,6 +145,14 @@ def add_obstacle_arguments(parser: argparse.ArgumentParser) -> None:
         default="map",
         help="take obstacles from the map (robot/obstacles) or from the lidar alone (robot/scan); default map",
     )
+
+
+def add_member_arguments(parser: argparse.ArgumentParser, role: str) -> None:
+    """A planning/control member's flags: scenario, its own settings, the obstacle source, the connection."""
+    add_scenario_arguments(parser)
+    {"apf": add_planner_arguments, "lyapunov": add_controller_arguments}[role](parser)
+    add_obstacle_arguments(parser)
+    add_connection_args(parser)
 
 
 def add_planner_arguments(parser: argparse.ArgumentParser) -> None:

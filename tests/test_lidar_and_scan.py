@@ -84,9 +84,9 @@ def test_a_scan_sees_movers_from_the_sensor_offset_with_rep_117_infinities():
     assert ranges[180] == pytest.approx(0.436, abs=0.05)
     # The mover at (3.0, 0.3) is out of range at the start; at 9 s it stands on the route, 2 m ahead.
     model = LidarModel(scenario, msgspec.structs.replace(scenario.lidar, noise_std_m=0.0))
-    ahead = model.true_ranges(1.0, 2.5, 0.0, np.array([3.0]), np.array([2.5]), np.array([0.25]))
+    ahead = model.true_ranges(1.0, 2.5, 0.0, (np.array([3.0]), np.array([2.5]), np.array([0.25])))
     assert ahead[0] == pytest.approx(3.0 - 0.25 - (1.0 - 0.064))
-    nearest = model.true_ranges(1.0, 2.5, 0.0, np.array([1.3]), np.array([2.5]), np.array([0.25]))
+    nearest = model.true_ranges(1.0, 2.5, 0.0, (np.array([1.3]), np.array([2.5]), np.array([0.25])))
     assert nearest[0] == pytest.approx(1.3 - 0.25 - 0.936)  # 0.114 m: nearer than range_min once measured
 
 

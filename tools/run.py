@@ -25,7 +25,7 @@ from pathlib import Path
 import msgspec
 
 from apfnav.common.argtypes import positive_float
-from apfnav.common.codec import Codec, InvalidMessageError
+from apfnav.common.codec import ODOMETRY, InvalidMessageError
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summary_to_json, write_summary
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
@@ -44,7 +44,6 @@ from apfnav.common.zenoh_session import (
 from apfnav.services.graph import GraphSettings, add_obstacle_arguments, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
-ODOM = Codec(Odometry)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -93,7 +92,7 @@ class Observer:
 
     def _on_odom(self, _key: str, payload: bytes) -> None:
         try:
-            self.latest = ODOM.decode(payload)
+            self.latest = ODOMETRY.decode(payload)
         except InvalidMessageError:
             pass  # the services count bad input; the progress line only needs good odometry
 

@@ -15,19 +15,14 @@ from __future__ import annotations
 import argparse
 import threading
 
-from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, SCAN_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
 from apfnav.common.scenario import ObstacleSource
-from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
-from apfnav.common.zenoh_session import add_connection_args
+from apfnav.common.service import ServiceSetup, ServiceShell, run_service
 from apfnav.services.apf.core import ApfPlanner, scan_feed
-from apfnav.services.graph import add_obstacle_arguments, add_planner_arguments, build_planner, planner_from_args
+from apfnav.services.graph import add_member_arguments, build_planner, planner_from_args
 
 SERVICE = "apf"
-ODOM = Codec(Odometry)
-GOAL = Codec(Goal)
-OBSTACLES = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
-SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 
 
 class ApfService:
@@ -43,16 +38,16 @@ class ApfService:
         keys = shell.keys
         self._desired = shell.publisher(keys.desired_pose)
         if self._scan_feed is None:
-            shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
+            shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         else:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
         if goal is not None:
             self.on_goal(goal)
-        shell.subscribe(keys.odom, ODOM, self.on_odom)
+        shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
         self._update_state()
         if self._scan_feed is None:
-            shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
+            shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
 
     def on_scan(self, scan: LaserScan) -> None:
         with self._lock:
@@ -95,10 +90,7 @@ class ApfService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(parser)
-    add_planner_arguments(parser)
-    add_obstacle_arguments(parser)
-    add_connection_args(parser)
+    add_member_arguments(parser, SERVICE)
 
 
 def main(args: argparse.Namespace) -> int:

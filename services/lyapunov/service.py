@@ -14,25 +14,14 @@ from __future__ import annotations
 import argparse
 import threading
 
-from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, SCAN_MAX_PAYLOAD_BYTES, Codec
+from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
 from apfnav.common.scenario import ObstacleSource
-from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
-from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.graph import (
-    add_controller_arguments,
-    add_obstacle_arguments,
-    build_controller,
-    controller_from_args,
-)
+from apfnav.common.service import ServiceSetup, ServiceShell, run_service
+from apfnav.services.graph import add_member_arguments, build_controller, controller_from_args
 from apfnav.services.lyapunov.core import CommandMatcher, Controller, monitor_scan_feed
 
 SERVICE = "lyapunov"
-ODOM = Codec(Odometry)
-DESIRED = Codec(DesiredPose)
-GOAL = Codec(Goal)
-OBSTACLES = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
-SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 
 
 class LyapunovService:
@@ -57,13 +46,13 @@ class LyapunovService:
         else:
             shell.set_state("waiting", "waiting for a goal")
         if self._scan_feed is None:
-            shell.subscribe(keys.obstacles, OBSTACLES, self.on_obstacles)
-            shell.fetch(keys.obstacles, OBSTACLES, self.on_obstacles)
+            shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
+            shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         else:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.watch_alive(self.on_alive)
-        shell.subscribe(keys.odom, ODOM, self.on_odom)
-        shell.subscribe(keys.desired_pose, DESIRED, self.on_desired)
+        shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
+        shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
 
     def on_goal(self, goal: Goal) -> None:
         with self._lock:
@@ -109,10 +98,7 @@ class LyapunovService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(parser)
-    add_controller_arguments(parser)
-    add_obstacle_arguments(parser)
-    add_connection_args(parser)
+    add_member_arguments(parser, SERVICE)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import rerun as rr
 
-from apfnav.common.codec import OBSTACLE_MAP_MAX_PAYLOAD_BYTES, SCAN_MAX_PAYLOAD_BYTES, Codec
-from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RunSummary, Status, Twist
+from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, RUN_SUMMARY, SCAN, STATUS, TWIST, Codec
+from apfnav.common.messages import Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.stats import percentiles_us
@@ -109,22 +109,22 @@ class RerunBridge:
         self.logged = 0
         self._last_states: dict[str, str] = {}
         keys = shell.keys
-        self._route(keys.obstacles, Codec(ObstacleMap, OBSTACLE_MAP_MAX_PAYLOAD_BYTES), core.on_obstacles)
-        self._route(keys.goal, Codec(Goal), core.on_goal)
-        self._route(keys.odom, Codec(Odometry), core.on_odom)
-        self._route(keys.scan, Codec(LaserScan, SCAN_MAX_PAYLOAD_BYTES), core.on_scan)
-        self._route(keys.desired_pose, Codec(DesiredPose), core.on_desired)
-        self._route(keys.cmd_vel, Codec(Twist), core.on_command)
+        self._route(keys.obstacles, OBSTACLE_MAP, core.on_obstacles)
+        self._route(keys.goal, GOAL, core.on_goal)
+        self._route(keys.odom, ODOMETRY, core.on_odom)
+        self._route(keys.scan, SCAN, core.on_scan)
+        self._route(keys.desired_pose, DESIRED_POSE, core.on_desired)
+        self._route(keys.cmd_vel, TWIST, core.on_command)
         shell.subscribe(
             keys.run_summary,
-            Codec(RunSummary),
+            RUN_SUMMARY,
             lambda summary: self.enqueue(lambda: core.on_summary(summary), after=self._summary_logged),
         )
-        shell.subscribe(keys.all_status, Codec(Status), self._on_status)
+        shell.subscribe(keys.all_status, STATUS, self._on_status)
         shell.watch_alive(lambda service, alive: self.enqueue(lambda: core.on_alive(service, alive)))
         shell.fetch(
             keys.obstacles,
-            Codec(ObstacleMap, OBSTACLE_MAP_MAX_PAYLOAD_BYTES),
+            OBSTACLE_MAP,
             lambda m: self.enqueue(lambda: core.on_obstacles(m)),
         )
         self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)

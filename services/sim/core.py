@@ -124,7 +124,7 @@ class WaffleSim:
         if self._scan is None or self._scan.stamp != self.stamp:
             st = self.state
             mx, my = self.movers.positions(self.stamp)
-            self._scan = self.lidar.scan(self.stamp, st.x, st.y, st.theta, mx, my, self.movers.radii)
+            self._scan = self.lidar.scan(self.stamp, st.x, st.y, st.theta, (mx, my, self.movers.radii))
         return self._scan
 
     def odometry(self) -> Odometry:

@@ -26,6 +26,8 @@ from apfnav.common.messages import LaserScan
 from apfnav.common.scenario import Lidar, Scenario
 
 _TWO_PI = 2.0 * math.pi
+#: Moving circles where they are now: (centre x, centre y, radius) arrays.
+Movers = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def _pairs(k_lo: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -64,15 +66,7 @@ class LidarModel:
         off = self.config.offset_x_m
         return x + off * math.cos(theta), y + off * math.sin(theta)
 
-    def true_ranges(
-        self,
-        x: float,
-        y: float,
-        theta: float,
-        mover_xs: np.ndarray | None = None,
-        mover_ys: np.ndarray | None = None,
-        mover_radii: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def true_ranges(self, x: float, y: float, theta: float, movers: Movers | None = None) -> np.ndarray:
         """Noise-free range of each beam (inf: no hit within range_max), from the body pose (x, y, θ).
 
         In polar form around the sensor o, with the beam's angle φ relative to an obstacle's
@@ -83,8 +77,8 @@ class LidarModel:
         cfg = self.config
         ox, oy = self.sensor_origin(x, y, theta)
         cx, cy, r = self.circles
-        if mover_xs is not None and len(mover_xs):
-            cx, cy, r = np.concatenate([cx, mover_xs]), np.concatenate([cy, mover_ys]), np.concatenate([r, mover_radii])
+        if movers is not None and len(movers[0]):
+            cx, cy, r = (np.concatenate([static, moving]) for static, moving in zip(self.circles, movers, strict=True))
         # Circles: direction, distance, half the angle they subtend; those out of range are dropped.
         dx, dy = cx - ox, cy - oy
         dist = np.hypot(dx, dy)
@@ -121,19 +115,10 @@ class LidarModel:
         ranges[ranges > cfg.range_max_m] = np.inf
         return ranges
 
-    def scan(
-        self,
-        stamp: float,
-        x: float,
-        y: float,
-        theta: float,
-        mover_xs: np.ndarray | None = None,
-        mover_ys: np.ndarray | None = None,
-        mover_radii: np.ndarray | None = None,
-    ) -> LaserScan:
+    def scan(self, stamp: float, x: float, y: float, theta: float, movers: Movers | None = None) -> LaserScan:
         """A full scan from the pose at ``stamp``: true ranges plus seeded noise, then REP 117's ±inf."""
         cfg = self.config
-        ranges = self.true_ranges(x, y, theta, mover_xs, mover_ys, mover_radii)
+        ranges = self.true_ranges(x, y, theta, movers)
         noise = self._rng.normal(0.0, cfg.noise_std_m, cfg.beams) if cfg.noise_std_m > 0 else 0.0
         measured = ranges + noise  # inf stays inf
         measured[measured > cfg.range_max_m] = np.inf

@@ -27,7 +27,7 @@ import msgspec
 
 from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.clock import RealTimePacer
-from apfnav.common.codec import Codec, InvalidMessageError, encode
+from apfnav.common.codec import TWIST, InvalidMessageError, encode
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
@@ -37,7 +37,6 @@ from apfnav.services.graph import add_sim_arguments, build_sim, sim_config_from_
 from apfnav.services.sim.core import SimConfig, step_episode
 
 SERVICE = "sim"
-TWIST = Codec(Twist)
 #: Command states that mean the graph is not whole yet (no planner, no goal).
 NOT_AN_ANSWER = frozenset({"holding", "waiting"})
 
