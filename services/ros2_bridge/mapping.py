@@ -1,0 +1,169 @@
+"""apfnav's messages ⇄ ROS 2 messages (design.md, "ROS 2 interoperation"): pure functions over rosbags types.
+
+| apfnav | ROS 2 | frames |
+| --- | --- | --- |
+| Odometry | nav_msgs/msg/Odometry | ``odom`` → child ``base_footprint``; yaw ⇄ quaternion (z, w) |
+| LaserScan | sensor_msgs/msg/LaserScan | ``base_scan`` |
+| Twist | geometry_msgs/msg/TwistStamped (or Twist) | ``base_link`` |
+| DesiredPose | geometry_msgs/msg/PoseStamped | ``odom`` |
+| (sim time) | rosgraph_msgs/msg/Clock, tf2_msgs/msg/TFMessage | ``odom`` → ``base_footprint`` |
+
+Sim time maps to ROS time as seconds + nanoseconds from 0. A real robot's
+stamps are wall-clock (epoch) times: :class:`StampRebaser` turns them into
+apfnav's small increasing stamps, the first one seen being 0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from apfnav.common.messages import DesiredPose, LaserScan, Odometry, Twist
+from apfnav.services.ros2_bridge.wire import typestore
+
+ODOMETRY = "nav_msgs/msg/Odometry"
+LASER_SCAN = "sensor_msgs/msg/LaserScan"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+TWIST = "geometry_msgs/msg/Twist"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+CLOCK = "rosgraph_msgs/msg/Clock"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+
+
+def _t(name: str) -> Any:
+    return typestore().types[name]
+
+
+def ros_time(seconds: float) -> Any:
+    """builtin_interfaces/msg/Time of a non-negative time in seconds (nanoseconds rounded)."""
+    total_ns = round(seconds * 1e9)
+    return _t("builtin_interfaces/msg/Time")(sec=total_ns // 1_000_000_000, nanosec=total_ns % 1_000_000_000)
+
+
+def seconds_of(stamp: Any) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _header(seconds: float, frame_id: str) -> Any:
+    return _t("std_msgs/msg/Header")(stamp=ros_time(seconds), frame_id=frame_id)
+
+
+def _vector(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> Any:
+    return _t("geometry_msgs/msg/Vector3")(x=x, y=y, z=z)
+
+
+def _yaw_quaternion(theta: float) -> Any:
+    return _t("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
+
+
+def yaw_of(q: Any) -> float:
+    """The heading of a quaternion (its rotation about z), in [−π, π]."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _pose(x: float, y: float, theta: float) -> Any:
+    return _t("geometry_msgs/msg/Pose")(
+        position=_t("geometry_msgs/msg/Point")(x=x, y=y, z=0.0), orientation=_yaw_quaternion(theta)
+    )
+
+
+def odometry_to_ros(odom: Odometry) -> Any:
+    """nav_msgs/Odometry of apfnav's odometry (covariances zero: the sim's pose is ground truth)."""
+    return _t(ODOMETRY)(
+        header=_header(odom.stamp, "odom"),
+        child_frame_id="base_footprint",
+        pose=_t("geometry_msgs/msg/PoseWithCovariance")(
+            pose=_pose(odom.x, odom.y, odom.theta), covariance=np.zeros(36)
+        ),
+        twist=_t("geometry_msgs/msg/TwistWithCovariance")(
+            twist=_t(TWIST)(linear=_vector(x=odom.v), angular=_vector(z=odom.omega)), covariance=np.zeros(36)
+        ),
+    )
+
+
+def odometry_from_ros(message: Any, stamp_s: float) -> Odometry:
+    """apfnav's odometry of a nav_msgs/Odometry, at the (rebased) ``stamp_s``."""
+    pose, twist = message.pose.pose, message.twist.twist
+    return Odometry(
+        stamp=stamp_s,
+        x=pose.position.x,
+        y=pose.position.y,
+        theta=yaw_of(pose.orientation),
+        v=twist.linear.x,
+        omega=twist.angular.z,
+    )
+
+
+def scan_to_ros(scan: LaserScan) -> Any:
+    return _t(LASER_SCAN)(
+        header=_header(scan.stamp, "base_scan"),
+        angle_min=scan.angle_min_rad,
+        angle_max=scan.angle_max_rad,
+        angle_increment=scan.angle_increment_rad,
+        time_increment=0.0,
+        scan_time=0.0,
+        range_min=scan.range_min_m,
+        range_max=scan.range_max_m,
+        ranges=np.asarray(scan.ranges_m, dtype=np.float32),
+        intensities=np.zeros(0, dtype=np.float32),
+    )
+
+
+def scan_from_ros(message: Any, stamp_s: float, offset_x_m: float = 0.0) -> LaserScan:
+    """apfnav's scan of a sensor_msgs/LaserScan; a NaN range (an erroneous measurement, REP 117) is no return."""
+    ranges = np.asarray(message.ranges, dtype=float)
+    ranges[np.isnan(ranges)] = np.inf
+    return LaserScan(
+        stamp=stamp_s,
+        angle_min_rad=float(message.angle_min),
+        angle_max_rad=float(message.angle_max),
+        angle_increment_rad=float(message.angle_increment),
+        range_min_m=float(message.range_min),
+        range_max_m=float(message.range_max),
+        ranges_m=ranges.tolist(),
+        offset_x_m=offset_x_m,
+    )
+
+
+def twist_to_ros(command: Twist, stamped: bool = True) -> Any:
+    twist = _t(TWIST)(linear=_vector(x=command.v), angular=_vector(z=command.omega))
+    return _t(TWIST_STAMPED)(header=_header(command.stamp, "base_link"), twist=twist) if stamped else twist
+
+
+def twist_from_ros(message: Any, stamp_s: float) -> Twist:
+    twist = message.twist if hasattr(message, "twist") else message
+    return Twist(stamp=stamp_s, v=twist.linear.x, omega=twist.angular.z)
+
+
+def pose_to_ros(desired: DesiredPose) -> Any:
+    return _t(POSE_STAMPED)(header=_header(desired.stamp, "odom"), pose=_pose(desired.x, desired.y, desired.theta))
+
+
+def clock_to_ros(stamp_s: float) -> Any:
+    return _t(CLOCK)(clock=ros_time(stamp_s))
+
+
+def tf_to_ros(odom: Odometry) -> Any:
+    """tf odom → base_footprint at the odometry's pose, so RViz can place the robot."""
+    transform = _t("geometry_msgs/msg/Transform")(
+        translation=_vector(odom.x, odom.y, 0.0), rotation=_yaw_quaternion(odom.theta)
+    )
+    stamped = _t("geometry_msgs/msg/TransformStamped")(
+        header=_header(odom.stamp, "odom"), child_frame_id="base_footprint", transform=transform
+    )
+    return _t(TF_MESSAGE)(transforms=[stamped])
+
+
+class StampRebaser:
+    """A robot's epoch stamps as apfnav stamps: seconds since the first one seen (never negative)."""
+
+    def __init__(self) -> None:
+        self.origin_s: float | None = None
+
+    def __call__(self, stamp: Any) -> float:
+        seconds = seconds_of(stamp)
+        if self.origin_s is None:
+            self.origin_s = seconds
+        return max(0.0, seconds - self.origin_s)
