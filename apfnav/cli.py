@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
     "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
     "bridge": ("apfnav.services.rerun_bridge.service", "log the robot's topics to Rerun (file, viewer, web)"),
+    "ros2": ("apfnav.services.ros2_bridge.service", "show apfnav to ROS 2 tools over rmw_zenoh (mirror role)"),
     "report": ("apfnav.tools.report", "PNG figures of a recorded run (trajectory, Figs. 10-11)"),
     "view": ("apfnav.tools.view", "serve a recording in the web viewer (or open it natively)"),
     "goal": ("apfnav.tools.goal", "publish a new goal"),
@@ -46,7 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_command(name: str, argv: Sequence[str] | None = None) -> int:
     """Run one command with its own argument parser (``python -m services.NAME``)."""
-    module = _module(name)
+    try:
+        module = _module(name)
+    except ImportError as exc:  # an optional extra is missing: one line saying how to install it
+        hint = "" if "pip install" in str(exc) else " (pip install 'apfnav[viewer]' for the viewer commands)"
+        print(f"apfnav {name}: {exc}{hint}", file=sys.stderr)
+        return 2
     parser = argparse.ArgumentParser(prog=f"apfnav {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)
     return _main(module, parser, argv)

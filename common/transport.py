@@ -20,7 +20,7 @@ TokenHandler = Callable[[str, bool], None]
 
 
 class Publisher(Protocol):
-    def put(self, payload: bytes) -> None: ...
+    def put(self, payload: bytes, *, attachment: bytes | None = None) -> None: ...
 
 
 class Transport(Protocol):
@@ -113,12 +113,15 @@ class LoopbackBus:
         self._tokens: dict[str, int] = {}
         self._watchers: list[tuple[str, TokenHandler]] = []
         self.log: list[tuple[str, bytes]] = []  # every put, in order: what a test asserts on
+        self.attachments: dict[int, bytes] = {}  # index in ``log`` -> the attachment put with it
 
     def endpoint(self) -> LoopbackTransport:
         return LoopbackTransport(self)
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         with self._lock:
+            if attachment is not None:
+                self.attachments[len(self.log)] = attachment
             self.log.append((key, payload))
             handlers = [h for expr, h in self._subscribers if key_matches(expr, key)]
         for handler in handlers:
@@ -156,8 +159,8 @@ class LoopbackTransport:
         bus = self.bus
 
         class _Publisher:
-            def put(self, payload: bytes) -> None:
-                bus.put(key, payload)
+            def put(self, payload: bytes, *, attachment: bytes | None = None) -> None:
+                bus.put(key, payload, attachment)
 
         return _Publisher()
 

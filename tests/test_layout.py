@@ -38,13 +38,13 @@ def test_only_the_three_source_folders_are_under_the_apfnav_name(name):
     assert done.returncode != 0 and "No module named" in done.stderr
 
 
-@pytest.mark.parametrize("service", ["sim", "apf", "lyapunov", "router", "rerun_bridge"])
+@pytest.mark.parametrize("service", ["sim", "apf", "lyapunov", "router", "rerun_bridge", "ros2_bridge"])
 def test_python_dash_m_services_runs_the_apfnav_command(service):
     done = subprocess.run(
         [sys.executable, "-m", f"services.{service}", "--help"], cwd=REPO, capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 0, done.stderr
-    command = "bridge" if service == "rerun_bridge" else service
+    command = {"rerun_bridge": "bridge", "ros2_bridge": "ros2"}.get(service, service)
     assert done.stdout.startswith(f"usage: apfnav {command}")
 
 
