@@ -9,17 +9,37 @@ from hypothesis import strategies as st
 
 from apfnav.common.geometry import arc_step
 from apfnav.common.messages import DesiredPose, Goal, Odometry
-from apfnav.services.lyapunov.core import Controller, LyapunovConfig, control_law, error_state, lyapunov_value
+from apfnav.services.lyapunov.core import (
+    Controller,
+    LyapunovConfig,
+    control_law,
+    error_state,
+    lyapunov_value,
+    sampled_control_law,
+    scheduled_k1,
+)
 
 # Gains that satisfy design.md's conditions for driving to a fixed pose at rate 1/τ:
 # k1·τ < 1, k2/k1 > 0.2172, k1²·q2·τ < k2.
 FIXED_POSE_CASES = [
     (LyapunovConfig(), 0.001),  # production gains, fine step: 1600·0.001 = 1.6 < 10
     (msgspec.structs.replace(LyapunovConfig(), k1=2.0, k2=3.0), 0.02),  # 4·0.02 = 0.08 < 3
+    (LyapunovConfig(), 1 / 30),  # a TurtleBot3's 30 Hz odometry: (L6) and (L7) apply
+    (LyapunovConfig(), 1 / 20),  # 20 Hz
 ]
 
 
-@pytest.mark.parametrize(("config", "tau"), FIXED_POSE_CASES, ids=["production-1ms", "gentle-20ms"])
+def test_k1_is_scheduled_only_below_the_tuned_rate_and_then_meets_both_discrete_conditions():
+    config = LyapunovConfig()
+    assert scheduled_k1(config, 0.02) == config.k1 and scheduled_k1(config, 0.001) == config.k1
+    for hz in (10, 20, 30, 40):
+        tau, k1 = 1 / hz, scheduled_k1(config, 1 / hz)
+        assert k1 * tau <= 0.8 + 1e-12 and k1 * k1 * config.q2 * tau < config.k2 and config.k2 / k1 > 0.2172
+
+
+@pytest.mark.parametrize(
+    ("config", "tau"), FIXED_POSE_CASES, ids=["production-1ms", "gentle-20ms", "scheduled-30Hz", "scheduled-20Hz"]
+)
 @settings(max_examples=60, deadline=None)
 @given(
     x=st.floats(-2.0, 2.0),
@@ -33,13 +53,13 @@ def test_lyapunov_value_never_increases_driving_to_a_fixed_pose(config, tau, x, 
         x += 0.1
     previous = math.inf
     for _ in range(int(3.0 / tau)):
-        out = control_law(x, y, theta, *target, config)
+        out = sampled_control_law(x, y, theta, *target, config, tau)
         d, alpha, psi = error_state(x, y, theta, *target)
         value = lyapunov_value(d, alpha, psi, config.q1, config.q2)
         assert value <= previous + 1e-9 * (1 + previous)
         assert abs(out.v) <= config.v_max_mps + 1e-12 and abs(out.omega) <= config.omega_max_rad_s + 1e-12
         # Saturated by one factor: the command's direction in (v, ω) is the unsaturated law's.
-        raw = control_law(x, y, theta, *target, unsaturated(config))
+        raw = control_law(x, y, theta, *target, unsaturated(config), scheduled_k1(config, tau))
         assert out.v * raw.omega == pytest.approx(out.omega * raw.v, rel=1e-9, abs=1e-12)
         assert out.v * raw.v >= 0.0 and out.omega * raw.omega >= 0.0
         previous = value

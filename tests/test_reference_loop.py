@@ -73,3 +73,13 @@ def test_the_paper_scenario_matches_design_numbers():
     assert 20.0 < summary.time_to_goal_s < 24.0
     assert 1.10 < summary.path_length_m / load_scenario("paper_obstacle").straight_line_m < 1.18
     assert 0.11 < summary.min_clearance_m < 0.15
+
+
+@pytest.mark.parametrize("rate_hz", [10, 20, 30])
+def test_slower_odometry_still_reaches_the_goal_with_k1_scheduled(rate_hz):
+    """A TurtleBot3 sends odometry at about 30 Hz; without (L6) 20 Hz chatters at the goal and times out."""
+    from apfnav.services.sim.core import SimConfig
+
+    scenario = load_scenario("paper_obstacle")
+    summary = run_in_process(scenario, GraphSettings(sim=SimConfig(rate_hz=rate_hz)))
+    assert envelope_violations(summary, scenario) == []

@@ -10,6 +10,8 @@ Aicardi et al. (1995) with design.md's corrected signs. With Δ = p_des − p:
      so it stays ≤ 0 (clipping v and ω separately would not).
 
 Stability in practice: k1 τ < 1, k2/k1 > 0.2172; for a fixed target at rate 1/τ, k1² q2 τ < k2.
+(L6) k1 is scheduled on the measured odometry period, and (L7) a sampled-data guard keeps V from
+rising over a held period, so 10–50 Hz robots stay stable.
 
 The goal checker is (C1) of :mod:`apfnav.common.field`; the collision monitor's
 clearances are (G1) and (G3) of :mod:`apfnav.common.geometry`.
@@ -26,8 +28,8 @@ import msgspec
 import numpy as np
 
 from apfnav.common.episode import AnswerCache, StampOrder
-from apfnav.common.field import at_rest, check_goal, heading_error
-from apfnav.common.geometry import approaching_bounds, circle_clearances, segment_clearances, wrap_angle
+from apfnav.common.field import at_rest, check_goal, heading_error, period_from_stamps
+from apfnav.common.geometry import approaching_bounds, arc_step, circle_clearances, segment_clearances, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState, Workspace
 from apfnav.common.scan import PlacedScan, ScanFeed
 
@@ -47,6 +49,8 @@ class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: Final-heading alignment (only when the goal has a heading): proportional gain and tolerance.
     k_heading: float = 2.0
     heading_tolerance_rad: float = 0.05
+    #: The odometry period the gains were tuned for (50 Hz); slower odometry schedules k1 down (L6).
+    nominal_period_s: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -76,15 +80,34 @@ def error_state(
     return d, wrap_angle(beta - theta), wrap_angle(beta - theta_des)
 
 
+def scheduled_k1(config: LyapunovConfig, period_s: float) -> float:
+    """(L6): k1 for odometry every ``period_s``.
+
+    Up to the nominal period the tuned k1 (the suite's envelopes were tuned there, and the
+    common-factor saturation keeps it stable in practice). Slower odometry gets the largest k1
+    within both discrete conditions with margin: k1 τ ≤ 0.8 and k1² q2 τ ≤ 0.9² k2.
+    """
+    if period_s <= config.nominal_period_s * (1.0 + 1e-6):
+        return config.k1
+    return min(config.k1, 0.8 / period_s, 0.9 * math.sqrt(config.k2 / (config.q2 * period_s)))
+
+
 def control_law(
-    x: float, y: float, theta: float, x_des: float, y_des: float, theta_des: float, config: LyapunovConfig
+    x: float,
+    y: float,
+    theta: float,
+    x_des: float,
+    y_des: float,
+    theta_des: float,
+    config: LyapunovConfig,
+    k1: float | None = None,
 ) -> ControlOutput:
-    """(L1), (L3)–(L5): the saturated command driving (x, y, θ) to the target pose."""
+    """(L1), (L3)–(L5): the saturated command driving (x, y, θ) to the target pose (``k1``: (L6)'s, if given)."""
     d, alpha, psi = error_state(x, y, theta, x_des, y_des, theta_des)
     if d < 1e-9:
         # On the target α is undefined; stand still (V's d-term is already zero).
         return ControlOutput(0.0, 0.0, d, 0.0, 0.0, lyapunov_value(0.0, 0.0, 0.0, config.q1, config.q2))
-    k1, k2, q2 = config.k1, config.k2, config.q2
+    k1, k2, q2 = config.k1 if k1 is None else k1, config.k2, config.q2
     cos_a = math.cos(alpha)
     sinc_a = math.sin(alpha) / alpha if abs(alpha) > 1e-9 else 1.0
     v = k1 * d * cos_a
@@ -95,6 +118,39 @@ def control_law(
     if abs(omega) * scale > config.omega_max_rad_s:
         scale = config.omega_max_rad_s / abs(omega)
     return ControlOutput(v * scale, omega * scale, d, alpha, psi, lyapunov_value(d, alpha, psi, config.q1, q2))
+
+
+def sampled_control_law(
+    x: float,
+    y: float,
+    theta: float,
+    x_des: float,
+    y_des: float,
+    theta_des: float,
+    config: LyapunovConfig,
+    period_s: float,
+) -> ControlOutput:
+    """The command for odometry every ``period_s``: (L1)–(L5) with (L6)'s k1, then (L7).
+
+    (L7) sampled-data guard: held for a whole period, a command may overshoot where the
+    continuous V̇ ≤ 0 no longer covers the step. The controller knows the plant (the exact
+    arc step (G4)), so it scales v and ω by one common factor (halving, like the saturation
+    it keeps the command's direction) until the step does not increase V. At the tuned period
+    neither applies and the result is (L1)–(L5) exactly.
+    """
+    out = control_law(x, y, theta, x_des, y_des, theta_des, config, scheduled_k1(config, period_s))
+    if period_s <= config.nominal_period_s * (1.0 + 1e-6):
+        return out
+    scale = 1.0
+    for _ in range(16):
+        nx, ny, ntheta = arc_step(x, y, theta, scale * out.v, scale * out.omega, period_s)
+        d, alpha, psi = error_state(nx, ny, ntheta, x_des, y_des, theta_des)
+        if lyapunov_value(d, alpha, psi, config.q1, config.q2) <= out.lyapunov_v:
+            break
+        scale *= 0.5
+    else:
+        scale = 0.0
+    return ControlOutput(scale * out.v, scale * out.omega, out.d, out.alpha, out.psi, out.lyapunov_v)
 
 
 #: The collision monitor's default stop zone around the body, m.
@@ -160,6 +216,7 @@ class Controller:
         self.goal: Goal | None = None
         self.state: TwistState = "waiting"
         self._aligning = False  # at rest within the tolerance, turning to the goal's heading
+        self._stamps = StampOrder()
 
     def set_goal(self, goal: Goal) -> None:
         if goal != self.goal:
@@ -174,7 +231,11 @@ class Controller:
     def command(self, odom: Odometry, desired: DesiredPose) -> Twist:
         """The Twist answering ``odom`` (whose stamp ``desired`` answers too)."""
         cfg = self.config
-        out = control_law(odom.x, odom.y, odom.theta, desired.x, desired.y, desired.theta, cfg)
+        previous = self._stamps.newest
+        if self._stamps.observe(odom.stamp):
+            previous = None
+        period = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, 5.0)
+        out = sampled_control_law(odom.x, odom.y, odom.theta, desired.x, desired.y, desired.theta, cfg, period)
         goal = self.goal
         if goal is None:
             return self._twist(odom, 0.0, 0.0, out, "waiting")
