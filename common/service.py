@@ -283,8 +283,16 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-radius", type=float, help="body radius, m (default: the scenario's, or 0.22)")
 
 
-def run_service(name: str, args: argparse.Namespace, build: Callable[[ServiceShell, ServiceSetup], object]) -> int:
-    """Resolve flags (exit 2 on bad input), open the shell, ``build`` the service, run until a signal."""
+def run_service(
+    name: str,
+    args: argparse.Namespace,
+    build: Callable[[ServiceShell, ServiceSetup], object],
+    before_close: Callable[[ServiceShell], None] | None = None,
+) -> int:
+    """Resolve flags (exit 2 on bad input), open the shell, ``build`` the service, run until a signal.
+
+    ``before_close`` runs after the signal, while the session is still open (a last message out).
+    """
     try:
         scenario = load_scenario(args.scenario) if args.scenario else None
         radius = args.robot_radius or (scenario.robot_radius if scenario else WAFFLE_PI_RADIUS_M)
@@ -305,4 +313,6 @@ def run_service(name: str, args: argparse.Namespace, build: Callable[[ServiceShe
         build(shell, setup)
         shell.start_status()
         shell.stop_event.wait()
+        if before_close is not None:
+            before_close(shell)
     return 0

@@ -16,6 +16,8 @@ from typing import Protocol
 import zenoh
 
 PayloadHandler = Callable[[str, bytes], None]
+#: (key, payload, attachment or None): for wires that carry metadata in the attachment (rmw_zenoh).
+AttachedHandler = Callable[[str, bytes, bytes | None], None]
 TokenHandler = Callable[[str, bool], None]
 
 
@@ -29,6 +31,8 @@ class Transport(Protocol):
     def publisher(self, key: str, *, express: bool = True) -> Publisher: ...
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None: ...
+
+    def subscribe_attached(self, key_expr: str, handler: AttachedHandler) -> None: ...
 
     def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None: ...
 
@@ -61,6 +65,13 @@ class ZenohTransport:
         self._keep(
             self.session.declare_subscriber(key_expr, lambda s: handler(str(s.key_expr), s.payload.to_bytes()))
         )
+
+    def subscribe_attached(self, key_expr: str, handler: AttachedHandler) -> None:
+        def _on_sample(sample: zenoh.Sample) -> None:
+            attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+            handler(str(sample.key_expr), sample.payload.to_bytes(), attachment)
+
+        self._keep(self.session.declare_subscriber(key_expr, _on_sample))
 
     def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
         def _on_query(query: zenoh.Query) -> None:
@@ -108,7 +119,7 @@ class LoopbackBus:
 
     def __init__(self) -> None:
         self._lock = threading.RLock()
-        self._subscribers: list[tuple[str, PayloadHandler]] = []
+        self._subscribers: list[tuple[str, AttachedHandler]] = []
         self._queryables: list[tuple[str, Callable[[], bytes | None]]] = []
         self._tokens: dict[str, int] = {}
         self._watchers: list[tuple[str, TokenHandler]] = []
@@ -125,7 +136,7 @@ class LoopbackBus:
             self.log.append((key, payload))
             handlers = [h for expr, h in self._subscribers if key_matches(expr, key)]
         for handler in handlers:
-            handler(key, payload)
+            handler(key, payload, attachment)
 
     def token(self, key: str, alive: bool) -> None:
         with self._lock:
@@ -165,6 +176,9 @@ class LoopbackTransport:
         return _Publisher()
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
+        self.subscribe_attached(key_expr, lambda key, payload, _attachment: handler(key, payload))
+
+    def subscribe_attached(self, key_expr: str, handler: AttachedHandler) -> None:
         self.subscribed.append(key_expr)
         self._declare(self.bus._subscribers, (key_expr, handler))
 

@@ -69,10 +69,13 @@ def _pose(x: float, y: float, theta: float) -> Any:
     )
 
 
-def odometry_to_ros(odom: Odometry) -> Any:
-    """nav_msgs/Odometry of apfnav's odometry (covariances zero: the sim's pose is ground truth)."""
+def odometry_to_ros(odom: Odometry, header_time_s: float | None = None) -> Any:
+    """nav_msgs/Odometry of apfnav's odometry (covariances zero: the sim's pose is ground truth).
+
+    ``header_time_s`` stamps it with another clock (a robot's epoch time) instead of sim time.
+    """
     return _t(ODOMETRY)(
-        header=_header(odom.stamp, "odom"),
+        header=_header(odom.stamp if header_time_s is None else header_time_s, "odom"),
         child_frame_id="base_footprint",
         pose=_t("geometry_msgs/msg/PoseWithCovariance")(
             pose=_pose(odom.x, odom.y, odom.theta), covariance=np.zeros(36)
@@ -127,9 +130,11 @@ def scan_from_ros(message: Any, stamp_s: float, offset_x_m: float = 0.0) -> Lase
     )
 
 
-def twist_to_ros(command: Twist, stamped: bool = True) -> Any:
+def twist_to_ros(command: Twist, stamped: bool = True, now: float | None = None) -> Any:
+    """Twist or TwistStamped (frame base_link), stamped ``now`` (a real robot's clock) or the command's sim time."""
     twist = _t(TWIST)(linear=_vector(x=command.v), angular=_vector(z=command.omega))
-    return _t(TWIST_STAMPED)(header=_header(command.stamp, "base_link"), twist=twist) if stamped else twist
+    stamp = command.stamp if now is None else now
+    return _t(TWIST_STAMPED)(header=_header(stamp, "base_link"), twist=twist) if stamped else twist
 
 
 def twist_from_ros(message: Any, stamp_s: float) -> Twist:

@@ -10,27 +10,33 @@ see it with the right types; every sample carries rmw_zenoh's 33-byte attachment
 :mod:`apfnav.services.ros2_bridge.wire`, the message mapping
 :mod:`apfnav.services.ros2_bridge.mapping`.
 
-Driving a ROS 2 robot (``--role robot``) is not built yet.
+``--role robot``: apfnav drives a ROS 2 robot (:class:`RobotBridge`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
 
-from apfnav.common.codec import DESIRED_POSE, ODOMETRY, SCAN, TWIST
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, Twist
+from apfnav.common.codec import DESIRED_POSE, ODOMETRY, SCAN, TWIST, InvalidMessageError, encode
+from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, Twist
+from apfnav.common.scenario import ScenarioError, load_scenario
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.ros2_bridge import mapping
 from apfnav.services.ros2_bridge.wire import (
     QOS_RELIABLE_10,
     QOS_SENSOR_DATA,
+    Attachment,
     PublisherWire,
+    WireError,
     data_key,
+    deserialize,
     endpoint_token,
     node_token,
     serialize,
@@ -45,14 +51,15 @@ DOMAIN_ENV = "ROS_DOMAIN_ID"
 class RosNode:
     """One ROS 2 node on a service shell's transport: its token, and publishers that speak rmw_zenoh."""
 
-    def __init__(self, shell: ServiceShell, domain: int, namespace: str, zid: str) -> None:
+    def __init__(self, shell: ServiceShell, domain: int, namespace: str, zid: str, name: str = NODE) -> None:
         self.shell = shell
         self.domain = domain
         self.namespace = namespace
         self.zid = zid
+        self.name = name
         self._next_entity = 1  # the node is entity 0 (nid == eid for its NN token)
         self._lock = threading.Lock()
-        shell.transport.declare_token(node_token(domain, zid, 0, NODE, namespace))
+        shell.transport.declare_token(node_token(domain, zid, 0, name, namespace))
 
     def publisher(self, topic: str, ros_type: str, qos: str = QOS_RELIABLE_10) -> Callable[[object, float], None]:
         """A put(message, source time s) for ``topic`` (relative to the node's namespace)."""
@@ -72,6 +79,34 @@ class RosNode:
             self.shell.board.count(published=1)
 
         return put
+
+    def subscription(
+        self, topic: str, ros_type: str, handler: Callable[[object], None], qos: str = QOS_RELIABLE_10
+    ) -> None:
+        """Subscribe ``topic`` as rmw_zenoh does; a sample without a valid attachment or with bad CDR is
+        counted as rejected and dropped."""
+        path = topic_path(self.namespace, topic)
+        token = endpoint_token(
+            "MS", self.domain, self.zid, 0, self._next_entity, NODE, path, ros_type, qos, self.namespace
+        )
+        self._next_entity += 1
+        key = data_key(self.domain, path, ros_type)
+
+        def on_sample(_key: str, payload: bytes, attachment: bytes | None) -> None:
+            self.shell.board.count(received=1)
+            try:
+                Attachment.decode(attachment)
+                message = deserialize(payload, ros_type)
+            except WireError as exc:
+                self.shell.board.error(f"{path}: {exc}", rejected=True)
+                return
+            try:
+                handler(message)
+            except (InvalidMessageError, ValueError) as exc:  # decodable, but not a valid apfnav message
+                self.shell.board.error(f"{path}: {exc}", rejected=True)
+
+        self.shell.transport.subscribe_attached(key, on_sample)
+        self.shell.transport.declare_token(token)
 
 
 class MirrorBridge:
@@ -111,6 +146,108 @@ class MirrorBridge:
         self._desired(mapping.pose_to_ros(desired), time.time())
 
 
+#: Commands older than this are never sent, and without a command for this long the robot gets a stop
+#: (TurtleBot3's firmware stops after 500 ms without cmd_vel).
+COMMAND_TIMEOUT_S = 0.5
+
+
+class RobotBridge:
+    """A ROS 2 robot driven by apfnav (``--role robot``).
+
+    ROS ``odom`` → ``robot/odom`` and ``scan`` → ``robot/scan``, with the robot's epoch stamps rebased
+    to its first one; a scan is stamped with the newest odometry at or before it (the pose it was
+    taken from, as apfnav's contract wants). ``robot/cmd_vel`` → ROS ``cmd_vel``. Safety, stricter
+    than the firmware: a stop at once when the controller's liveliness token vanishes, a stop when no
+    command came for 0.5 s, a stop on shutdown; a command answering odometry older than 0.5 s is
+    never sent. ``--map SCENARIO`` serves that scenario's obstacles for map mode.
+    """
+
+    def __init__(
+        self,
+        shell: ServiceShell,
+        node: RosNode,
+        topics: dict[str, str],
+        stamped: bool,
+        controller: str,
+        obstacle_map: ObstacleMap | None,
+        scan_offset_x_m: float,
+    ) -> None:
+        self.shell = shell
+        self.stamped = stamped
+        self.controller = controller
+        self.scan_offset_x_m = scan_offset_x_m
+        self._rebase = mapping.StampRebaser()
+        self._lock = threading.Lock()
+        self._poses: list[float] = []  # recent odometry stamps (apfnav time), for stamping scans
+        self._newest_odom_s = -1.0
+        self._last_command_wall = time.monotonic()
+        self._stopped_wall = -math.inf
+        keys = shell.keys
+        self._odom_out = shell.publisher(keys.odom)
+        self._scan_out = shell.publisher(keys.scan)
+        self._cmd = node.publisher(topics["cmd_vel"], mapping.TWIST_STAMPED if stamped else mapping.TWIST)
+        if obstacle_map is not None:
+            payload = encode(obstacle_map)
+            shell.serve(keys.obstacles, lambda: payload)
+            shell.publisher(keys.obstacles, express=False).put(obstacle_map)
+        shell.subscribe(keys.cmd_vel, TWIST, self.on_command)
+        shell.watch_alive(self.on_alive)
+        node.subscription(topics["odom"], mapping.ODOMETRY, self.on_ros_odom)
+        node.subscription(topics["scan"], mapping.LASER_SCAN, self.on_ros_scan, QOS_SENSOR_DATA)
+        threading.Thread(target=self._watchdog, name="ros2-watchdog", daemon=True).start()
+        shell.set_state("running", f"driving a ROS 2 robot: {topics['odom']}, {topics['scan']} → {topics['cmd_vel']}")
+
+    def on_ros_odom(self, message: object) -> None:
+        stamp = self._rebase(message.header.stamp)  # type: ignore[attr-defined]
+        with self._lock:
+            if stamp <= self._newest_odom_s:
+                raise InvalidMessageError(f"odometry stamp {stamp:.3f} s is not newer than the last one")
+            self._newest_odom_s = stamp
+            self._poses = [*self._poses[-63:], stamp]
+        odom = ODOMETRY.decode(encode(mapping.odometry_from_ros(message, stamp)))  # NaN, absurd values: refused
+        self._odom_out.put(odom)
+        self.shell.note_stamp(stamp)
+
+    def on_ros_scan(self, message: object) -> None:
+        taken = self._rebase(message.header.stamp)  # type: ignore[attr-defined]
+        with self._lock:
+            poses = [s for s in self._poses if s <= taken + 1e-6]
+        if not poses:
+            raise InvalidMessageError("scan older than every odometry seen: no pose to place it with")
+        self._scan_out.put(mapping.scan_from_ros(message, poses[-1], self.scan_offset_x_m))
+
+    def on_command(self, command: Twist) -> None:
+        with self._lock:
+            stale = command.stamp < self._newest_odom_s - COMMAND_TIMEOUT_S
+        if stale:
+            raise InvalidMessageError(f"cmd_vel answers odometry {command.stamp:.2f} s, over 0.5 s old")
+        self._send(command.v, command.omega)
+        with self._lock:
+            self._last_command_wall = time.monotonic()
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        if service == self.controller and not alive:
+            self.shell.log.warning("controller %s is gone: stopping the robot", service)
+            self.stop_robot()
+
+    def stop_robot(self) -> None:
+        self._send(0.0, 0.0)
+        with self._lock:
+            self._stopped_wall = time.monotonic()
+
+    def _send(self, v: float, omega: float) -> None:
+        self._cmd(mapping.twist_to_ros(Twist(stamp=0.0, v=v, omega=omega), self.stamped, now=time.time()), time.time())
+
+    def _watchdog(self) -> None:
+        while not self.shell.stop_event.wait(0.05):
+            with self._lock:
+                now = time.monotonic()
+                silent = now - self._last_command_wall > COMMAND_TIMEOUT_S
+                due = now - self._stopped_wall > COMMAND_TIMEOUT_S
+            if silent and due:
+                self.stop_robot()
+
+
 def _domain(text: str) -> int:
     value = int(text)
     if not 0 <= value <= 232:
@@ -119,7 +256,20 @@ def _domain(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--role", choices=("mirror",), default="mirror", help="mirror: apfnav's sim as a ROS 2 robot")
+    parser.add_argument(
+        "--role",
+        choices=("mirror", "robot"),
+        default="mirror",
+        help="mirror: apfnav's sim as a ROS 2 robot; robot: apfnav drives a ROS 2 robot",
+    )
+    parser.add_argument("--map", metavar="SCENARIO", help="robot role: serve this scenario's obstacles (map mode)")
+    parser.add_argument("--controller", default="lyapunov", help="robot role: whose liveliness the robot needs")
+    parser.add_argument(
+        "--scan-offset-x",
+        type=float,
+        default=-0.064,
+        help="robot role: the lidar's position ahead of the centre, m (Waffle Pi: -0.064)",
+    )
     parser.add_argument(
         "--domain",
         type=_domain,
@@ -143,11 +293,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     namespace = "/" + args.ros_ns.strip("/") if args.ros_ns.strip("/") else "/"
 
-    def build(shell: ServiceShell, setup: ServiceSetup) -> MirrorBridge:
+    try:
+        obstacle_map = load_scenario(args.map).obstacle_map() if args.map else None
+    except ScenarioError as exc:
+        print(f"apfnav ros2: {exc}", file=sys.stderr)
+        return 2
+    robot: RobotBridge | None = None
+
+    def build(shell: ServiceShell, setup: ServiceSetup) -> object:
+        nonlocal robot
         session = getattr(shell.transport, "session", None)
         zid = str(session.zid()) if session is not None else "0" * 32
         node = RosNode(shell, int(args.domain), namespace, zid)
         topics = {"odom": args.odom_topic, "scan": args.scan_topic, "cmd_vel": args.cmd_vel_topic}
-        return MirrorBridge(shell, node, topics, args.cmd_vel_type == "twist-stamped")
+        stamped = args.cmd_vel_type == "twist-stamped"
+        if args.role == "mirror":
+            return MirrorBridge(shell, node, topics, stamped)
+        robot = RobotBridge(shell, node, topics, stamped, args.controller, obstacle_map, args.scan_offset_x)
+        return robot
 
-    return run_service(SERVICE, args, build)
+    def on_shutdown(_shell: ServiceShell) -> None:
+        if robot is not None:
+            robot.stop_robot()  # the last thing the robot hears from apfnav is a stop
+            time.sleep(0.1)
+
+    return run_service(SERVICE, args, build, before_close=on_shutdown)
