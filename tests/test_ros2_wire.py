@@ -171,3 +171,28 @@ def test_a_robots_epoch_stamps_are_rebased_to_its_first():
 def test_undecodable_cdr_is_a_wire_error(payload):
     with pytest.raises(WireError):
         deserialize(payload, mapping.ODOMETRY)
+
+
+def test_a_ros2dds_node_puts_plain_topic_keys_without_attachments_or_tokens():
+    from apfnav.common.keys import Keys
+    from apfnav.common.service import ServiceShell
+    from apfnav.common.transport import LoopbackBus
+    from apfnav.services.ros2_bridge.service import RosNode
+
+    bus = LoopbackBus()
+    shell = ServiceShell("ros2_bridge", bus.endpoint(), Keys())
+    watched = []
+    bus.endpoint().watch_tokens("@ros2_lv/**", lambda key, alive: watched.append(key))
+    node = RosNode(shell, 0, "/", "0" * 32, wire="ros2dds", dds_prefix="/robot1/")
+    put = node.publisher("odom", mapping.ODOMETRY)
+    put(mapping.odometry_to_ros(Odometry(stamp=1.0, x=1.0, y=0.0, theta=0.0)), 1.0)
+    (key, payload), index = bus.log[-1], len(bus.log) - 1
+    assert key == "robot1/odom" and index not in bus.attachments and watched == []
+    assert deserialize(payload, mapping.ODOMETRY).pose.pose.position.x == 1.0
+    rmw = RosNode(shell, 0, "/", "0" * 32)
+    rmw.publisher("odom", mapping.ODOMETRY)(mapping.odometry_to_ros(Odometry(stamp=1.0, x=1.0, y=0.0, theta=0.0)), 1.0)
+    assert (
+        bus.log[-1][0].startswith("0/odom/nav_msgs::msg::dds_::Odometry_/RIHS01_")
+        and len(bus.log) - 1 in bus.attachments
+    )
+    assert any("/NN/" in k for k in watched) and any("/MP/" in k for k in watched)

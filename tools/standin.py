@@ -77,6 +77,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate-hz", type=positive_float, default=30.0, help="odometry rate (default 30)")
     parser.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (default 0)")
     parser.add_argument("--record", type=Path, metavar="PATH", help="write the commands it received here (JSON)")
+    parser.add_argument(
+        "--wire",
+        choices=("rmw_zenoh", "ros2dds"),
+        default="rmw_zenoh",
+        help="talk like rmw_zenoh_cpp, or like a DDS robot behind zenoh-bridge-ros2dds (plain keys, no attachment)",
+    )
     add_connection_args(parser)
 
 
@@ -91,7 +97,8 @@ def main(args: argparse.Namespace) -> int:
     with ServiceShell.connect(SERVICE, options, Keys(args.ns)) as shell:
         shell.install_signal_handlers()
         session = getattr(shell.transport, "session", None)
-        node = RosNode(shell, args.domain, "/", str(session.zid()) if session else "0" * 32, name=NODE)
+        zid = str(session.zid()) if session else "0" * 32
+        node = RosNode(shell, args.domain, "/", zid, name=NODE, wire=args.wire)
         robot = StandIn(shell, node, sim)
         shell.start_status()
         shell.set_state("running", f"a TurtleBot3 at {args.rate_hz:g} Hz in {scenario.name}")

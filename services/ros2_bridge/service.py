@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from typing import Literal
 
 from apfnav.common.codec import DESIRED_POSE, ODOMETRY, SCAN, TWIST, InvalidMessageError, encode
 from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, Twist
@@ -48,34 +49,64 @@ NODE = "apfnav_bridge"
 DOMAIN_ENV = "ROS_DOMAIN_ID"
 
 
-class RosNode:
-    """One ROS 2 node on a service shell's transport: its token, and publishers that speak rmw_zenoh."""
+Wire = Literal["rmw_zenoh", "ros2dds"]
 
-    def __init__(self, shell: ServiceShell, domain: int, namespace: str, zid: str, name: str = NODE) -> None:
+
+class RosNode:
+    """One ROS 2 node on a service shell's transport, in one of two wires.
+
+    ``rmw_zenoh`` (ROS 2 nodes on rmw_zenoh_cpp): typed keys, liveliness tokens, attachments.
+    ``ros2dds`` (a DDS robot behind zenoh-bridge-ros2dds): the key is the topic (under the bridge's
+    namespace ``dds_prefix``, if any), the payload CDR, no attachment and no tokens.
+    """
+
+    def __init__(
+        self,
+        shell: ServiceShell,
+        domain: int,
+        namespace: str,
+        zid: str,
+        name: str = NODE,
+        wire: Wire = "rmw_zenoh",
+        dds_prefix: str = "",
+    ) -> None:
         self.shell = shell
         self.domain = domain
         self.namespace = namespace
         self.zid = zid
         self.name = name
+        self.wire = wire
+        self.dds_prefix = dds_prefix.strip("/")
         self._next_entity = 1  # the node is entity 0 (nid == eid for its NN token)
         self._lock = threading.Lock()
-        shell.transport.declare_token(node_token(domain, zid, 0, name, namespace))
+        if wire == "rmw_zenoh":
+            shell.transport.declare_token(node_token(domain, zid, 0, name, namespace))
+
+    def _endpoint(self, kind: str, topic: str, ros_type: str, qos: str) -> tuple[str, str, str | None]:
+        """(topic path, data key, liveliness token or None) of a new endpoint."""
+        path = topic_path(self.namespace, topic)
+        if self.wire == "ros2dds":
+            return path, "/".join(p for p in (self.dds_prefix, path) if p), None
+        token = endpoint_token(
+            kind, self.domain, self.zid, 0, self._next_entity, self.name, path, ros_type, qos, self.namespace
+        )
+        self._next_entity += 1
+        return path, data_key(self.domain, path, ros_type), token
 
     def publisher(self, topic: str, ros_type: str, qos: str = QOS_RELIABLE_10) -> Callable[[object, float], None]:
         """A put(message, source time s) for ``topic`` (relative to the node's namespace)."""
-        path = topic_path(self.namespace, topic)
-        token = endpoint_token(
-            "MP", self.domain, self.zid, 0, self._next_entity, NODE, path, ros_type, qos, self.namespace
-        )
-        self._next_entity += 1
-        self.shell.transport.declare_token(token)
-        wire = PublisherWire(token)
-        publisher = self.shell.transport.publisher(data_key(self.domain, path, ros_type))
+        _, key, token = self._endpoint("MP", topic, ros_type, qos)
+        wire = None
+        if token is not None:
+            self.shell.transport.declare_token(token)
+            wire = PublisherWire(token)
+        publisher = self.shell.transport.publisher(key)
 
         def put(message: object, source_time_s: float) -> None:
             payload = serialize(message, ros_type)
             with self._lock:  # one sequence per publisher, in put order
-                publisher.put(payload, attachment=wire.attachment(round(source_time_s * 1e9)))
+                attachment = wire.attachment(round(source_time_s * 1e9)) if wire is not None else None
+                publisher.put(payload, attachment=attachment)
             self.shell.board.count(published=1)
 
         return put
@@ -83,19 +114,15 @@ class RosNode:
     def subscription(
         self, topic: str, ros_type: str, handler: Callable[[object], None], qos: str = QOS_RELIABLE_10
     ) -> None:
-        """Subscribe ``topic`` as rmw_zenoh does; a sample without a valid attachment or with bad CDR is
+        """Subscribe ``topic``; a sample without a valid attachment (rmw_zenoh) or with bad CDR is
         counted as rejected and dropped."""
-        path = topic_path(self.namespace, topic)
-        token = endpoint_token(
-            "MS", self.domain, self.zid, 0, self._next_entity, NODE, path, ros_type, qos, self.namespace
-        )
-        self._next_entity += 1
-        key = data_key(self.domain, path, ros_type)
+        path, key, token = self._endpoint("MS", topic, ros_type, qos)
 
         def on_sample(_key: str, payload: bytes, attachment: bytes | None) -> None:
             self.shell.board.count(received=1)
             try:
-                Attachment.decode(attachment)
+                if token is not None:
+                    Attachment.decode(attachment)
                 message = deserialize(payload, ros_type)
             except WireError as exc:
                 self.shell.board.error(f"{path}: {exc}", rejected=True)
@@ -106,7 +133,8 @@ class RosNode:
                 self.shell.board.error(f"{path}: {exc}", rejected=True)
 
         self.shell.transport.subscribe_attached(key, on_sample)
-        self.shell.transport.declare_token(token)
+        if token is not None:
+            self.shell.transport.declare_token(token)
 
 
 class MirrorBridge:
@@ -277,6 +305,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"ROS_DOMAIN_ID (default ${DOMAIN_ENV} or 0)",
     )
     parser.add_argument("--ros-ns", default="/", help="ROS namespace of the topics (default: the root)")
+    parser.add_argument(
+        "--wire",
+        choices=("rmw_zenoh", "ros2dds"),
+        default="rmw_zenoh",
+        help="rmw_zenoh: ROS 2 on rmw_zenoh_cpp; ros2dds: a DDS robot behind zenoh-bridge-ros2dds",
+    )
+    parser.add_argument("--dds-prefix", default="", help="ros2dds: the zenoh-bridge-ros2dds namespace, if any")
     parser.add_argument("--odom-topic", default="odom")
     parser.add_argument("--scan-topic", default="scan")
     parser.add_argument("--cmd-vel-topic", default="cmd_vel")
@@ -304,7 +339,7 @@ def main(args: argparse.Namespace) -> int:
         nonlocal robot
         session = getattr(shell.transport, "session", None)
         zid = str(session.zid()) if session is not None else "0" * 32
-        node = RosNode(shell, int(args.domain), namespace, zid)
+        node = RosNode(shell, int(args.domain), namespace, zid, wire=args.wire, dds_prefix=args.dds_prefix)
         topics = {"odom": args.odom_topic, "scan": args.scan_topic, "cmd_vel": args.cmd_vel_topic}
         stamped = args.cmd_vel_type == "twist-stamped"
         if args.role == "mirror":

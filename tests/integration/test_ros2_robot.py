@@ -55,13 +55,13 @@ def watcher_keys():
     return Keys()
 
 
-def start_robot(processes, router, mode, record=None):
+def start_robot(processes, router, mode, record=None, wire="rmw_zenoh"):
     """The stand-in, the bridge in the robot role, and apfnav's planner and controller."""
     connection = ["--connect", router]
     recording = ["--record", str(record)] if record else []
-    processes.start("standin", apfnav_argv("standin", str(SCENARIO), *recording, *connection))
+    processes.start("standin", apfnav_argv("standin", str(SCENARIO), "--wire", wire, *recording, *connection))
     map_args = ["--map", str(SCENARIO)] if mode == "map" else []
-    processes.start("ros2", apfnav_argv("ros2", "--role", "robot", *map_args, *connection))
+    processes.start("ros2", apfnav_argv("ros2", "--role", "robot", "--wire", wire, *map_args, *connection))
     start_graph(processes, str(SCENARIO), connection, GraphSettings(obstacles=mode), members=("apf", "lyapunov"))
 
 
@@ -70,12 +70,14 @@ def clearance(odom, scenario):
     return math.hypot(odom.x - c.x, odom.y - c.y) - c.radius - scenario.robot_radius
 
 
-@pytest.mark.parametrize("mode", ["map", "scan"])
-def test_apfnav_drives_the_standin_turtlebot3_past_a_pillar_to_its_goal(mode, router, processes, capsys):
+@pytest.mark.parametrize(
+    ("mode", "wire"), [("map", "rmw_zenoh"), ("scan", "rmw_zenoh"), ("map", "ros2dds")], ids=["map", "scan", "ros2dds"]
+)
+def test_apfnav_drives_the_standin_turtlebot3_past_a_pillar_to_its_goal(mode, wire, router, processes, capsys):
     scenario = load_scenario(SCENARIO)
     with GraphWatcher.open(router) as watcher:
         drive = Drive(watcher)
-        start_robot(processes, router, mode)
+        start_robot(processes, router, mode, wire=wire)
         watcher.wait_until(drive.reached, timeout_s=90.0, what="the controller reporting the goal reached")
         odoms = list(drive.odoms)
     goal = scenario.goal
