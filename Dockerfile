@@ -14,11 +14,12 @@ COPY apfnav ./apfnav
 COPY common ./common
 COPY services ./services
 COPY tools ./tools
-# The viewer extra brings rerun-sdk for the bridge; a local wheelhouse can stand in for the index.
+# The viewer extra brings rerun-sdk for the bridge, ros2 rosbags and xxhash for `apfnav ros2`;
+# a local wheelhouse can stand in for the index.
 ARG PIP_EXTRA_ARGS=""
 RUN python3 -m venv /opt/venv \
-    && /opt/venv/bin/pip install ${PIP_EXTRA_ARGS} ".[viewer]" \
-    && /opt/venv/bin/python -c "import apfnav.services.sim.service, apfnav.services.rerun_bridge.service, apfnav.tools.health"
+    && /opt/venv/bin/pip install ${PIP_EXTRA_ARGS} ".[viewer,ros2]" \
+    && /opt/venv/bin/python -c "import apfnav.services.sim.service, apfnav.services.rerun_bridge.service, apfnav.services.ros2_bridge.service, apfnav.tools.health"
 ENV PATH=/opt/venv/bin:$PATH
 
 # Every service handles SIGTERM, so `docker compose down` is quick.

@@ -81,5 +81,25 @@ services:
       bridge:
         condition: service_healthy
 
+  # ROS 2 over rmw_zenoh (off by default: docker compose --profile ros2 up). APFNAV_ROS2_ROLE=mirror shows
+  # the sim to ROS 2 tools; robot (with APFNAV_ROUTER pointing at the robot's router) drives a TurtleBot3.
+  ros2:
+    <<: *apfnav
+    profiles: ["ros2"]
+    command: ["ros2", "--role", "${APFNAV_ROS2_ROLE:-mirror}", "--mode", "client"]
+    environment:
+      APFNAV_ROUTER: tcp/router:7447
+      APFNAV_NS: robot
+      APFNAV_LOG: INFO
+      ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "apfnav", "health", "ros2_bridge"]
+      interval: 5s
+      timeout: 10s
+      retries: 10
+
 volumes:
   recordings:
