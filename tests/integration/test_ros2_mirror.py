@@ -116,7 +116,9 @@ def test_the_mirror_shows_a_run_to_a_ros2_subscriber_with_rmw_zenohs_wire(env, r
         ros = RosSideSubscriber(watcher.transport.session)
         processes.start("ros2", apfnav_argv("ros2", "--connect", router))
         watcher.wait_until(lambda w: "ros2_bridge" in w.alive, what="the ROS 2 bridge up")
-        rc, summary, stderr = run_launcher(env, "paper_obstacle", "--lockstep", "--connect", router)
+        # Real time x4, not lockstep: rmw_zenoh publishes with congestion control DROP (as the bridge
+        # does), and a Python subscriber cannot keep up with lockstep's thousands of samples a second.
+        rc, summary, stderr = run_launcher(env, "paper_obstacle", "--speed", "4", "--connect", router)
         assert rc == 0, stderr[-2000:]
 
         def caught_up(_w):  # the sim's last odometry (at rest, at the final pose) has come through

@@ -6,6 +6,7 @@ import random
 import threading
 
 import pytest
+import zenoh
 
 from apfnav.common.codec import ODOMETRY, TWIST, InvalidMessageError
 from apfnav.common.processes import apfnav_argv
@@ -154,7 +155,9 @@ def test_ten_thousand_garbage_samples_on_the_ros_keys_change_nothing(router, pro
         start_robot(processes, router, "map")
         watcher.wait_until(lambda w: "ros2_bridge" in w.alive, what="the bridge up")
         rng = random.Random(3)
-        publishers = [watcher.transport.session.declare_publisher(k) for k in keys]
+        # Blocking, so that every garbage sample reaches the bridge and the count can be exact.
+        block = zenoh.CongestionControl.BLOCK
+        publishers = [watcher.transport.session.declare_publisher(k, congestion_control=block) for k in keys]
         sent = 0
         while sent < 10_000:
             for payload, attachment in garbage(rng):
