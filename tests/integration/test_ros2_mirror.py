@@ -112,7 +112,10 @@ class RosSideSubscriber:
 
 
 def test_the_mirror_shows_a_run_to_a_ros2_subscriber_with_rmw_zenohs_wire(env, router, processes):
-    with GraphWatcher.open(router) as watcher:
+    # A client session, as a ROS node behind a router: its samples take one path from the start (a peer's
+    # path switches from the router to a direct link once gossip has linked the peers, and a sample or
+    # two in flight can be lost in the switch; that is not the wire under test).
+    with GraphWatcher.open(router, mode="client") as watcher:
         ros = RosSideSubscriber(watcher.transport.session)
         processes.start("ros2", apfnav_argv("ros2", "--connect", router))
         watcher.wait_until(lambda w: "ros2_bridge" in w.alive, what="the ROS 2 bridge up")
