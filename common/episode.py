@@ -39,9 +39,6 @@ class StampOrder:
         self.newest = stamp
         return False
 
-    def reset(self) -> None:
-        self.newest = None
-
 
 class Stamped(Protocol):
     @property

@@ -215,9 +215,12 @@ class ServiceShell:
             self.log.exception("handler for %s failed", key)
             self.board.error(f"{key}: {type(exc).__name__}: {exc}", rejected=False)
 
-    def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
-        """Answer queries on ``key`` with the current payload (for late joiners)."""
-        self.transport.serve(key, payload_source)
+    def serve(self, key: str, message: msgspec.Struct) -> None:
+        """Put ``message`` on ``key`` once and answer queries with it (late joiners): encoded once for both."""
+        payload = encode(message)
+        self.transport.serve(key, lambda: payload)
+        self.transport.publisher(key, express=False).put(payload)
+        self.board.count(published=1)
 
     def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
         """Call ``callback(service, alive)`` as liveliness tokens appear (with history) and vanish."""
@@ -231,8 +234,9 @@ class ServiceShell:
 
         self.transport.watch_tokens(self.keys.all_alive, _on_token)
 
-    def fetch(self, key: str, codec: Codec[T], handler: Callable[[T], None], *, background: bool = True) -> None:
-        """Query ``key`` until a valid answer arrives (the publisher may start later), then handle it."""
+    def fetch(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> None:
+        """Query ``key`` on a thread of its own until a valid answer arrives (the publisher may start later),
+        then handle it."""
 
         def _fetch() -> None:
             while not self.stop_event.is_set():
@@ -242,10 +246,7 @@ class ServiceShell:
                     return
                 self.stop_event.wait(0.2)
 
-        if background:
-            threading.Thread(target=_fetch, name=f"{self.name}-fetch", daemon=True).start()
-        else:
-            _fetch()
+        threading.Thread(target=_fetch, name=f"{self.name}-fetch", daemon=True).start()
 
     def _query_once(self, key: str, codec: Codec[T], timeout_s: float = 1.0) -> T | None:
         """The first valid reply of the queryables on ``key``, or None."""

@@ -40,6 +40,10 @@ class Transport(Protocol):
 
     def declare_token(self, key: str) -> None: ...
 
+    def zid(self) -> str:
+        """This endpoint's ZenohId, lowercase hex (what ROS 2 liveliness tokens name a session by)."""
+        ...
+
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None: ...
 
     def close(self) -> None: ...
@@ -86,6 +90,9 @@ class ZenohTransport:
 
     def declare_token(self, key: str) -> None:
         self._keep(self.session.liveliness().declare_token(key))
+
+    def zid(self) -> str:
+        return str(self.session.zid())
 
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         def _on_token(sample: zenoh.Sample) -> None:
@@ -194,6 +201,9 @@ class LoopbackTransport:
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)
         self.bus.token(key, True)
+
+    def zid(self) -> str:
+        return f"{id(self):032x}"[-32:]
 
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None:
         with self.bus._lock:

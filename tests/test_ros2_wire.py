@@ -183,13 +183,13 @@ def test_a_ros2dds_node_puts_plain_topic_keys_without_attachments_or_tokens():
     shell = ServiceShell("ros2_bridge", bus.endpoint(), Keys())
     watched = []
     bus.endpoint().watch_tokens("@ros2_lv/**", lambda key, alive: watched.append(key))
-    node = RosNode(shell, 0, "/", "0" * 32, wire="ros2dds", dds_prefix="/robot1/")
+    node = RosNode(shell, 0, "/", wire="ros2dds", dds_prefix="/robot1/")
     put = node.publisher("odom", mapping.ODOMETRY)
     put(mapping.odometry_to_ros(Odometry(stamp=1.0, x=1.0, y=0.0, theta=0.0)), 1.0)
     (key, payload), index = bus.log[-1], len(bus.log) - 1
     assert key == "robot1/odom" and index not in bus.attachments and watched == []
     assert deserialize(payload, mapping.ODOMETRY).pose.pose.position.x == 1.0
-    rmw = RosNode(shell, 0, "/", "0" * 32)
+    rmw = RosNode(shell, 0, "/")
     rmw.publisher("odom", mapping.ODOMETRY)(mapping.odometry_to_ros(Odometry(stamp=1.0, x=1.0, y=0.0, theta=0.0)), 1.0)
     assert (
         bus.log[-1][0].startswith("0/odom/nav_msgs::msg::dds_::Odometry_/RIHS01_")

@@ -26,7 +26,7 @@ from apfnav.common.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenari
 from apfnav.common.service import ServiceShell
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.ros2_bridge import mapping
-from apfnav.services.ros2_bridge.service import RosNode
+from apfnav.services.ros2_bridge.service import RosNode, add_ros_arguments
 from apfnav.services.ros2_bridge.wire import QOS_SENSOR_DATA
 from apfnav.services.sim.core import SimConfig, WaffleSim
 
@@ -75,14 +75,8 @@ class StandIn:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="its world: scenario file or name")
     parser.add_argument("--rate-hz", type=positive_float, default=30.0, help="odometry rate (default 30)")
-    parser.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (default 0)")
     parser.add_argument("--record", type=Path, metavar="PATH", help="write the commands it received here (JSON)")
-    parser.add_argument(
-        "--wire",
-        choices=("rmw_zenoh", "ros2dds"),
-        default="rmw_zenoh",
-        help="talk like rmw_zenoh_cpp, or like a DDS robot behind zenoh-bridge-ros2dds (plain keys, no attachment)",
-    )
+    add_ros_arguments(parser)
     add_connection_args(parser)
 
 
@@ -96,9 +90,7 @@ def main(args: argparse.Namespace) -> int:
     sim = WaffleSim(scenario, SimConfig(rate_hz=args.rate_hz))
     with ServiceShell.connect(SERVICE, options, Keys(args.ns)) as shell:
         shell.install_signal_handlers()
-        session = getattr(shell.transport, "session", None)
-        zid = str(session.zid()) if session else "0" * 32
-        node = RosNode(shell, args.domain, "/", zid, name=NODE, wire=args.wire)
+        node = RosNode(shell, int(args.domain), "/", name=NODE, wire=args.wire, dds_prefix=args.dds_prefix)
         robot = StandIn(shell, node, sim)
         shell.start_status()
         shell.set_state("running", f"a TurtleBot3 at {args.rate_hz:g} Hz in {scenario.name}")

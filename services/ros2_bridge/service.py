@@ -65,7 +65,6 @@ class RosNode:
         shell: ServiceShell,
         domain: int,
         namespace: str,
-        zid: str,
         name: str = NODE,
         wire: Wire = "rmw_zenoh",
         dds_prefix: str = "",
@@ -73,14 +72,14 @@ class RosNode:
         self.shell = shell
         self.domain = domain
         self.namespace = namespace
-        self.zid = zid
+        self.zid = shell.transport.zid()
         self.name = name
         self.wire = wire
         self.dds_prefix = dds_prefix.strip("/")
         self._next_entity = 1  # the node is entity 0 (nid == eid for its NN token)
         self._lock = threading.Lock()
         if wire == "rmw_zenoh":
-            shell.transport.declare_token(node_token(domain, zid, 0, name, namespace))
+            shell.transport.declare_token(node_token(domain, self.zid, 0, name, namespace))
 
     def _endpoint(self, kind: str, topic: str, ros_type: str, qos: str) -> tuple[str, str, str | None]:
         """(topic path, data key, liveliness token or None) of a new endpoint."""
@@ -215,9 +214,7 @@ class RobotBridge:
         self._scan_out = shell.publisher(keys.scan)
         self._cmd = node.publisher(topics["cmd_vel"], mapping.TWIST_STAMPED if stamped else mapping.TWIST)
         if obstacle_map is not None:
-            payload = encode(obstacle_map)
-            shell.serve(keys.obstacles, lambda: payload)
-            shell.publisher(keys.obstacles, express=False).put(obstacle_map)
+            shell.serve(keys.obstacles, obstacle_map)
         shell.subscribe(keys.cmd_vel, TWIST, self.on_command)
         shell.watch_alive(self.on_alive)
         node.subscription(topics["odom"], mapping.ODOMETRY, self.on_ros_odom)
@@ -283,6 +280,23 @@ def _domain(text: str) -> int:
     return value
 
 
+def add_ros_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags every ROS 2 speaker takes: the domain and the wire."""
+    parser.add_argument(
+        "--domain",
+        type=_domain,
+        default=os.environ.get(DOMAIN_ENV, "0"),
+        help=f"ROS_DOMAIN_ID (default ${DOMAIN_ENV} or 0)",
+    )
+    parser.add_argument(
+        "--wire",
+        choices=("rmw_zenoh", "ros2dds"),
+        default="rmw_zenoh",
+        help="rmw_zenoh: ROS 2 on rmw_zenoh_cpp; ros2dds: DDS behind zenoh-bridge-ros2dds (plain keys, no attachment)",
+    )
+    parser.add_argument("--dds-prefix", default="", help="ros2dds: the zenoh-bridge-ros2dds namespace, if any")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--role",
@@ -298,20 +312,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=-0.064,
         help="robot role: the lidar's position ahead of the centre, m (Waffle Pi: -0.064)",
     )
-    parser.add_argument(
-        "--domain",
-        type=_domain,
-        default=os.environ.get(DOMAIN_ENV, "0"),
-        help=f"ROS_DOMAIN_ID (default ${DOMAIN_ENV} or 0)",
-    )
+    add_ros_arguments(parser)
     parser.add_argument("--ros-ns", default="/", help="ROS namespace of the topics (default: the root)")
-    parser.add_argument(
-        "--wire",
-        choices=("rmw_zenoh", "ros2dds"),
-        default="rmw_zenoh",
-        help="rmw_zenoh: ROS 2 on rmw_zenoh_cpp; ros2dds: a DDS robot behind zenoh-bridge-ros2dds",
-    )
-    parser.add_argument("--dds-prefix", default="", help="ros2dds: the zenoh-bridge-ros2dds namespace, if any")
     parser.add_argument("--odom-topic", default="odom")
     parser.add_argument("--scan-topic", default="scan")
     parser.add_argument("--cmd-vel-topic", default="cmd_vel")
@@ -337,9 +339,7 @@ def main(args: argparse.Namespace) -> int:
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> object:
         nonlocal robot
-        session = getattr(shell.transport, "session", None)
-        zid = str(session.zid()) if session is not None else "0" * 32
-        node = RosNode(shell, int(args.domain), namespace, zid, wire=args.wire, dds_prefix=args.dds_prefix)
+        node = RosNode(shell, int(args.domain), namespace, wire=args.wire, dds_prefix=args.dds_prefix)
         topics = {"odom": args.odom_topic, "scan": args.scan_topic, "cmd_vel": args.cmd_vel_topic}
         stamped = args.cmd_vel_type == "twist-stamped"
         if args.role == "mirror":

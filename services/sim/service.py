@@ -27,7 +27,7 @@ import msgspec
 
 from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.clock import RealTimePacer
-from apfnav.common.codec import TWIST, InvalidMessageError, encode
+from apfnav.common.codec import TWIST, InvalidMessageError
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
@@ -147,11 +147,9 @@ class SimService:
         self.inbox = CommandInbox()
         self.lockstep_timeouts = 0
         keys = shell.keys
-        self._map_payload = encode(scenario.obstacle_map())
         self._odom = shell.publisher(keys.odom)
         self._scan = shell.publisher(keys.scan)
-        shell.serve(keys.obstacles, lambda: self._map_payload)
-        shell.publisher(keys.obstacles, express=False).put(scenario.obstacle_map())
+        shell.serve(keys.obstacles, scenario.obstacle_map())
         self._summary_pub = shell.publisher(keys.run_summary, express=False)
         shell.subscribe(keys.cmd_vel, TWIST, self.inbox.offer)
         self.controller = episode.controller
