@@ -72,6 +72,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="serve Rerun's web viewer on 127.0.0.1 (prints its URL; Ctrl-C ends it after the run)",
     )
+    parser.add_argument(
+        "--wait-for",
+        action="append",
+        default=[],
+        metavar="SERVICE",
+        help="start the clock only once this service is alive, so it sees every step (repeatable; e.g. ros2_bridge)",
+    )
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     parser.add_argument("--verbose", "-v", action="store_true", help="services log at INFO")
     # --connect names a running router (repeatable; default $APFNAV_ROUTER); without one, run starts its own.
@@ -201,14 +208,15 @@ class Launch:
         """The bridge first when watching (it must see the first step), then the graph; the sim process."""
         args, scenario = self.args, str(self.args.scenario)
         connection = connection_argv(self.options)
-        wait_for: list[str] = []
+        # The sim's first odometry waits for these subscribers (--wait-for), so they see step 0 on.
+        wait_for = [flag for service in args.wait_for for flag in ("--wait-for", service)]
         if self.watching:
             sinks = [*(["--save", str(args.record)] if args.record else []), *(["--spawn"] if args.view else [])]
             sinks += ["--serve"] if args.serve else []
             self.group.start("bridge", apfnav_argv("bridge", "--scenario", scenario, *sinks, *connection))
             if self.observer is None or not self.observer.wait_alive("rerun_bridge", 60.0, self.stop):
                 raise RuntimeError("the Rerun bridge did not come up")
-            wait_for = ["--wait-for", "rerun_bridge"]  # record from the very first step
+            wait_for += ["--wait-for", "rerun_bridge"]  # record from the very first step
         settings = GraphSettings.without_remedies() if args.no_remedies else GraphSettings()
         settings = msgspec.structs.replace(settings, obstacles=args.obstacles)
         clock = ["--lockstep"] if args.lockstep else ["--speed", str(args.speed)]

@@ -117,14 +117,12 @@ def test_the_mirror_shows_a_run_to_a_ros2_subscriber_with_rmw_zenohs_wire(env, r
     # two in flight can be lost in the switch; that is not the wire under test).
     with GraphWatcher.open(router, mode="client") as watcher:
         ros = RosSideSubscriber(watcher.transport.session)
-        # Every session a client of the router: a star whose routes never change during the run (peers
-        # re-route once gossip links them, and a sample in flight can be lost in that switch).
-        processes.start("ros2", apfnav_argv("ros2", "--connect", router, "--mode", "client"))
+        processes.start("ros2", apfnav_argv("ros2", "--connect", router))
         watcher.wait_until(lambda w: "ros2_bridge" in w.alive, what="the ROS 2 bridge up")
         # Real time x4, not lockstep: rmw_zenoh publishes with congestion control DROP (as the bridge
         # does), and a Python subscriber cannot keep up with lockstep's thousands of samples a second.
         rc, summary, stderr = run_launcher(
-            env, "paper_obstacle", "--speed", "4", "--connect", router, "--mode", "client"
+            env, "paper_obstacle", "--speed", "4", "--connect", router, "--wait-for", "ros2_bridge"
         )
         assert rc == 0, stderr[-2000:]
 
