@@ -5,6 +5,10 @@ e = p − g, ρ = ‖e‖, and the clearance d_i and normal n_i of (G1)/(G2) in
 :mod:`apfnav.common.geometry`:
 
 (A2) F_att = −k_att e                                  from U_att = ½ k_att ρ²
+(A2c) conic beyond ρ_c (Choset et al., ch. 4): F_att = −k_att ρ_c e/ρ for ρ > ρ_c, from
+     U_att = k_att ρ_c ρ − ½ k_att ρ_c² (continuous with (A2) at ρ = ρ_c; the smooth profile's)
+(A2s) sub-goal pull: F_att = −k_att ρ_c e/ρ at any distance (a sub-goal on a route (R5) gives
+     the direction to drive, not a place to stop at)
 (A3) ‖F_rep,i‖ = f(ρ) k_rep (1/d_i − 1/q*) d_i⁻², along n_i, for d_i < q*
      (from U_rep,i = ½ k_rep (1/d_i − 1/q*)²)
 (A4) Ge–Cui factor f(ρ) = min(1, ρ/ρ_ref)^n on U_rep, adding the pull
@@ -36,6 +40,21 @@ from .geometry import wrap_angle
 def attractive_force(ex: float, ey: float, k_att: float) -> tuple[float, float]:
     """(A2): F_att = −k_att (p − g), with (ex, ey) = p − g."""
     return -k_att * ex, -k_att * ey
+
+
+def conic_attractive_force(ex: float, ey: float, k_att: float, conic_radius_m: float) -> tuple[float, float]:
+    """(A2c): (A2) within ρ_c of the goal, beyond it the same pull as at ρ_c (magnitude k_att ρ_c)."""
+    rho = math.hypot(ex, ey)
+    if rho <= conic_radius_m:
+        return -k_att * ex, -k_att * ey
+    scale = k_att * conic_radius_m / rho
+    return -scale * ex, -scale * ey
+
+
+def subgoal_pull(ex: float, ey: float, k_att: float, conic_radius_m: float) -> tuple[float, float]:
+    """(A2s): the conic pull of (A2c) towards a sub-goal, whatever its distance (needs ρ > 0)."""
+    scale = k_att * conic_radius_m / math.hypot(ex, ey)
+    return -scale * ex, -scale * ey
 
 
 def repulsive_magnitudes(

@@ -61,11 +61,19 @@ class DesiredPose(msgspec.Struct, tag=True, frozen=True):
     f_y: Force = 0.0
     goal_distance_m: NonNegative = 0.0
     stalled: bool = False
+    #: The default profile's route: ``direct`` (pulled by the goal), ``route`` (by the sub-goal below) or
+    #: ``unreachable`` (no route, or the goal inside an obstacle: ``detail`` says which); bumped version: a new route.
+    route_mode: Literal["", "direct", "route", "unreachable"] = ""
+    route_version: Count = 0
+    subgoal_x: Metres | None = None
+    subgoal_y: Metres | None = None
+    unreachable: bool = False
+    detail: ShortText = ""
 
 
 #: ``holding``: the controller stops the robot because its planner is gone (or the
 #: collision monitor vetoed the motion, with the reason in its status).
-TwistState = Literal["tracking", "goal_reached", "stalled", "waiting", "holding"]
+TwistState = Literal["tracking", "goal_reached", "stalled", "unreachable", "waiting", "holding"]
 
 
 class Twist(msgspec.Struct, tag=True, frozen=True):
@@ -85,6 +93,8 @@ class Twist(msgspec.Struct, tag=True, frozen=True):
     state: TwistState = "tracking"
     #: The collision monitor zeroed v: something closer than the stop distance lies ahead.
     safety_stop: bool = False
+    #: Why the robot stopped for good (state ``unreachable``: the planner's reason).
+    detail: ShortText = ""
 
 
 class Goal(msgspec.Struct, tag=True, frozen=True):
@@ -167,7 +177,9 @@ class LaserScan(msgspec.Struct, tag=True, frozen=True):
             raise ValueError("ranges must be 0..1e6 m, +inf (no return) or -inf (too near); NaN is never sent")
 
 
-ServiceState = Literal["starting", "waiting", "running", "holding", "stalled", "stopped", "finished", "error"]
+ServiceState = Literal[
+    "starting", "waiting", "running", "holding", "stalled", "unreachable", "stopped", "finished", "error"
+]
 
 
 class LatencyPercentiles(msgspec.Struct, frozen=True):
@@ -194,7 +206,7 @@ class Status(msgspec.Struct, tag=True, frozen=True):
     handler_us: LatencyPercentiles | None = None
 
 
-Outcome = Literal["reached", "stalled", "collision", "timeout", "error"]
+Outcome = Literal["reached", "stalled", "unreachable", "collision", "timeout", "error"]
 
 
 class RunSummary(msgspec.Struct, tag=True, frozen=True):

@@ -158,6 +158,8 @@ class PreparedScan:
     wide_ys: np.ndarray
     rep_xs: np.ndarray
     rep_ys: np.ndarray
+    #: The scan itself (the route's grid takes every beam, not only those in reach).
+    scan: LaserScan
 
 
 def prepare_scan(scan: LaserScan, reach_m: float) -> PreparedScan:
@@ -168,7 +170,9 @@ def prepare_scan(scan: LaserScan, reach_m: float) -> PreparedScan:
     keep = distance <= reach_m
     kept_xs, kept_ys = xs[keep], ys[keep]
     chosen = representatives(kept_xs, kept_ys, beam[keep], len(scan.ranges_m), 0.0, 0.0)
-    return PreparedScan(scan.stamp, kept_xs, kept_ys, chosen, xs[wide], ys[wide], kept_xs[chosen], kept_ys[chosen])
+    return PreparedScan(
+        scan.stamp, kept_xs, kept_ys, chosen, xs[wide], ys[wide], kept_xs[chosen], kept_ys[chosen], scan
+    )
 
 
 def _to_world(xs: np.ndarray, ys: np.ndarray, pose: Odometry) -> tuple[np.ndarray, np.ndarray]:

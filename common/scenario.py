@@ -101,7 +101,7 @@ ObstacleSource = Literal["map", "scan"]
 class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The envelope a run should meet; read by tests and benchmarks, ignored by services."""
 
-    outcome: Literal["reached", "stalled", "collision", "timeout"] = "reached"
+    outcome: Literal["reached", "stalled", "unreachable", "collision", "timeout"] = "reached"
     max_time_s: PositiveSeconds | None = None
     min_clearance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1e6)] | None = None
     goal_tolerance_m: PositiveMetres = 0.05

@@ -15,6 +15,7 @@ import argparse
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import msgspec
 
@@ -24,57 +25,74 @@ from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, f
 from apfnav.common.scenario import ObstacleSource, Scenario
 from apfnav.common.service import add_scenario_arguments
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.apf.core import ApfConfig, ApfPlanner, scan_feed
+from apfnav.services.apf.core import ApfConfig, ApfPlanner, scan_feed, smooth_apf_config
 from apfnav.services.lyapunov.core import (
     DEFAULT_STOP_DISTANCE_M,
     CollisionMonitor,
     Controller,
     LyapunovConfig,
     monitor_scan_feed,
+    smooth_lyapunov_config,
 )
 from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
 
 StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
 
 
-_APF_DEFAULTS = ApfConfig()
+#: ``smooth`` (the default): conic pull, repulsion scaled to it, routes and sub-goals, no spinning on the
+#: spot; ``paper``: the source paper's field and controller exactly (design.md's corrected equations).
+Profile = Literal["smooth", "paper"]
+PROFILES: tuple[Profile, ...] = ("smooth", "paper")
+DEFAULT_PROFILE: Profile = "smooth"
+
+
+def profile_apf_config(profile: Profile) -> ApfConfig:
+    return smooth_apf_config() if profile == "smooth" else ApfConfig()
+
+
+def profile_lyapunov_config(profile: Profile) -> LyapunovConfig:
+    return smooth_lyapunov_config() if profile == "smooth" else LyapunovConfig()
 
 
 class PlannerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The APF's switches and main gains (the rest are :class:`ApfConfig`'s defaults)."""
+    """The APF's profile, switches and main gains (None: the profile's; the rest are its :class:`ApfConfig`)."""
 
+    profile: Profile = DEFAULT_PROFILE
     goal_factor: bool = True
     vortex: bool = True
     stall_detection: bool = True
-    k_att: float = _APF_DEFAULTS.k_att
-    k_rep: float = _APF_DEFAULTS.k_rep
-    q_star_m: float = _APF_DEFAULTS.q_star_m
+    k_att: float | None = None
+    k_rep: float | None = None
+    q_star_m: float | None = None
 
     def apf_config(self, robot_radius_m: float, goal_tolerance_m: float) -> ApfConfig:
-        defaults = _APF_DEFAULTS
+        base = profile_apf_config(self.profile)
         return msgspec.structs.replace(
-            defaults,
-            k_att=self.k_att,
-            k_rep=self.k_rep,
-            q_star_m=self.q_star_m,
+            base,
+            k_att=base.k_att if self.k_att is None else self.k_att,
+            k_rep=base.k_rep if self.k_rep is None else self.k_rep,
+            q_star_m=base.q_star_m if self.q_star_m is None else self.q_star_m,
             robot_radius_m=robot_radius_m,
             goal_tolerance_m=goal_tolerance_m,
             goal_factor=self.goal_factor,
-            vortex_gain=defaults.vortex_gain if self.vortex else 0.0,
+            vortex_gain=base.vortex_gain if self.vortex else 0.0,
             stall_detection=self.stall_detection,
         )
 
 
-_LYAPUNOV_DEFAULTS = LyapunovConfig()
-
-
 class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The controller's main gains, its collision monitor and whose liveliness it follows."""
+    """The controller's profile, main gains (None: the profile's), collision monitor and whose liveliness it follows."""
 
+    profile: Profile = DEFAULT_PROFILE
     stop_distance_m: float = DEFAULT_STOP_DISTANCE_M
     planner: str = "apf"
-    k1: float = _LYAPUNOV_DEFAULTS.k1
-    k2: float = _LYAPUNOV_DEFAULTS.k2
+    k1: float | None = None
+    k2: float | None = None
+
+    def lyapunov_config(self) -> LyapunovConfig:
+        base = profile_lyapunov_config(self.profile)
+        k1 = base.k1 if self.k1 is None else self.k1
+        return msgspec.structs.replace(base, k1=k1, k2=base.k2 if self.k2 is None else self.k2)
 
 
 class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -90,9 +108,24 @@ class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     obstacles: ObstacleSource = "map"
 
     @classmethod
-    def without_remedies(cls, obstacles: ObstacleSource = "map") -> GraphSettings:
-        """The plain Khatib field: no Ge–Cui factor, no vortex."""
-        return cls(planner=PlannerSettings(goal_factor=False, vortex=False), obstacles=obstacles)
+    def of_profile(cls, profile: Profile, obstacles: ObstacleSource = "map") -> GraphSettings:
+        """Planner and controller of one profile."""
+        return cls(
+            planner=PlannerSettings(profile=profile),
+            controller=ControllerSettings(profile=profile),
+            obstacles=obstacles,
+        )
+
+    @classmethod
+    def without_remedies(cls, obstacles: ObstacleSource = "map", profile: Profile = "paper") -> GraphSettings:
+        """The plain Khatib field (no Ge–Cui factor, no vortex), by default the paper's."""
+        planner = PlannerSettings(profile=profile, goal_factor=False, vortex=False)
+        return cls(planner=planner, controller=ControllerSettings(profile=profile), obstacles=obstacles)
+
+    @property
+    def profile(self) -> Profile:
+        """The planner's profile (the controller's is the same unless set apart)."""
+        return self.planner.profile
 
 
 # -- the cores ---------------------------------------------------------------
@@ -102,7 +135,7 @@ def build_planner(settings: PlannerSettings, robot_radius_m: float, goal_toleran
 
 def build_controller(settings: ControllerSettings, robot_radius_m: float) -> Controller:
     monitor = CollisionMonitor(stop_distance_m=settings.stop_distance_m, robot_radius_m=robot_radius_m)
-    return Controller(msgspec.structs.replace(_LYAPUNOV_DEFAULTS, k1=settings.k1, k2=settings.k2), monitor)
+    return Controller(settings.lyapunov_config(), monitor)
 
 
 def build_sim(scenario: Scenario, config: SimConfig) -> tuple[WaffleSim, RunRecorder]:
@@ -133,6 +166,7 @@ def run_in_process(
     feeds = []
     if settings.obstacles == "scan":
         feeds = [scan_feed(planner), monitor_scan_feed(controller.monitor)]
+        planner.set_window(scenario.workspace)
     else:
         planner.set_obstacle_map(scenario.obstacle_map())
         controller.monitor.set_obstacle_map(scenario.obstacle_map())
@@ -167,10 +201,20 @@ def add_obstacle_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_profile_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    parser.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default=DEFAULT_PROFILE,
+        help="smooth (default): conic pull, a margin, routes out of traps; paper: the source paper's field exactly",
+    )
+
+
 def add_settings_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup, *, sim: bool) -> None:
     """The flags of a whole graph's settings (the sim's too with ``sim``): for composed runs and replays."""
     if sim:
         add_sim_arguments(parser)
+    add_profile_argument(parser)
     add_planner_arguments(parser)
     add_controller_arguments(parser)
     add_obstacle_arguments(parser)
@@ -189,6 +233,7 @@ def settings_from_args(args: argparse.Namespace, *, sim: bool) -> GraphSettings:
 def add_member_arguments(parser: argparse.ArgumentParser, role: str) -> None:
     """A planning/control member's flags: scenario, its own settings, the obstacle source, the connection."""
     add_scenario_arguments(parser)
+    add_profile_argument(parser)
     {"apf": add_planner_arguments, "lyapunov": add_controller_arguments}[role](parser)
     add_obstacle_arguments(parser)
     add_connection_args(parser)
@@ -198,17 +243,19 @@ def add_planner_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-goal-factor", action="store_true", help="turn the Ge-Cui goal-distance factor off")
     parser.add_argument("--no-vortex", action="store_true", help="turn the goal-side vortex off")
     parser.add_argument("--no-stall-detection", action="store_true", help="never report a stall")
-    gains = PlannerSettings()
-    for flag, value, what in (
-        ("--k-att", gains.k_att, "attraction gain"),
-        ("--k-rep", gains.k_rep, "repulsion gain"),
-        ("--q-star", gains.q_star_m, "influence distance of the obstacles, m"),
+    smooth, paper = profile_apf_config("smooth"), profile_apf_config("paper")
+    for flag, field, what in (
+        ("--k-att", "k_att", "attraction gain"),
+        ("--k-rep", "k_rep", "repulsion gain"),
+        ("--q-star", "q_star_m", "influence distance of the obstacles, m"),
     ):
-        parser.add_argument(flag, type=positive_float, default=value, help=f"{what} (default {value})")
+        values = f"smooth {getattr(smooth, field):.4g}, paper {getattr(paper, field):.4g}"
+        parser.add_argument(flag, type=positive_float, help=f"{what} (default: the profile's, {values})")
 
 
 def planner_from_args(args: argparse.Namespace) -> PlannerSettings:
     return PlannerSettings(
+        profile=args.profile,
         goal_factor=not args.no_goal_factor,
         vortex=not args.no_vortex,
         stall_detection=not args.no_stall_detection,
@@ -221,10 +268,9 @@ def planner_from_args(args: argparse.Namespace) -> PlannerSettings:
 def planner_argv(settings: PlannerSettings) -> list[str]:
     flags = {"--no-goal-factor": settings.goal_factor, "--no-vortex": settings.vortex}
     flags["--no-stall-detection"] = settings.stall_detection
-    argv = [flag for flag, on in flags.items() if not on]
-    defaults = PlannerSettings()
+    argv = ["--profile", settings.profile, *(flag for flag, on in flags.items() if not on)]
     for flag, field in (("--k-att", "k_att"), ("--k-rep", "k_rep"), ("--q-star", "q_star_m")):
-        if getattr(settings, field) != getattr(defaults, field):  # only what differs: argv stays short
+        if getattr(settings, field) is not None:  # only what is set: argv stays short
             argv += [flag, repr(getattr(settings, field))]
     return argv
 
@@ -238,20 +284,28 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         help="collision monitor: refuse to drive towards anything closer than this (default 0.05)",
     )
     parser.add_argument("--planner", default="apf", help="service whose liveliness the controller follows")
-    gains = ControllerSettings()
+    gains = LyapunovConfig()
     for flag, value, what in (("--k1", gains.k1, "distance gain k1"), ("--k2", gains.k2, "heading gain k2")):
-        parser.add_argument(flag, type=positive_float, default=value, help=f"{what} (default {value})")
+        parser.add_argument(flag, type=positive_float, help=f"{what} (default {value} in both profiles)")
 
 
 def controller_from_args(args: argparse.Namespace) -> ControllerSettings:
-    return ControllerSettings(stop_distance_m=args.stop_distance, planner=args.planner, k1=args.k1, k2=args.k2)
+    return ControllerSettings(
+        profile=args.profile, stop_distance_m=args.stop_distance, planner=args.planner, k1=args.k1, k2=args.k2
+    )
 
 
 def controller_argv(settings: ControllerSettings) -> list[str]:
-    argv = ["--stop-distance", repr(settings.stop_distance_m), "--planner", settings.planner]
-    defaults = ControllerSettings()
+    argv = [
+        "--profile",
+        settings.profile,
+        "--stop-distance",
+        repr(settings.stop_distance_m),
+        "--planner",
+        settings.planner,
+    ]
     for flag, field in (("--k1", "k1"), ("--k2", "k2")):
-        if getattr(settings, field) != getattr(defaults, field):  # only what differs: argv stays short
+        if getattr(settings, field) is not None:  # only what is set: argv stays short
             argv += [flag, repr(getattr(settings, field))]
     return argv
 
@@ -323,8 +377,10 @@ def member_argv(name: str, scenario: str, connection: Sequence[str], settings: G
     """argv of one graph member (``sim``, ``apf``, ``lyapunov``) for ``settings``, plus ``extra`` flags."""
     if name == "sim":
         return apfnav_argv("sim", scenario, *sim_argv(settings.sim), *extra, *connection)
-    if name == "composed":  # all three in one process (services/composed.py)
-        own = [*sim_argv(settings.sim), *planner_argv(settings.planner), *controller_argv(settings.controller)]
+    if name == "composed":  # all three in one process (services/composed.py), one profile for both
+        if settings.planner.profile != settings.controller.profile:
+            raise ValueError("a composed graph runs one profile: the planner's and the controller's differ")
+        own = [*sim_argv(settings.sim), *planner_argv(settings.planner), *controller_argv(settings.controller)[2:]]
         return apfnav_argv("composed", scenario, *own, "--obstacles", settings.obstacles, *extra, *connection)
     own = {"apf": planner_argv(settings.planner), "lyapunov": controller_argv(settings.controller)}
     own = {name: [*flags, "--obstacles", settings.obstacles] for name, flags in own.items()}

@@ -42,7 +42,14 @@ from apfnav.common.zenoh_session import (
     open_session,
     options_from_args,
 )
-from apfnav.services.graph import GraphSettings, add_obstacle_arguments, member_argv, start_graph, start_router
+from apfnav.services.graph import (
+    GraphSettings,
+    add_obstacle_arguments,
+    add_profile_argument,
+    member_argv,
+    start_graph,
+    start_router,
+)
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -63,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     parser.add_argument("--json", action="store_true", help="print the summary as the last stdout line")
     parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
+    add_profile_argument(parser)
     add_obstacle_arguments(parser)
     parser.add_argument(
         "--wall-timeout-s",
@@ -214,8 +222,10 @@ class Launch:
         if args.bag:
             self.group.start("recorder", apfnav_argv("record", str(args.bag), "--scenario", scenario, *connection))
             wait_for += self._wait_alive("recorder", "the bag recorder")
-        settings = GraphSettings.without_remedies() if args.no_remedies else GraphSettings()
-        settings = msgspec.structs.replace(settings, obstacles=args.obstacles)
+        if args.no_remedies:
+            settings = GraphSettings.without_remedies(args.obstacles, profile=args.profile)
+        else:
+            settings = GraphSettings.of_profile(args.profile, args.obstacles)
         if args.composed:  # one process; the launcher watches it under the sim's name
             argv = member_argv("composed", scenario, connection, settings, *wait_for, "--summary", str(summary_path))
             return self.group.start("sim", argv)

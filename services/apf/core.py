@@ -23,17 +23,20 @@ import numpy as np
 from apfnav.common.episode import AnswerCache, StampOrder
 from apfnav.common.field import (
     attractive_force,
+    conic_attractive_force,
     desired_heading,
     goal_factor,
     goal_factor_pull,
     period_from_stamps,
     point_mass_step,
     repulsive_magnitudes,
+    subgoal_pull,
     vortex_force,
 )
 from apfnav.common.geometry import circle_clearances, segment_clearances
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Workspace
 from apfnav.common.scan import PlacedScan, ScanFeed
+from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide
 
 
 class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -62,10 +65,59 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     stall_window_s: float = 8.0
     stall_progress_m: float = 0.02
     goal_tolerance_m: float = 0.05
+    #: (A2c) conic attraction beyond this goal distance; None: quadratic everywhere (the paper's field).
+    conic_radius_m: float | None = None
+    #: Routes (:mod:`apfnav.services.apf.route`): sub-goals out of traps, unreachable goals refused.
+    routes: bool = False
+    route: RouteConfig = RouteConfig()
+    #: Scan mode with routes: a return the route's grid has not seen standing still (a mover) counts as a
+    #: circle of this radius, so the field keeps that much more room from what moves.
+    moving_margin_m: float = 0.2
 
     def without_remedies(self) -> ApfConfig:
         """The plain Khatib field (no Ge–Cui factor, no vortex)."""
         return msgspec.structs.replace(self, goal_factor=False, vortex_gain=0.0)
+
+
+#: The smooth profile's pull far from the goal, N: (A2c) with ρ_c = 1 m.
+SMOOTH_CONIC_RADIUS_M = 1.0
+#: Its repulsion acts from 0.6 m off (2.3 s ahead at full speed; the paper's 0.5 m is 1.9 s) ...
+SMOOTH_Q_STAR_M = 0.6
+#: ... with a gain that balances the 20 N pull at 0.215 m of clearance (one obstacle, head on; see
+#: :func:`balancing_clearance_m`). Picked by ``apfnav sweep`` over k_rep: 0.25 and 0.35 pass the
+#: suite too, with less margin or slower through narrow_gap from the scan.
+SMOOTH_K_REP = 0.3
+
+
+def balancing_k_rep(pull_n: float, clearance_m: float, q_star_m: float) -> float:
+    """k_rep for which (A3)'s ‖F_rep‖ = k_rep (1/d − 1/q*)/d² equals ``pull_n`` at d = ``clearance_m``."""
+    return pull_n * clearance_m * clearance_m / (1.0 / clearance_m - 1.0 / q_star_m)
+
+
+def balancing_clearance_m(pull_n: float, k_rep: float, q_star_m: float) -> float:
+    """The clearance d < q* at which (A3)'s ‖F_rep‖ equals ``pull_n`` (bisection: ‖F_rep‖ falls with d)."""
+    lo, hi = 1e-4, q_star_m
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if k_rep * (1.0 / mid - 1.0 / q_star_m) / (mid * mid) > pull_n else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def smooth_apf_config() -> ApfConfig:
+    """The default profile's field: (A2c) conic attraction, repulsion scaled to it, routes (R1)–(R6).
+
+    The paper's quadratic pull is 68 N at 3.4 m from the goal and outweighs the repulsion until the
+    last 13 cm, where the heading swings round. A constant 20 N pull beyond 1 m, met by a repulsion
+    that equals it at about 0.21 m of clearance and starts 0.6 m out, turns the robot early and
+    gently; the route keeps a 0.45 m margin where the free space allows one and leads out of traps.
+    """
+    return msgspec.structs.replace(
+        ApfConfig(),
+        conic_radius_m=SMOOTH_CONIC_RADIUS_M,
+        q_star_m=SMOOTH_Q_STAR_M,
+        k_rep=SMOOTH_K_REP,
+        routes=True,
+    )
 
 
 @dataclass(frozen=True)
@@ -123,6 +175,8 @@ class ApfPlanner:
         )
         self._stamps = StampOrder(strict=True)
         self._answers: AnswerCache[DesiredPose] = AnswerCache()
+        self.route = RouteGuide(self.config.route, self.config.robot_radius_m) if self.config.routes else None
+        self._route_version = -1
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
@@ -149,6 +203,24 @@ class ApfPlanner:
         m = obstacle_map
         self.set_obstacles(np.asarray(m.xs), np.asarray(m.ys), np.asarray(m.radii))
         self.set_walls(np.asarray(m.wall_x1), np.asarray(m.wall_y1), np.asarray(m.wall_x2), np.asarray(m.wall_y2))
+        if self.route is not None:
+            self.route.set_map(obstacle_map)
+            if self.goal is not None:
+                self.route.set_goal(self.goal.x, self.goal.y, self._overlap_at(self.goal.x, self.goal.y))
+
+    def set_window(self, workspace: Workspace) -> None:
+        """Scan mode: the area the route's grid gathers the scans over."""
+        if self.route is not None:
+            self.route.set_window(workspace)
+
+    def _overlap_at(self, x: float, y: float) -> float:
+        """How far the body at (x, y) would overlap the nearest circle or wall of the map (0: it fits)."""
+        clearance, _, _ = circle_clearances(x - self._cx, y - self._cy, self._grown)
+        if self._walls[0].size:
+            clearance = np.concatenate(
+                [clearance, segment_clearances(x, y, *self._walls, self.config.robot_radius_m)[0]]
+            )
+        return max(0.0, -float(np.min(clearance))) if clearance.size else 0.0
 
     @property
     def obstacle_count(self) -> int:
@@ -164,6 +236,8 @@ class ApfPlanner:
             self.goal = goal
             self._stall = StallDetector(self.config.stall_window_s, self.config.stall_progress_m, goal.tolerance_m)
             self._answers.clear()
+            if self.route is not None:
+                self.route.set_goal(goal.x, goal.y, self._overlap_at(goal.x, goal.y))
 
     # -- field ---------------------------------------------------------------
     def _in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -205,17 +279,27 @@ class ApfPlanner:
         u_rep = 0.5 * cfg.k_rep * float(np.sum((1.0 / d - 1.0 / cfg.q_star_m) ** 2))
         return 0.5 * cfg.k_att * rho * rho + self._goal_factor(rho)[0] * u_rep
 
-    def forces(self, x: float, y: float) -> Forces:
-        """The field at (x, y): (A2) attractive, (A3)–(A5) repulsive, and their sum."""
+    def forces(self, x: float, y: float, attractor: Attractor | None = None) -> Forces:
+        """The field at (x, y): (A2) attractive, (A3)–(A5) repulsive, and their sum.
+
+        ``attractor``: pull towards it instead of the goal; a sub-goal pulls by (A2s), and the
+        Ge–Cui factor (A4), which lets the body reach a goal near an obstacle, is left out for it.
+        """
         cfg = self.config
-        gx, gy = self._goal_xy()
+        gx, gy = self._goal_xy() if attractor is None else (attractor.x, attractor.y)
+        subgoal = attractor is not None and attractor.is_subgoal
         ex, ey = x - gx, y - gy
         rho = math.hypot(ex, ey)
-        f_att = attractive_force(ex, ey, cfg.k_att)
+        if cfg.conic_radius_m is None:
+            f_att = attractive_force(ex, ey, cfg.k_att)
+        elif subgoal and rho > 0.0:
+            f_att = subgoal_pull(ex, ey, cfg.k_att, cfg.conic_radius_m)
+        else:
+            f_att = conic_attractive_force(ex, ey, cfg.k_att, cfg.conic_radius_m)
         rep_x = rep_y = 0.0
         d, nx, ny = self._in_reach(x, y)
         if d.size:
-            f, f_prime = self._goal_factor(rho)
+            f, f_prime = (1.0, 0.0) if subgoal else self._goal_factor(rho)
             mag, slack = repulsive_magnitudes(d, cfg.k_rep, cfg.q_star_m, f)
             rep_x = float(np.dot(mag, nx))
             rep_y = float(np.dot(mag, ny))
@@ -248,15 +332,27 @@ class ApfPlanner:
         previous = self._stamps.newest
         if self._stamps.observe(odom.stamp):
             self._stall.reset()  # sim time starts again at 0: a new episode
+            if self.route is not None:
+                self.route.reset()
             previous = None
         cfg = self.config
         tau = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, cfg.max_period_factor)
-        forces = self.forces(odom.x, odom.y)
-        fx, fy = forces.net
         gx, gy = self._goal_xy()
         goal_distance = math.hypot(odom.x - gx, odom.y - gy)
-        stalled = cfg.stall_detection and self._stall.update(odom.stamp, goal_distance)
-        if stalled or math.hypot(fx, fy) < 1e-12:
+        attractor = progress = None
+        if self.route is not None:
+            attractor = self.route.attractor(odom.x, odom.y, odom.stamp, self._stall.stalled)
+            progress = attractor.distance_to_go_m
+            if self.route.version != self._route_version:  # a new route: progress is measured along it afresh
+                self._route_version = self.route.version
+                self._stall.reset()
+        forces = self.forces(odom.x, odom.y, attractor)
+        fx, fy = forces.net
+        stalled = cfg.stall_detection and self._stall.update(
+            odom.stamp, goal_distance if progress is None else progress
+        )
+        unreachable = self.route is not None and self.route.mode == "unreachable"
+        if stalled or unreachable or math.hypot(fx, fy) < 1e-12:
             x_des, y_des, theta_des = odom.x, odom.y, odom.theta
         else:
             x_des, y_des = point_mass_step(odom.x, odom.y, abs(odom.v), fx, fy, cfg.mass_kg, tau, cfg.v_cap_mps)
@@ -275,8 +371,21 @@ class ApfPlanner:
                 f_y=fy,
                 goal_distance_m=goal_distance,
                 stalled=stalled,
+                **self._route_fields(attractor),
             )
         )
+
+    def _route_fields(self, attractor: Attractor | None) -> dict:
+        """The route's part of a desired pose (nothing without routes: the paper profile's poses are unchanged)."""
+        route = self.route
+        if route is None or attractor is None:
+            return {}
+        fields: dict = {"route_mode": route.mode, "route_version": route.version}
+        if attractor.is_subgoal:
+            fields.update(subgoal_x=attractor.x, subgoal_y=attractor.y)
+        if route.mode == "unreachable":
+            fields.update(unreachable=True, detail=route.detail)
+        return fields
 
 
 def scan_feed(planner: ApfPlanner, scan_period_s: float = 0.2) -> ScanFeed:
@@ -289,7 +398,12 @@ def scan_feed(planner: ApfPlanner, scan_period_s: float = 0.2) -> ScanFeed:
     reach = cfg.q_star_m + cfg.robot_radius_m + 2.0 * cfg.v_cap_mps * scan_period_s
 
     def apply(placed: PlacedScan) -> None:
-        planner.set_obstacles(placed.rep_xs, placed.rep_ys, np.zeros(len(placed.rep_xs)))
+        radii = np.zeros(len(placed.rep_xs))
+        if planner.route is not None:
+            planner.route.add_scan(placed.prepared.scan, placed.pose)
+            # What the grid has not seen standing still (a mover) is kept a margin further off.
+            radii[~planner.route.static_at(placed.rep_xs, placed.rep_ys)] = cfg.moving_margin_m
+        planner.set_obstacles(placed.rep_xs, placed.rep_ys, radii)
         if placed.changed:
             planner.note_world_change(placed.stamp)
 

@@ -8,6 +8,9 @@ Aicardi et al. (1995) with design.md's corrected signs. With Δ = p_des − p:
 (L4) V = ½ (q1 d² + α² + q2 ψ²),  V̇ = −q1 k1 d² cos² α − k2 α² ≤ 0
 (L5) saturation by one common factor s = min(1, v_max/|v|, ω_max/|ω|): V̇ scales by s ≥ 0,
      so it stays ≤ 0 (clipping v and ω separately would not).
+(L5s) smooth profile: no fast turn on the spot. |ω| ≤ ω_spin + v_reach/r_turn, v_reach the speed the
+     base reaches this period, min(|s v|, |v_odom| + a_max τ); enforced by lowering the same common
+     factor, so V̇ ≤ 0 still holds. Turning faster than ω_spin needs forward speed (radius ≥ r_turn).
 
 Stability in practice: k1 τ < 1, k2/k1 > 0.2172; for a fixed target at rate 1/τ, k1² q2 τ < k2.
 (L6) k1 is scheduled on the measured odometry period, and (L7) a sampled-data guard keeps V from
@@ -51,6 +54,20 @@ class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     heading_tolerance_rad: float = 0.05
     #: The odometry period the gains were tuned for (50 Hz); slower odometry schedules k1 down (L6).
     nominal_period_s: float = 0.02
+    #: (L5s) turn-rate cap ω_spin + |v|/r_turn, in the common factor; None: only ω_max (the paper's).
+    spin_omega_max_rad_s: float | None = None
+    turn_radius_m: float = 0.25
+    #: The base's linear acceleration limit (TurtleBot3: 1.0 m/s²): (L5s) counts only the speed it can reach.
+    linear_accel_mps2: float = 1.0
+
+
+def smooth_lyapunov_config() -> LyapunovConfig:
+    """The default profile's controller: (L5s) with ω_spin = 0.8 rad/s and r_turn = 0.25 m.
+
+    On the spot the robot turns at most 0.8 rad/s (under half the Waffle Pi's 1.82 rad/s limit);
+    faster only while moving, on a radius of at least 0.25 m, so it arcs instead of spinning.
+    """
+    return msgspec.structs.replace(LyapunovConfig(), spin_omega_max_rad_s=0.8, turn_radius_m=0.25)
 
 
 @dataclass(frozen=True)
@@ -118,6 +135,20 @@ def control_law(
     if abs(omega) * scale > config.omega_max_rad_s:
         scale = config.omega_max_rad_s / abs(omega)
     return ControlOutput(v * scale, omega * scale, d, alpha, psi, lyapunov_value(d, alpha, psi, config.q1, q2))
+
+
+def spin_limit_scale(v: float, omega: float, v_now: float, config: LyapunovConfig, period_s: float) -> float:
+    """(L5s): the common factor s' ≤ 1 that keeps (s'v, s'ω) within the turn-rate cap (1 without one)."""
+    spin = config.spin_omega_max_rad_s
+    if spin is None or omega == 0.0:
+        return 1.0
+    r = config.turn_radius_m
+    reach = abs(v_now) + config.linear_accel_mps2 * period_s
+    scale = min(1.0, (spin + reach / r) / abs(omega))  # s'|ω| ≤ ω_spin + (|v_odom| + a τ)/r
+    excess = abs(omega) - abs(v) / r
+    if excess > 0.0:
+        scale = min(scale, spin / excess)  # s'|ω| ≤ ω_spin + s'|v|/r
+    return scale
 
 
 def sampled_control_law(
@@ -236,6 +267,9 @@ class Controller:
             previous = None
         period = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, 5.0)
         out = sampled_control_law(odom.x, odom.y, odom.theta, desired.x, desired.y, desired.theta, cfg, period)
+        if cfg.spin_omega_max_rad_s is not None:
+            s = spin_limit_scale(out.v, out.omega, odom.v, cfg, period)
+            out = ControlOutput(s * out.v, s * out.omega, out.d, out.alpha, out.psi, out.lyapunov_v)
         goal = self.goal
         if goal is None:
             return self._twist(odom, 0.0, 0.0, out, "waiting")
@@ -244,6 +278,9 @@ class Controller:
         if desired.stalled:
             self.state = "stalled"
             return self._twist(odom, 0.0, 0.0, out, "stalled")
+        if desired.unreachable:
+            self.state = "unreachable"
+            return self._twist(odom, 0.0, 0.0, out, "unreachable", detail=desired.detail)
         self.state = "tracking"
         check = check_goal(
             math.hypot(odom.x - goal.x, odom.y - goal.y),
@@ -263,7 +300,10 @@ class Controller:
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
         if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v):
-            return self._twist(odom, 0.0, out.omega, out, "tracking", safety_stop=True)
+            omega = out.omega
+            if cfg.spin_omega_max_rad_s is not None:  # (L5s) with v = 0: turn on the spot at ω_spin at most
+                omega = max(-cfg.spin_omega_max_rad_s, min(cfg.spin_omega_max_rad_s, omega))
+            return self._twist(odom, 0.0, omega, out, "tracking", safety_stop=True)
         return self._twist(odom, out.v, out.omega, out, "tracking")
 
     def hold(self, odom: Odometry) -> Twist:
@@ -272,7 +312,13 @@ class Controller:
 
     @staticmethod
     def _twist(
-        odom: Odometry, v: float, omega: float, out: ControlOutput, state: TwistState, safety_stop: bool = False
+        odom: Odometry,
+        v: float,
+        omega: float,
+        out: ControlOutput,
+        state: TwistState,
+        safety_stop: bool = False,
+        detail: str = "",
     ) -> Twist:
         return Twist(
             stamp=odom.stamp,
@@ -284,6 +330,7 @@ class Controller:
             lyapunov_v=out.lyapunov_v,
             state=state,
             safety_stop=safety_stop,
+            detail=detail,
         )
 
 

@@ -243,6 +243,8 @@ class RunRecorder:
         elif command.state == "stalled":
             self.stalls += 1
             self.finish("stalled", "planner reports a local minimum (no progress)")
+        elif command.state == "unreachable":
+            self.finish("unreachable", command.detail or "planner reports the goal unreachable")
 
     def finish(self, outcome: Outcome, detail: str) -> None:
         if self.outcome is None:

@@ -1,0 +1,485 @@
+"""Routes out of traps: an occupancy grid, its clearance, a global route and the sub-goals along it.
+
+The pure core of the default profile's route (no I/O, no clock). Grid work is done by
+maintained, C-backed libraries, chosen by measurement (``apfnav bench``'s route section):
+``scipy.ndimage.distance_transform_edt`` for the clearance and ``pyastar2d`` (A* in C++) for the
+search, about 3 × faster than scikit-image's ``MCP_Geometric`` (Dijkstra) on the same grids.
+
+(R1) Grid: square cells of ``resolution_m`` over the planning window (the workspace, or a window
+     round start and goal). A cell is occupied when an obstacle covers its centre: the map's
+     circles rasterised, its walls sampled every half cell, the window's border (nothing beyond
+     it is known). From the scan: log-odds per cell, +``HIT`` at each return, −``MISS`` at the
+     cells a beam passed through; occupied once ``STATIC_LOG_ODDS`` is reached (seen standing
+     still for four scans; a mover's trail clears again).
+(R2) Clearance c = EDT(free) · resolution: the distance from a cell's centre to the nearest
+     occupied cell's centre (within half a cell diagonal of the obstacle's surface).
+(R3) Cost: ∞ where c < r_b (the body would overlap something); 1 + w ((r_b + m − c)/m)² where
+     c < r_b + m; 1 beyond. The route keeps the margin m where the free space allows it and runs
+     down the middle of a passage narrower than that.
+(R4) Route: A* over the 8-connected grid from the robot's cell to the goal's; none: unreachable.
+(R5) Sub-goal: the farthest route point at most ``lookahead_m`` along the route ahead of the
+     point nearest the robot that the body reaches in a straight line (every grid point on the
+     chord has c ≥ r_b): the field's moving attractor.
+(R6) Distance to go: the route's length from the robot's nearest route point on (what the stall
+     detector measures progress by while a route is engaged: a route may lead away from the goal).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+try:
+    import pyastar2d
+    from scipy import ndimage
+except ImportError as exc:  # core dependencies; a broken install gets one line, not a traceback
+    raise ImportError(f"apfnav's routes need {exc.name}: pip install 'apfnav' (it is a core dependency)") from exc
+
+from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
+
+#: Scan log-odds: a return adds HIT to its cell, a beam passing through a cell subtracts MISS.
+HIT = 0.9
+MISS = 0.4
+LOG_ODDS_LIMIT = 4.0
+#: A cell is an obstacle for the route once this sure: four scans in a row (0.8 s at 5 Hz) saw it. A mover's
+#: surface passes a cell in one or two scans, so the route is planned round what stands still and the field
+#: (from each scan) and the collision monitor deal with what moves.
+STATIC_LOG_ODDS = 3.0
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    resolution_m: float = 0.05
+    #: (R3) the clearance beyond the body the route keeps where it can, and the cost's weight.
+    margin_m: float = 0.45
+    cost_weight: float = 12.0
+    #: (R5) how far along the route the sub-goal runs ahead of the robot.
+    lookahead_m: float = 1.0
+    #: Half-width of the moving average that turns A*'s staircase into a curve.
+    smoothing_m: float = 0.25
+    #: The straight line counts as blocked when it passes closer than this to something (beyond r_b).
+    line_margin_m: float = 0.25
+    #: Off the route by more than this: plan again from where the robot is.
+    off_route_m: float = 0.6
+    #: Scan mode: no route for this long (sim s) before the goal is called unreachable (a mover may pass).
+    unreachable_confirm_s: float = 0.5
+
+
+@dataclass
+class Grid:
+    """(R1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2."""
+
+    x0: float
+    y0: float
+    resolution_m: float
+    shape: tuple[int, int]
+    occupied: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.occupied = np.zeros(self.shape, dtype=bool)
+        self.mark_border()
+
+    @classmethod
+    def over(cls, workspace: Workspace, resolution_m: float) -> Grid:
+        cols = max(3, math.ceil((workspace.x_max - workspace.x_min) / resolution_m))
+        rows = max(3, math.ceil((workspace.y_max - workspace.y_min) / resolution_m))
+        return cls(workspace.x_min, workspace.y_min, resolution_m, (rows, cols))
+
+    def mark_border(self) -> None:
+        self.occupied[0, :] = self.occupied[-1, :] = True
+        self.occupied[:, 0] = self.occupied[:, -1] = True
+
+    def cell(self, x: float, y: float) -> tuple[int, int]:
+        """The (row, column) of the cell holding (x, y), clipped into the grid."""
+        j = min(max(int((x - self.x0) / self.resolution_m), 0), self.shape[1] - 1)
+        i = min(max(int((y - self.y0) / self.resolution_m), 0), self.shape[0] - 1)
+        return i, j
+
+    def cells(self, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, columns, inside) of world points; ``inside`` marks those within the grid."""
+        j = np.floor((xs - self.x0) / self.resolution_m).astype(np.int64)
+        i = np.floor((ys - self.y0) / self.resolution_m).astype(np.int64)
+        inside = (i >= 0) & (i < self.shape[0]) & (j >= 0) & (j < self.shape[1])
+        return i, j, inside
+
+    def centres(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        res = self.resolution_m
+        return self.x0 + (cols + 0.5) * res, self.y0 + (rows + 0.5) * res
+
+    # -- (R1) from the map ------------------------------------------------------
+    def mark_circles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
+        """Occupy every cell whose centre a circle covers: one stencil per distinct radius in cells."""
+        res = self.resolution_m
+        ci, cj, _ = self.cells(np.asarray(xs, float), np.asarray(ys, float))
+        # Offsets from the centre's cell, grown by a cell so a centre anywhere in its cell is covered.
+        reach = np.ceil(np.asarray(radii, float) / res).astype(np.int64) + 1
+        for k in np.unique(reach):
+            group = np.flatnonzero(reach == k)
+            di, dj = np.mgrid[-k : k + 1, -k : k + 1]
+            rows = ci[group, None] + di.ravel()[None, :]
+            cols = cj[group, None] + dj.ravel()[None, :]
+            px, py = self.centres(rows, cols)
+            covered = np.hypot(px - np.asarray(xs, float)[group, None], py - np.asarray(ys, float)[group, None])
+            covered = covered <= np.asarray(radii, float)[group, None]
+            self._set(rows[covered], cols[covered])
+
+    def mark_walls(self, x1: np.ndarray, y1: np.ndarray, x2: np.ndarray, y2: np.ndarray) -> None:
+        """Occupy the cells a wall passes through: the segment sampled every half cell."""
+        x1, y1, x2, y2 = (np.asarray(v, float) for v in (x1, y1, x2, y2))
+        if not x1.size:
+            return
+        counts = np.ceil(np.hypot(x2 - x1, y2 - y1) / (0.5 * self.resolution_m)).astype(np.int64) + 1
+        wall = np.repeat(np.arange(x1.size), counts)
+        starts = np.cumsum(counts) - counts
+        t = (np.arange(wall.size) - starts[wall]) / np.maximum(counts[wall] - 1, 1)
+        rows, cols, inside = self.cells(x1[wall] + t * (x2 - x1)[wall], y1[wall] + t * (y2 - y1)[wall])
+        self._set(rows[inside], cols[inside])
+
+    def _set(self, rows: np.ndarray, cols: np.ndarray) -> None:
+        inside = (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
+        self.occupied[rows[inside], cols[inside]] = True
+
+    @classmethod
+    def from_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> Grid:
+        grid = cls.over(obstacle_map.workspace, resolution_m)
+        m = obstacle_map
+        if m.xs:
+            grid.mark_circles(np.asarray(m.xs), np.asarray(m.ys), np.asarray(m.radii))
+        grid.mark_walls(np.asarray(m.wall_x1), np.asarray(m.wall_y1), np.asarray(m.wall_x2), np.asarray(m.wall_y2))
+        return grid
+
+
+class ScanGrid(Grid):
+    """(R1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it)."""
+
+    def __post_init__(self) -> None:
+        self.log_odds = np.zeros(self.shape)
+        super().__post_init__()
+
+    def add_scan(self, scan: LaserScan, pose: Odometry) -> None:
+        """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns."""
+        res = self.resolution_m
+        ranges = np.asarray(scan.ranges_m, dtype=float)
+        angles = pose.theta + scan.angle_min_rad + np.arange(ranges.size) * scan.angle_increment_rad
+        ox = pose.x + scan.offset_x_m * math.cos(pose.theta)
+        oy = pose.y + scan.offset_x_m * math.sin(pose.theta)
+        hit = np.isfinite(ranges)
+        # A beam with no return saw free space out to the range limit; one too near saw nothing.
+        free_to = np.where(ranges == np.inf, scan.range_max_m, np.where(hit, ranges, 0.0))
+        steps = np.arange(0.0, scan.range_max_m, res)
+        along = steps[None, :] < (free_to[:, None] - res)  # stop a cell short of the return
+        r = np.broadcast_to(steps[None, :], along.shape)[along]
+        a = np.broadcast_to(angles[:, None], along.shape)[along]
+        rows, cols, inside = self.cells(ox + r * np.cos(a), oy + r * np.sin(a))
+        flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
+        self.log_odds.flat[flat] -= MISS
+        near = np.maximum(ranges[hit], scan.range_min_m)
+        rows, cols, inside = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
+        flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
+        self.log_odds.flat[flat] += HIT
+        np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
+        self.occupied = self.log_odds >= STATIC_LOG_ODDS
+        self.mark_border()
+
+
+def clearance_m(grid: Grid) -> np.ndarray:
+    """(R2): per cell, the distance to the nearest occupied cell's centre, m."""
+    return ndimage.distance_transform_edt(~grid.occupied) * grid.resolution_m
+
+
+def route_cost(clearance: np.ndarray, robot_radius_m: float, config: RouteConfig) -> np.ndarray:
+    """(R3): float32 costs for A*, ∞ where the body does not fit."""
+    shortfall = np.clip((robot_radius_m + config.margin_m - clearance) / config.margin_m, 0.0, None)
+    cost = 1.0 + config.cost_weight * shortfall * shortfall
+    cost[clearance < robot_radius_m] = np.inf
+    return cost.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Route:
+    """(R4)'s answer: the route's points (cell centres, start to goal, the goal itself last) and its length."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    #: Cumulative length along the route at each point, m.
+    along_m: np.ndarray
+    #: The smallest clearance beyond the body along the route (the free space's narrowest point), m.
+    bottleneck_m: float
+
+    @property
+    def length_m(self) -> float:
+        return float(self.along_m[-1])
+
+
+def plan_route(
+    clearance: np.ndarray,
+    grid: Grid,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    robot_radius_m: float,
+    config: RouteConfig,
+) -> Route | None:
+    """(R3)–(R4): the cheapest route from ``start`` to ``goal``, or None when there is none.
+
+    The start and goal cells are made passable (the robot is there; the goal was checked
+    against the obstacles' exact geometry): discretisation alone never refuses them.
+    """
+    cost = route_cost(clearance, robot_radius_m, config)
+    si, sj = grid.cell(*start)
+    gi, gj = grid.cell(*goal)
+    cost[si, sj] = max(1.0, float(cost[si, sj])) if math.isfinite(cost[si, sj]) else 1.0
+    cost[gi, gj] = max(1.0, float(cost[gi, gj])) if math.isfinite(cost[gi, gj]) else 1.0
+    path = pyastar2d.astar_path(cost, (si, sj), (gi, gj), allow_diagonal=True)
+    if path is None:
+        return None
+    xs, ys = grid.centres(path[:, 0].astype(float), path[:, 1].astype(float))
+    xs[0], ys[0], xs[-1], ys[-1] = start[0], start[1], goal[0], goal[1]
+    inner = clearance[path[1:-1, 0], path[1:-1, 1]] if len(path) > 2 else np.array([np.inf])
+    xs, ys = smooth_polyline(xs, ys, max(1, round(config.smoothing_m / grid.resolution_m)))
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+    return Route(xs, ys, along, float(np.min(inner)) - robot_radius_m)
+
+
+def smooth_polyline(xs: np.ndarray, ys: np.ndarray, half_window: int) -> tuple[np.ndarray, np.ndarray]:
+    """A moving average over 2·``half_window`` + 1 points, the ends held: A*'s 45° staircase becomes a curve.
+
+    The average of points in free space can cut a corner by at most the window's sagitta; the field's
+    repulsion and the sub-goal's line-of-sight test (R5) keep the body clear of what that cuts.
+    """
+    n = len(xs)
+    if n < 3:
+        return xs, ys
+    k = min(half_window, (n - 1) // 2)
+    pad_x = np.concatenate([np.full(k, xs[0]), xs, np.full(k, xs[-1])])
+    pad_y = np.concatenate([np.full(k, ys[0]), ys, np.full(k, ys[-1])])
+    kernel = np.full(2 * k + 1, 1.0 / (2 * k + 1))
+    sx, sy = np.convolve(pad_x, kernel, mode="valid"), np.convolve(pad_y, kernel, mode="valid")
+    sx[0], sy[0], sx[-1], sy[-1] = xs[0], ys[0], xs[-1], ys[-1]
+    return sx, sy
+
+
+def point_along(route: Route, s_m: float) -> tuple[float, float]:
+    """The point ``s_m`` along the route (clamped to its ends), linearly between its points."""
+    s_m = min(max(s_m, 0.0), route.length_m)
+    return float(np.interp(s_m, route.along_m, route.xs)), float(np.interp(s_m, route.along_m, route.ys))
+
+
+def line_clearance_m(clearance: np.ndarray, grid: Grid, a: tuple[float, float], b: tuple[float, float]) -> float:
+    """The smallest grid clearance on the segment a → b (sampled every half cell)."""
+    n = max(2, math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * grid.resolution_m)) + 1)
+    t = np.linspace(0.0, 1.0, n)
+    rows, cols, inside = grid.cells(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
+    if not inside.all():
+        return 0.0
+    return float(np.min(clearance[rows, cols]))
+
+
+RouteMode = Literal["direct", "route", "unreachable"]
+
+
+@dataclass(frozen=True)
+class Attractor:
+    """Where the field pulls this step: the goal, or a sub-goal (R5) on the route."""
+
+    x: float
+    y: float
+    is_subgoal: bool
+    #: (R6) when a route is engaged, else the straight distance to the goal.
+    distance_to_go_m: float
+    #: The clearance beyond the body the free space allows at the route point nearest the robot (R2), m.
+    passage_m: float = math.inf
+
+
+class RouteGuide:
+    """When to engage a route, the sub-goal along it, and when a goal is unreachable.
+
+    The route is engaged when the straight line to the goal passes closer than the line margin
+    to something, or when the field stalls; it is planned again when the grid shows it blocked
+    (the scan saw something new on it) or the robot is off it, and kept to the goal (its last
+    stretch is the straight line anyway; switching back and forth would jerk the heading).
+    A goal inside an obstacle, or one no route reaches (from the map at once; from the scan after
+    ``unreachable_confirm_s`` without one), makes the goal unreachable, with the reason in
+    :attr:`detail`.
+    """
+
+    def __init__(self, config: RouteConfig, robot_radius_m: float) -> None:
+        self.config = config
+        self.robot_radius_m = robot_radius_m
+        self.grid: Grid | None = None
+        self.goal: tuple[float, float] | None = None
+        self.route: Route | None = None
+        #: Bumped whenever the route changes (the shell publishes it then).
+        self.version = 0
+        self.mode: RouteMode = "direct"
+        self.detail = ""
+        self.goal_overlap_m = 0.0  # > 0: the body at the goal overlaps an obstacle by this much (map)
+        self._clearance: np.ndarray | None = None
+        self._dirty = False
+        self._progress = 0
+        self._no_route_since: float | None = None
+        self._from_scan = False
+        self._along_m = 0.0
+
+    # -- inputs ------------------------------------------------------------------
+    def set_map(self, obstacle_map: ObstacleMap) -> None:
+        self.grid = Grid.from_map(obstacle_map, self.config.resolution_m)
+        self._from_scan = False
+        self._dirty = True
+
+    def set_window(self, workspace: Workspace) -> None:
+        """Scan mode: the window the scans are gathered over (the grid starts empty)."""
+        self.grid = ScanGrid.over(workspace, self.config.resolution_m)
+        self._from_scan = True
+        self._dirty = True
+
+    def add_scan(self, scan: LaserScan, pose: Odometry) -> None:
+        if isinstance(self.grid, ScanGrid):
+            self.grid.add_scan(scan, pose)
+            self._dirty = True
+
+    def static_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """Per point: does the grid hold an obstacle seen standing still in its cell (or one next to it)?"""
+        if self.grid is None:
+            return np.zeros(len(xs), dtype=bool)
+        rows, cols, inside = self.grid.cells(np.asarray(xs, float), np.asarray(ys, float))
+        seen = np.zeros(len(rows), dtype=bool)
+        occupied, (n_rows, n_cols) = self.grid.occupied, self.grid.shape
+        for di in (-1, 0, 1):  # a return lies on an obstacle's surface, maybe just outside its cell
+            for dj in (-1, 0, 1):
+                r, c = np.clip(rows + di, 0, n_rows - 1), np.clip(cols + dj, 0, n_cols - 1)
+                seen |= occupied[r, c]
+        return seen & inside
+
+    def set_goal(self, x: float, y: float, overlap_m: float = 0.0) -> None:
+        """A new goal; ``overlap_m`` > 0: the map's exact geometry puts the body at the goal into an obstacle."""
+        self.goal = (x, y)
+        self.goal_overlap_m = overlap_m
+        self.mode, self.detail, self.route = "direct", "", None
+        self._no_route_since = None
+        self._progress = 0
+        self.version += 1
+
+    def reset(self) -> None:
+        """A new episode (sim time back to 0): the scans seen so far are of the old one."""
+        if self._from_scan and self.grid is not None:
+            self.grid = ScanGrid(self.grid.x0, self.grid.y0, self.grid.resolution_m, self.grid.shape)
+        if self.goal is not None:
+            self.set_goal(*self.goal, overlap_m=self.goal_overlap_m)
+        self._dirty = True
+
+    # -- per step ----------------------------------------------------------------
+    def attractor(self, x: float, y: float, stamp: float, stalled: bool = False) -> Attractor:
+        """The field's attractor for the robot at (x, y); updates the mode (see the class)."""
+        gx, gy = self.goal if self.goal is not None else (x, y)
+        direct = Attractor(gx, gy, False, math.hypot(x - gx, y - gy))
+        if self.grid is None or self.goal is None or self.mode == "unreachable":
+            return direct
+        if self.goal_overlap_m > 0.0:
+            return self._unreachable(
+                direct,
+                f"goal ({gx:.2f}, {gy:.2f}) is inside an obstacle: the body there would overlap it by "
+                f"{self.goal_overlap_m:.2f} m",
+            )
+        changed = self._dirty
+        if changed:
+            self._clearance = clearance_m(self.grid)
+            self._dirty = False
+            if self._from_scan and self._goal_cell_occupied():
+                return self._unreachable(direct, f"goal ({gx:.2f}, {gy:.2f}) is inside an obstacle seen by the lidar")
+        clearance = self._clearance
+        assert clearance is not None
+        if self.mode == "direct":
+            if self._line_clear(clearance, x, y) and not stalled and not (changed and self._no_route_since is not None):
+                return direct
+            return self._engage(x, y, stamp, direct)
+        route = self.route
+        assert route is not None
+        nearest = self._advance(x, y)
+        off_route = math.hypot(x - route.xs[nearest], y - route.ys[nearest]) > self.config.off_route_m
+        if off_route or (changed and self._blocked(route, nearest)):
+            return self._engage(x, y, stamp, direct)
+        return self._subgoal(x, y, nearest)
+
+    def _line_clear(self, clearance: np.ndarray, x: float, y: float) -> bool:
+        """The straight line to the goal keeps the line margin, or as much as its ends have (a goal by a wall)."""
+        assert self.grid is not None and self.goal is not None
+        ends = min(clearance[self.grid.cell(x, y)], clearance[self.grid.cell(*self.goal)])
+        wanted = min(self.robot_radius_m + self.config.line_margin_m, float(ends) - self.grid.resolution_m)
+        return line_clearance_m(clearance, self.grid, (x, y), self.goal) >= max(wanted, self.robot_radius_m)
+
+    def _engage(self, x: float, y: float, stamp: float, direct: Attractor) -> Attractor:
+        assert self.grid is not None and self._clearance is not None and self.goal is not None
+        route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
+        if route is None:
+            since = self._no_route_since = stamp if self._no_route_since is None else self._no_route_since
+            if not self._from_scan or stamp - since >= self.config.unreachable_confirm_s:
+                width = 2.0 * self.robot_radius_m
+                return self._unreachable(
+                    direct,
+                    f"no route to the goal: every way between robot and goal narrows below the body's "
+                    f"{width:.2f} m width",
+                )
+            return direct
+        self._no_route_since = None
+        self.mode, self.route, self._progress = "route", route, 0
+        self.version += 1
+        return self._subgoal(x, y, self._advance(x, y))
+
+    def _unreachable(self, direct: Attractor, detail: str) -> Attractor:
+        if self.mode != "unreachable":
+            self.mode, self.detail, self.route = "unreachable", detail, None
+            self.version += 1
+        return direct
+
+    def _goal_cell_occupied(self) -> bool:
+        assert self.grid is not None and self.goal is not None
+        return bool(self.grid.occupied[self.grid.cell(*self.goal)])
+
+    def _advance(self, x: float, y: float) -> int:
+        """The route segment nearest the robot, searched two look-aheads on from the last one (never back);
+        :attr:`_along_m` becomes the robot's projection onto it, m along the route."""
+        route = self.route
+        assert route is not None
+        window = int(2.0 * self.config.lookahead_m / self.config.resolution_m) + 2
+        lo, hi = self._progress, min(len(route.xs) - 1, self._progress + window)
+        if hi <= lo:
+            self._along_m = route.length_m
+            return lo
+        ax, ay = route.xs[lo:hi], route.ys[lo:hi]
+        dx, dy = route.xs[lo + 1 : hi + 1] - ax, route.ys[lo + 1 : hi + 1] - ay
+        seg2 = np.maximum(dx * dx + dy * dy, 1e-12)
+        t = np.clip(((x - ax) * dx + (y - ay) * dy) / seg2, 0.0, 1.0)
+        d2 = (ax + t * dx - x) ** 2 + (ay + t * dy - y) ** 2
+        k = int(np.argmin(d2))
+        self._progress = lo + k
+        self._along_m = float(route.along_m[lo + k] + t[k] * math.sqrt(seg2[k]))
+        return self._progress
+
+    def _blocked(self, route: Route, nearest: int) -> bool:
+        """Something now lies on the rest of the route: a cell of it where the body no longer fits."""
+        assert self.grid is not None and self._clearance is not None
+        rows, cols, _ = self.grid.cells(route.xs[nearest + 1 : -1], route.ys[nearest + 1 : -1])
+        return bool(rows.size) and float(np.min(self._clearance[rows, cols])) < self.robot_radius_m
+
+    def _subgoal(self, x: float, y: float, nearest: int) -> Attractor:
+        """(R5) and (R6), from the robot's projection onto the route."""
+        route = self.route
+        assert route is not None and self._clearance is not None and self.grid is not None
+        px, py = point_along(route, self._along_m)
+        to_go = route.length_m - self._along_m + math.hypot(x - px, y - py)
+        ahead = self.config.lookahead_m
+        while True:  # back off until the body reaches the sub-goal in a straight line
+            s_m = self._along_m + ahead
+            sx, sy = point_along(route, s_m)
+            if ahead <= self.config.resolution_m:
+                break
+            if line_clearance_m(self._clearance, self.grid, (x, y), (sx, sy)) >= self.robot_radius_m:
+                break
+            ahead *= 0.7
+        passage = float(self._clearance[self.grid.cell(px, py)]) - self.robot_radius_m
+        if s_m >= route.length_m:
+            return Attractor(route.xs[-1], route.ys[-1], False, to_go, passage)
+        return Attractor(sx, sy, True, to_go, passage)
