@@ -13,14 +13,14 @@ from typing import Generic, TypeVar
 
 import msgspec
 
-from .messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RunSummary, Status, Twist
+from .messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, RunSummary, Status, Twist
 
 T = TypeVar("T")
 
 #: Every tagged message. Decoding against the union makes the tag mandatory and
 #: lets a wrong-type error name both types (msgspec accepts a missing tag when
 #: decoding a single tagged Struct).
-AnyMessage = Odometry | DesiredPose | Twist | Goal | ObstacleMap | Status | RunSummary | LaserScan
+AnyMessage = Odometry | DesiredPose | Twist | Goal | ObstacleMap | Status | RunSummary | LaserScan | RoutePlan
 
 #: Ordinary messages are ~100-300 bytes; anything far larger is garbage or an attack.
 DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
@@ -95,6 +95,7 @@ TWIST = Codec(Twist)
 GOAL = Codec(Goal)
 OBSTACLE_MAP = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
 SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
+ROUTE = Codec(RoutePlan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 STATUS = Codec(Status)
 RUN_SUMMARY = Codec(RunSummary)
 
@@ -106,6 +107,7 @@ CODECS_BY_TOPIC: dict[str, Codec] = {
     "goal": GOAL,
     "obstacles": OBSTACLE_MAP,
     "scan": SCAN,
+    "route": ROUTE,
     "run/summary": RUN_SUMMARY,
 }
 

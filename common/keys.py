@@ -57,6 +57,10 @@ class Keys:
         return f"{self.namespace}/scan"
 
     @property
+    def route(self) -> str:
+        return f"{self.namespace}/route"
+
+    @property
     def obstacles(self) -> str:
         return f"{self.namespace}/obstacles"
 

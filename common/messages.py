@@ -142,6 +142,28 @@ class ObstacleMap(msgspec.Struct, tag=True, frozen=True):
             raise ValueError("wall arrays wall_x1, wall_y1, wall_x2, wall_y2 differ in length")
 
 
+class RoutePlan(msgspec.Struct, tag=True, frozen=True):
+    """The planner's global route (default profile), put on ``<ns>/route`` whenever it changes.
+
+    ``mode``: ``direct`` (no route: the field pulls at the goal), ``route`` (the points, start to goal,
+    are followed by sub-goals) or ``unreachable`` (``detail`` says why). ``bottleneck_m``: the
+    clearance beyond the body at the route's narrowest point, what the free space allows.
+    """
+
+    stamp: Stamp
+    version: Count
+    mode: Literal["direct", "route", "unreachable"]
+    xs: Annotated[list[Metres], msgspec.Meta(max_length=1_000_000)] = []
+    ys: Annotated[list[Metres], msgspec.Meta(max_length=1_000_000)] = []
+    length_m: NonNegative = 0.0
+    bottleneck_m: Metres | None = None
+    detail: ShortText = ""
+
+    def __post_init__(self) -> None:
+        if len(self.xs) != len(self.ys):
+            raise ValueError("route arrays xs and ys differ in length")
+
+
 class LaserScan(msgspec.Struct, tag=True, frozen=True):
     """One lidar sweep (design.md's ``robot/scan``), taken from the pose of the odometry at ``stamp``.
 

@@ -14,24 +14,36 @@ def motion_of(summary: RunSummary) -> dict:
     return {k: v for k, v in summary_to_builtins(summary).items() if k not in TIMING_FIELDS}
 
 
-def envelope_violations(summary: RunSummary, scenario: Scenario) -> list[str]:
-    """Every way ``summary`` misses ``scenario.expected`` (empty: it meets it)."""
+def expected_outcome(scenario: Scenario, profile: str = "smooth") -> str:
+    """The outcome ``profile`` must reach on ``scenario``.
+
+    A suite file's ``stalled`` describes a trap of the field itself (u_trap); the smooth profile's
+    route leads out of it, so there it must be ``reached`` (within the time the field took to stall).
+    """
+    expected = scenario.expected
+    assert expected is not None, f"{scenario.name} has no [expected] section"
+    return "reached" if profile == "smooth" and expected.outcome == "stalled" else expected.outcome
+
+
+def envelope_violations(summary: RunSummary, scenario: Scenario, profile: str = "smooth") -> list[str]:
+    """Every way ``summary`` (a run of ``profile``) misses ``scenario.expected`` (empty: it meets it)."""
     expected = scenario.expected
     assert expected is not None, f"{scenario.name} has no [expected] section"
     assert summary is not None, "no summary"
     problems = []
-    if summary.outcome != expected.outcome:
-        problems.append(f"outcome {summary.outcome} != {expected.outcome} ({summary.detail})")
+    outcome = expected_outcome(scenario, profile)
+    if summary.outcome != outcome:
+        problems.append(f"outcome {summary.outcome} != {outcome} ({summary.detail})")
     if summary.collisions:
         problems.append(f"{summary.collisions} collisions")
-    if expected.outcome == "reached":
+    if outcome == "reached":
         ttg = summary.time_to_goal_s
         if ttg is None or (expected.max_time_s is not None and ttg > expected.max_time_s):
             problems.append(f"time to goal {ttg} > {expected.max_time_s}")
         if summary.final_position_error_m > expected.goal_tolerance_m:
             problems.append(f"final error {summary.final_position_error_m} > {expected.goal_tolerance_m}")
     elif expected.max_time_s is not None and summary.sim_time_s > expected.max_time_s:
-        problems.append(f"{expected.outcome} reported at {summary.sim_time_s} s > {expected.max_time_s}")
+        problems.append(f"{outcome} reported at {summary.sim_time_s} s > {expected.max_time_s}")
     if expected.min_clearance_m is not None and (
         summary.min_clearance_m is None or summary.min_clearance_m < expected.min_clearance_m
     ):

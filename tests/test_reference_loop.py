@@ -1,8 +1,13 @@
 """The cores closed in one process (lockstep semantics) meet the suite's envelopes."""
 
+import json
+from functools import cache
+from pathlib import Path
+
 import pytest
 
-from apfnav.common.scenario import bundled_scenario_dir, bundled_scenario_names, load_scenario
+from apfnav.common.messages import RunSummary
+from apfnav.common.scenario import bundled_scenario_names, load_scenario
 from apfnav.services.graph import GraphSettings, run_in_process
 from tests.envelope import envelope_violations, motion_of
 
@@ -13,17 +18,81 @@ SUITE_MODES = [(name, mode) for name in bundled_scenario_names() for mode in loa
 ORIGINAL_FIVE = ["paper_no_obstacle", "paper_obstacle", "goal_near_obstacle", "narrow_gap", "u_trap"]
 
 
+#: Where the suite needs a route (a trap, a door, no way through) the paper's field cannot do it.
+NEEDS_A_ROUTE = {"u_trap", "room_door"}
+#: Not a public scenario (../shared has none without a route): apfnav's own, beside the tests.
+NO_ROUTE = str(Path(__file__).parent / "scenarios" / "wall_gap_too_narrow.toml")
+PAPER_GOLDEN = json.loads((Path(__file__).parent / "golden" / "paper_profile_summaries.json").read_text())
+
+
+@cache
+def run(name: str, mode: str, profile: str) -> RunSummary:
+    """One lockstep run of the suite (cached: several tests look at the same run)."""
+    return run_in_process(load_scenario(name), GraphSettings.of_profile(profile, mode))  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize(("name", "mode"), SUITE_MODES)
-def test_scenario_meets_its_envelope_with_the_remedies_on(name, mode):
-    scenario = load_scenario(name)
-    summary = run_in_process(scenario, GraphSettings(obstacles=mode))
-    assert envelope_violations(summary, scenario) == []
+def test_scenario_meets_its_envelope_with_the_default_profile(name, mode):
+    assert GraphSettings().profile == "smooth"
+    assert envelope_violations(run(name, mode, "smooth"), load_scenario(name)) == []
+
+
+@pytest.mark.parametrize(("name", "mode"), [(n, m) for n, m in SUITE_MODES if n not in NEEDS_A_ROUTE])
+def test_scenario_meets_its_envelope_with_the_paper_profile(name, mode):
+    assert envelope_violations(run(name, mode, "paper"), load_scenario(name), "paper") == []
+
+
+@pytest.mark.parametrize("key", sorted(PAPER_GOLDEN["summaries"]))
+def test_the_paper_profile_is_bit_identical_to_the_field_before_profiles(key):
+    name, mode = key.split("/")
+    golden, now = PAPER_GOLDEN["summaries"][key], motion_of(run(name, mode, "paper"))
+    assert {field: now[field] for field in golden} == golden
+
+
+@pytest.mark.parametrize(("name", "mode"), SUITE_MODES)
+def test_the_default_profile_never_stops_to_spin(name, mode):
+    """stop_turn_events: |v| < 0.05 m/s with |ω| > 1 rad/s farther than 0.3 m from the goal."""
+    assert run(name, mode, "smooth").stop_turn_events == 0
+
+
+@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("paper_obstacle", "scan"), ("u_trap", "map")])
+def test_the_default_profile_keeps_a_quarter_metre_where_there_is_room(name, mode):
+    smooth, paper = run(name, mode, "smooth"), run(name, mode, "paper")
+    assert smooth.min_clearance_m >= 0.25 > paper.min_clearance_m
+
+
+@pytest.mark.parametrize(("name", "mode"), [(n, m) for n, m in SUITE_MODES if n not in NEEDS_A_ROUTE])
+def test_the_default_profile_takes_at_most_a_fifth_longer_than_the_paper(name, mode):
+    smooth, paper = run(name, mode, "smooth"), run(name, mode, "paper")
+    if paper.outcome == "reached":
+        assert smooth.time_to_goal_s <= 1.2 * paper.time_to_goal_s
+
+
+@pytest.mark.parametrize("mode", ["map", "scan"])
+def test_a_wall_without_a_wide_enough_gap_is_reported_unreachable_within_a_second(mode):
+    summary = run(NO_ROUTE, mode, "smooth")
+    assert envelope_violations(summary, load_scenario(NO_ROUTE)) == []
+    assert summary.outcome == "unreachable" and summary.sim_time_s <= 1.0 and summary.collisions == 0
+    assert "no route" in summary.detail and "0.44 m" in summary.detail
+    assert run(NO_ROUTE, mode, "paper").outcome == "stalled"  # the field alone: 8 s against the wall
+
+
+def test_a_goal_inside_an_obstacle_is_refused_at_once():
+    import msgspec
+
+    from apfnav.common.scenario import GoalSpec
+
+    scenario = load_scenario("paper_obstacle")
+    inside = msgspec.structs.replace(scenario, goal=GoalSpec(x=2.6, y=2.8))  # in the sphere at (2.5, 2.75)
+    summary = run_in_process(inside, GraphSettings())
+    assert summary.outcome == "unreachable" and summary.sim_time_s == 0.0
+    assert "inside an obstacle" in summary.detail and summary.path_length_m == 0.0
 
 
 @pytest.mark.parametrize("name", ORIGINAL_FIVE)
 def test_scan_mode_keeps_the_map_modes_clearance_within_three_centimetres(name):
-    scenario = load_scenario(name)
-    by_map, by_scan = (run_in_process(scenario, GraphSettings(obstacles=mode)) for mode in ("map", "scan"))
+    """(S4): one representative per object gives the paper's field from the scan what it has from the map."""
+    by_map, by_scan = (run(name, mode, "paper") for mode in ("map", "scan"))
     assert by_scan.outcome == by_map.outcome
     if by_map.outcome == "reached" and by_map.min_clearance_m is not None:
         assert abs(by_scan.min_clearance_m - by_map.min_clearance_m) <= 0.03
@@ -46,19 +115,19 @@ def test_scan_mode_with_noise_is_bit_identical_twice():
 
 
 @pytest.mark.parametrize("mode", ["map", "scan"])
-def test_room_door_needs_a_route_and_today_stalls_against_the_near_wall(mode):
-    """Not in the suite yet (next/): the field alone cannot find the door. This says what it does now."""
-    scenario = load_scenario(bundled_scenario_dir() / "next" / "room_door.toml")
-    summary = run_in_process(scenario, GraphSettings(obstacles=mode))
+def test_room_door_needs_a_route_the_field_alone_stalls_against_the_near_wall(mode):
+    scenario = load_scenario("room_door")
+    summary = run("room_door", mode, "paper")
     assert summary.outcome == "stalled" and summary.collisions == 0
     assert summary.final_x < 3.0 - scenario.robot_radius + 0.01  # outside the room, before its west wall
+    assert run("room_door", mode, "smooth").outcome == "reached"
 
 
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)
 def test_scenario_meets_its_envelope_with_the_plain_khatib_field(name):
     scenario = load_scenario(name)
     summary = run_in_process(scenario, GraphSettings.without_remedies())
-    assert envelope_violations(summary, scenario) == []
+    assert envelope_violations(summary, scenario, "paper") == []
 
 
 def test_goal_near_an_obstacle_needs_the_goal_factor():
@@ -69,7 +138,7 @@ def test_goal_near_an_obstacle_needs_the_goal_factor():
 
 
 def test_the_paper_scenario_matches_design_numbers():
-    summary = run_in_process(load_scenario("paper_obstacle"))
+    summary = run("paper_obstacle", "map", "paper")
     assert 20.0 < summary.time_to_goal_s < 24.0
     assert 1.10 < summary.path_length_m / load_scenario("paper_obstacle").straight_line_m < 1.18
     assert 0.11 < summary.min_clearance_m < 0.15

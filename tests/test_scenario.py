@@ -55,8 +55,7 @@ def test_the_suite_has_walls_and_movers_and_next_holds_what_cannot_run_yet():
     assert {"corridor_walls", "crossing_mover"} <= set(bundled_scenario_names())
     assert load_scenario("crossing_mover").expected.modes == ("scan",)
     assert load_scenario("corridor_walls").expected.modes == ("map", "scan")
-    room_door = load_scenario(bundled_scenario_dir() / "next" / "room_door.toml")  # loads; needs a route to run
-    assert len(room_door.walls) == 5
+    assert len(load_scenario("room_door").walls) == 5  # in the suite since routes (issue 13)
     with pytest.raises(ScenarioError, match="robots"):  # fleets: another issue
         load_scenario(bundled_scenario_dir() / "next" / "fleet_swap2.toml")
 

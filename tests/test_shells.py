@@ -33,7 +33,7 @@ def graph_over_loopback(bus, scenario, settings=None):
     settings = settings or GraphSettings()
     apf_shell, lyap_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov")
     r, tol, goal = scenario.robot_radius, scenario.goal_tolerance_m, scenario.goal_message()
-    ApfService(apf_shell, build_planner(settings.planner, r, tol), goal, settings.obstacles)
+    ApfService(apf_shell, build_planner(settings.planner, r, tol), goal, settings.obstacles, scenario.workspace)
     LyapunovService(lyap_shell, build_controller(settings.controller, r), goal, "apf", settings.obstacles)
     apf_shell.start_status(period_s=3600)
     lyap_shell.start_status(period_s=3600)

@@ -21,9 +21,9 @@ def test_a_set_names_a_settings_field_and_converts_each_value_to_its_type():
         ("k_rep=0.1", "write SECTION.FIELD=V1,V2"),
         ("planner.k_rep=0.1", "section 'planner' is not one of apf, lyapunov, sim"),
         ("apf.k_repulsion=0.1", "apf has no field 'k_repulsion'"),
-        ("apf.k_rep=abc", "Expected `float`, got `str`"),
+        ("apf.k_rep=abc", "Expected `float | null`, got `str`"),
         ("apf.k_rep=-0.1", "must be a finite number >= 0"),
-        ("apf.k_rep=1e999", "Expected `float`, got `str`"),  # JSON has no infinity: not a number
+        ("apf.k_rep=1e999", "Expected `float | null`, got `str`"),  # JSON has no infinity: not a number
         ("apf.vortex=maybe", "Expected `bool`"),
     ],
 )

@@ -34,7 +34,7 @@ from apfnav.common.field import (
     vortex_force,
 )
 from apfnav.common.geometry import circle_clearances, segment_clearances
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Workspace
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RoutePlan, Workspace
 from apfnav.common.scan import PlacedScan, ScanFeed
 from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide
 
@@ -177,6 +177,7 @@ class ApfPlanner:
         self._answers: AnswerCache[DesiredPose] = AnswerCache()
         self.route = RouteGuide(self.config.route, self.config.robot_radius_m) if self.config.routes else None
         self._route_version = -1
+        self._route_map: ObstacleMap | None = None
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
@@ -203,7 +204,8 @@ class ApfPlanner:
         m = obstacle_map
         self.set_obstacles(np.asarray(m.xs), np.asarray(m.ys), np.asarray(m.radii))
         self.set_walls(np.asarray(m.wall_x1), np.asarray(m.wall_y1), np.asarray(m.wall_x2), np.asarray(m.wall_y2))
-        if self.route is not None:
+        if self.route is not None and obstacle_map != self._route_map:  # the same map again changes nothing
+            self._route_map = obstacle_map
             self.route.set_map(obstacle_map)
             if self.goal is not None:
                 self.route.set_goal(self.goal.x, self.goal.y, self._overlap_at(self.goal.x, self.goal.y))
@@ -271,13 +273,15 @@ class ApfPlanner:
         return goal_factor(rho, cfg.goal_factor_n, cfg.goal_factor_rho_ref_m)
 
     def potential(self, x: float, y: float) -> float:
-        """U(p) = ½ k_att ρ² + f(ρ) Σ_i ½ k_rep (1/d_i − 1/q*)² (the field (A2)–(A4) is −∇U)."""
+        """U(p) = U_att + f(ρ) Σ_i ½ k_rep (1/d_i − 1/q*)² (the field (A2)–(A4) is −∇U), U_att of (A2)/(A2c)."""
         cfg = self.config
         gx, gy = self._goal_xy()
         rho = math.hypot(x - gx, y - gy)
         d, _, _ = self._in_reach(x, y)
         u_rep = 0.5 * cfg.k_rep * float(np.sum((1.0 / d - 1.0 / cfg.q_star_m) ** 2))
-        return 0.5 * cfg.k_att * rho * rho + self._goal_factor(rho)[0] * u_rep
+        rc = cfg.conic_radius_m
+        u_att = 0.5 * cfg.k_att * rho * rho if rc is None or rho <= rc else cfg.k_att * rc * (rho - 0.5 * rc)  # (A2c)
+        return u_att + self._goal_factor(rho)[0] * u_rep
 
     def forces(self, x: float, y: float, attractor: Attractor | None = None) -> Forces:
         """The field at (x, y): (A2) attractive, (A3)–(A5) repulsive, and their sum.
@@ -373,6 +377,25 @@ class ApfPlanner:
                 stalled=stalled,
                 **self._route_fields(attractor),
             )
+        )
+
+    def route_plan(self, stamp: float) -> RoutePlan | None:
+        """The route as a message (None without routes)."""
+        guide = self.route
+        if guide is None:
+            return None
+        route = guide.route
+        if route is None:
+            return RoutePlan(stamp=stamp, version=guide.version, mode=guide.mode, detail=guide.detail)
+        return RoutePlan(
+            stamp=stamp,
+            version=guide.version,
+            mode=guide.mode,
+            xs=route.xs.tolist(),
+            ys=route.ys.tolist(),
+            length_m=route.length_m,
+            bottleneck_m=route.bottleneck_m,
+            detail=guide.detail,
         )
 
     def _route_fields(self, attractor: Attractor | None) -> dict:

@@ -64,8 +64,6 @@ class RouteConfig:
     line_margin_m: float = 0.25
     #: Off the route by more than this: plan again from where the robot is.
     off_route_m: float = 0.6
-    #: Scan mode: no route for this long (sim s) before the goal is called unreachable (a mover may pass).
-    unreachable_confirm_s: float = 0.5
 
 
 @dataclass
@@ -185,6 +183,16 @@ class ScanGrid(Grid):
         self.mark_border()
 
 
+def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: float = 4.0) -> Workspace:
+    """Scan mode without a known workspace: the box round robot and goal, ``margin_m`` wider on each side."""
+    return Workspace(
+        x_min=min(x, goal_x) - margin_m,
+        x_max=max(x, goal_x) + margin_m,
+        y_min=min(y, goal_y) - margin_m,
+        y_max=max(y, goal_y) + margin_m,
+    )
+
+
 def clearance_m(grid: Grid) -> np.ndarray:
     """(R2): per cell, the distance to the nearest occupied cell's centre, m."""
     return ndimage.distance_transform_edt(~grid.occupied) * grid.resolution_m
@@ -300,9 +308,8 @@ class RouteGuide:
     to something, or when the field stalls; it is planned again when the grid shows it blocked
     (the scan saw something new on it) or the robot is off it, and kept to the goal (its last
     stretch is the straight line anyway; switching back and forth would jerk the heading).
-    A goal inside an obstacle, or one no route reaches (from the map at once; from the scan after
-    ``unreachable_confirm_s`` without one), makes the goal unreachable, with the reason in
-    :attr:`detail`.
+    A goal inside an obstacle, or one no route reaches, makes the goal unreachable, with the reason
+    in :attr:`detail`.
     """
 
     def __init__(self, config: RouteConfig, robot_radius_m: float) -> None:
@@ -319,7 +326,6 @@ class RouteGuide:
         self._clearance: np.ndarray | None = None
         self._dirty = False
         self._progress = 0
-        self._no_route_since: float | None = None
         self._from_scan = False
         self._along_m = 0.0
 
@@ -358,7 +364,6 @@ class RouteGuide:
         self.goal = (x, y)
         self.goal_overlap_m = overlap_m
         self.mode, self.detail, self.route = "direct", "", None
-        self._no_route_since = None
         self._progress = 0
         self.version += 1
 
@@ -392,7 +397,7 @@ class RouteGuide:
         clearance = self._clearance
         assert clearance is not None
         if self.mode == "direct":
-            if self._line_clear(clearance, x, y) and not stalled and not (changed and self._no_route_since is not None):
+            if self._line_clear(clearance, x, y) and not stalled:
                 return direct
             return self._engage(x, y, stamp, direct)
         route = self.route
@@ -414,16 +419,12 @@ class RouteGuide:
         assert self.grid is not None and self._clearance is not None and self.goal is not None
         route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
         if route is None:
-            since = self._no_route_since = stamp if self._no_route_since is None else self._no_route_since
-            if not self._from_scan or stamp - since >= self.config.unreachable_confirm_s:
-                width = 2.0 * self.robot_radius_m
-                return self._unreachable(
-                    direct,
-                    f"no route to the goal: every way between robot and goal narrows below the body's "
-                    f"{width:.2f} m width",
-                )
-            return direct
-        self._no_route_since = None
+            # From the scan too at once: the grid holds only what stood still for four scans (a mover does not).
+            width = 2.0 * self.robot_radius_m
+            return self._unreachable(
+                direct,
+                f"no route to the goal: every way between robot and goal narrows below the body's {width:.2f} m width",
+            )
         self.mode, self.route, self._progress = "route", route, 0
         self.version += 1
         return self._subgoal(x, y, self._advance(x, y))
@@ -481,5 +482,5 @@ class RouteGuide:
             ahead *= 0.7
         passage = float(self._clearance[self.grid.cell(px, py)]) - self.robot_radius_m
         if s_m >= route.length_m:
-            return Attractor(route.xs[-1], route.ys[-1], False, to_go, passage)
+            return Attractor(float(route.xs[-1]), float(route.ys[-1]), False, to_go, passage)
         return Attractor(sx, sy, True, to_go, passage)

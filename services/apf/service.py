@@ -7,7 +7,10 @@ subscribes to nor queries ``<ns>/obstacles``) and takes its obstacles from
 ``<ns>/scan`` alone ((S1)–(S5) of :mod:`apfnav.common.scan`). The goal from ``--scenario`` or the
 ``<ns>/goal`` topic (the newest wins). Until both are known, odometry is left
 unanswered (state ``waiting``). A stall is reported in the status (state
-``stalled``) and in every desired pose from then on.
+``stalled``) and in every desired pose from then on; so is an unreachable goal
+(state ``unreachable``, with the reason). With routes (the default profile) the
+route is put on ``<ns>/route`` whenever it changes; from the scan, its grid covers
+the scenario's workspace, or without one a box round robot and goal.
 """
 
 from __future__ import annotations
@@ -16,10 +19,11 @@ import argparse
 import threading
 
 from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
-from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
+from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry, Workspace
 from apfnav.common.scenario import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, run_service
 from apfnav.services.apf.core import ApfPlanner, scan_feed
+from apfnav.services.apf.route import window_around
 from apfnav.services.graph import add_member_arguments, build_planner, planner_from_args
 
 SERVICE = "apf"
@@ -27,7 +31,12 @@ SERVICE = "apf"
 
 class ApfService:
     def __init__(
-        self, shell: ServiceShell, planner: ApfPlanner, goal: Goal | None, obstacles: ObstacleSource = "map"
+        self,
+        shell: ServiceShell,
+        planner: ApfPlanner,
+        goal: Goal | None,
+        obstacles: ObstacleSource = "map",
+        workspace: Workspace | None = None,
     ) -> None:
         self.shell = shell
         self.planner = planner
@@ -35,8 +44,13 @@ class ApfService:
         self._scan_feed = scan_feed(planner) if obstacles == "scan" else None
         self._have_map = obstacles == "scan"  # the scan is the world: nothing to wait for
         self._stalled = False
+        self._unreachable = ""
+        self._route_version = -1
+        if self._scan_feed is not None and workspace is not None:
+            planner.set_window(workspace)
         keys = shell.keys
         self._desired = shell.publisher(keys.desired_pose)
+        self._route = shell.publisher(keys.route) if planner.route is not None else None
         if self._scan_feed is None:
             shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         else:
@@ -66,7 +80,9 @@ class ApfService:
         self._update_state()
 
     def _update_state(self) -> None:
-        if self._stalled:
+        if self._unreachable:
+            self.shell.set_state("unreachable", self._unreachable)
+        elif self._stalled:
             self.shell.set_state("stalled", "local minimum: no progress towards the goal")
         elif self._have_map and self.planner.goal is not None:
             source = "from the scan" if self._scan_feed is not None else f"{self.planner.obstacle_count} obstacles"
@@ -79,13 +95,23 @@ class ApfService:
         with self._lock:
             if not self._have_map or self.planner.goal is None:
                 return
+            route = self.planner.route
             if self._scan_feed is not None:
+                if route is not None and route.grid is None:
+                    goal = self.planner.goal
+                    self.planner.set_window(window_around(odom.x, odom.y, goal.x, goal.y))
                 self._scan_feed.on_odom(odom)
             desired = self.planner.step(odom)
+            plan = None
+            if route is not None and route.version != self._route_version:
+                self._route_version = route.version
+                plan = self.planner.route_plan(odom.stamp)
         self._desired.put(desired)
         self.shell.note_stamp(odom.stamp)
-        if desired.stalled != self._stalled:
-            self._stalled = desired.stalled
+        if plan is not None and self._route is not None:
+            self._route.put(plan)
+        if desired.stalled != self._stalled or desired.detail != self._unreachable:
+            self._stalled, self._unreachable = desired.stalled, desired.detail if desired.unreachable else ""
             self._update_state()
 
 
@@ -98,6 +124,7 @@ def main(args: argparse.Namespace) -> int:
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
         planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
-        return ApfService(shell, planner, setup.goal, args.obstacles)
+        workspace = setup.scenario.workspace if setup.scenario is not None else None
+        return ApfService(shell, planner, setup.goal, args.obstacles, workspace)
 
     return run_service(SERVICE, args, build)

@@ -10,7 +10,12 @@ a contract others rely on (README "Watching it in Rerun"):
 - ``world/robot`` (position with the body footprint as radius), ``world/robot/heading``,
   ``world/path`` (the trajectory so far), ``world/desired_pose``
 - ``world/forces/attractive|repulsive|net`` (arrows at the robot)
+- ``world/route`` (the planner's route, default profile; cleared when there is none), ``world/subgoal``
+  (the sub-goal the field pulls at along it)
 - ``plots/d``, ``plots/alpha``, ``plots/psi``, ``plots/lyapunov_V``, ``plots/v``, ``plots/omega``
+- ``plots/quality/clearance`` (body to the map's nearest circle or wall, when the map is known),
+  ``plots/quality/angular_accel`` (|Δω|/Δt), ``plots/quality/linear_accel`` (|Δv|/Δt),
+  ``plots/quality/stop_turn`` (1 while stopped turning on the spot away from the goal)
 - ``events`` (goal reached, stall, collision, services up/down)
 
 Times are sim seconds from the message stamps, on the ``sim_time`` timeline.
@@ -26,8 +31,10 @@ import numpy as np
 import rerun as rr
 
 from apfnav.common.episode import StampOrder
-from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RunSummary, Twist
+from apfnav.common.geometry import circle_clearances, segment_clearances
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.scan import scan_points
+from apfnav.common.stats import stop_turning
 from apfnav.common.world import MoverPaths
 
 TIMELINE = "sim_time"
@@ -41,6 +48,7 @@ OBSTACLE_COLOR = (200, 60, 60)
 GOAL_COLOR = (40, 180, 80)
 WALL_COLOR = (90, 90, 90)
 MOVER_COLOR = (230, 140, 20)
+ROUTE_COLOR = (150, 60, 200)
 
 
 @dataclass(frozen=True)
@@ -75,8 +83,12 @@ class BridgeCore:
         self._odom_count = 0
         self._last_stamp = 0.0
         self._stamps = StampOrder()
+        self._map: ObstacleMap | None = None
+        self._goal: Goal | None = None
+        self._previous: Odometry | None = None
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> list[LogItem]:
+        self._map = obstacle_map
         ws = obstacle_map.workspace
         corners = [(ws.x_min, ws.y_min), (ws.x_max, ws.y_min), (ws.x_max, ws.y_max), (ws.x_min, ws.y_max)]
         return [
@@ -108,6 +120,7 @@ class BridgeCore:
         ]
 
     def on_goal(self, goal: Goal) -> list[LogItem]:
+        self._goal = goal
         label = f"goal ({goal.x:.2f}, {goal.y:.2f})"
         return [
             LogItem(
@@ -122,6 +135,7 @@ class BridgeCore:
         if self._stamps.observe(odom.stamp):
             self._path.clear()  # a new episode
             self._last_command_stamp = -1.0
+            self._previous = None
         self._last_stamp = odom.stamp
         self._last_pose = (odom.x, odom.y, odom.theta)
         if not self._path or self._path[-1] != (odom.x, odom.y):
@@ -149,7 +163,45 @@ class BridgeCore:
         while len(self._poses) > 64:
             self._poses.popitem(last=False)
         scan = self._scans.pop(odom.stamp, None)
+        items += self._quality_items(odom)
         return items + (self._scan_items(scan, odom) if scan is not None else [])
+
+    def _quality_items(self, odom: Odometry) -> list[LogItem]:
+        """The run summary's quality metrics as they evolve (design.md's summary fields, step by step)."""
+        previous, self._previous = self._previous, odom
+        values: dict[str, float] = {}
+        if previous is not None and odom.stamp > previous.stamp:
+            dt = odom.stamp - previous.stamp
+            values["angular_accel"] = abs(odom.omega - previous.omega) / dt
+            values["linear_accel"] = abs(odom.v - previous.v) / dt
+        if self._goal is not None:
+            distance = math.hypot(odom.x - self._goal.x, odom.y - self._goal.y)
+            values["stop_turn"] = float(stop_turning(odom.v, odom.omega, distance))
+        clearance = self._map_clearance(odom.x, odom.y)
+        if clearance is not None:
+            values["clearance"] = clearance
+        return [LogItem(f"plots/quality/{name}", rr.Scalars([v]), time_s=odom.stamp) for name, v in values.items()]
+
+    def _map_clearance(self, x: float, y: float) -> float | None:
+        m = self._map
+        if m is None or not (m.xs or m.wall_x1):
+            return None
+        r = self.robot_radius_m
+        circles = circle_clearances(x - np.asarray(m.xs), y - np.asarray(m.ys), np.asarray(m.radii) + r)[0]
+        walls = segment_clearances(x, y, *(np.asarray(v) for v in (m.wall_x1, m.wall_y1, m.wall_x2, m.wall_y2)), r)[0]
+        return float(np.min(np.concatenate([circles, walls])))
+
+    def on_route(self, plan: RoutePlan) -> list[LogItem]:
+        """The planner's route (cleared without one); an unreachable goal is an event too."""
+        t = plan.stamp
+        if plan.xs:
+            route = rr.LineStrips2D([list(zip(plan.xs, plan.ys, strict=True))], radii=[0.02], colors=[ROUTE_COLOR])
+            items = [LogItem("world/route", route, time_s=t)]
+        else:
+            items = [LogItem("world/route", rr.Clear(recursive=False), time_s=t)]
+        if plan.mode == "unreachable":
+            items.append(LogItem("events", rr.TextLog(f"goal unreachable: {plan.detail}", level="WARN"), time_s=t))
+        return items
 
     def on_scan(self, scan: LaserScan) -> list[LogItem]:
         """The returns in the world frame, with the pose of the odometry of the scan's stamp."""
@@ -176,6 +228,11 @@ class BridgeCore:
             "net": (desired.f_x, desired.f_y),
         }
         items = [LogItem("world/desired_pose", rr.Points2D([[desired.x, desired.y]], radii=[0.02]), time_s=t)]
+        if desired.subgoal_x is not None and desired.subgoal_y is not None:
+            subgoal = rr.Points2D([[desired.subgoal_x, desired.subgoal_y]], radii=[0.04], colors=[ROUTE_COLOR])
+            items.append(LogItem("world/subgoal", subgoal, time_s=t))
+        elif desired.route_mode:
+            items.append(LogItem("world/subgoal", rr.Clear(recursive=False), time_s=t))
         for name, (fx, fy) in forces.items():
             vector = [[fx * FORCE_SCALE_M_PER_N, fy * FORCE_SCALE_M_PER_N]]
             items.append(LogItem(f"world/forces/{name}", rr.Arrows2D(origins=origin, vectors=vector), time_s=t))

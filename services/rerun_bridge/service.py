@@ -30,7 +30,18 @@ from pathlib import Path
 
 import rerun as rr
 
-from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, RUN_SUMMARY, SCAN, STATUS, TWIST, Codec
+from apfnav.common.codec import (
+    DESIRED_POSE,
+    GOAL,
+    OBSTACLE_MAP,
+    ODOMETRY,
+    ROUTE,
+    RUN_SUMMARY,
+    SCAN,
+    STATUS,
+    TWIST,
+    Codec,
+)
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
@@ -119,6 +130,7 @@ class RerunBridge:
         self._route(keys.odom, ODOMETRY, core.on_odom)
         self._route(keys.scan, SCAN, core.on_scan)
         self._route(keys.desired_pose, DESIRED_POSE, core.on_desired)
+        self._route(keys.route, ROUTE, core.on_route)
         self._route(keys.cmd_vel, TWIST, core.on_command)
         shell.subscribe(
             keys.run_summary,

@@ -21,7 +21,7 @@ import numpy as np
 from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
 from apfnav.common.messages import LaserScan, Odometry, Outcome, RunSummary, Twist
 from apfnav.common.scenario import Scenario
-from apfnav.common.stats import percentiles_us
+from apfnav.common.stats import percentiles_us, stop_turning
 from apfnav.common.world import MoverPaths, StaticWorld
 from apfnav.services.sim.lidar import LidarModel
 
@@ -207,8 +207,7 @@ class RunRecorder:
     total_abs_dv_mps: float = 0.0
     #: Σ |Δω| over the run (the angular counterpart).
     total_abs_domega_rad_s: float = 0.0
-    #: Stop-and-turn: |v| below the first with |ω| above the second, farther than the third from the goal.
-    stop_turn_limits: tuple[float, float, float] = (0.05, 1.0, 0.3)
+    #: Stop-and-turn (:func:`apfnav.common.stats.stop_turning`): each entry into the state counts once.
     stop_turn_events: int = 0
     _stop_turning: bool = False
     outcome: Outcome | None = None
@@ -223,10 +222,9 @@ class RunRecorder:
         self.total_abs_dv_mps += abs(after.v - before.v)
         self.total_abs_domega_rad_s += abs(after.omega - before.omega)
         distance = self.goal_distance(after.x, after.y)
-        slow, turning, away = self.stop_turn_limits
-        stop_turning = abs(after.v) < slow and abs(after.omega) > turning and distance > away
-        self.stop_turn_events += stop_turning and not self._stop_turning  # each entry into the state once
-        self._stop_turning = stop_turning
+        turning = stop_turning(after.v, after.omega, distance)
+        self.stop_turn_events += turning and not self._stop_turning  # each entry into the state once
+        self._stop_turning = turning
         if distance > self.goal_tolerance_m and abs(after.v) < self.dwell_speed_mps:
             self.dwell_time_s += self.period_s
         if self.time_to_goal_s is None and distance <= self.goal_tolerance_m:

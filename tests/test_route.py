@@ -1,0 +1,152 @@
+"""Routes (R1)–(R6): grid, clearance, A*, sub-goals and unreachable goals, without Zenoh."""
+
+import math
+
+import numpy as np
+import pytest
+
+from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
+from apfnav.services.apf.route import (
+    Grid,
+    RouteConfig,
+    RouteGuide,
+    ScanGrid,
+    clearance_m,
+    line_clearance_m,
+    plan_route,
+    point_along,
+    smooth_polyline,
+)
+
+WORKSPACE = Workspace(x_min=0.0, x_max=5.0, y_min=0.0, y_max=4.0)
+R_B = 0.22
+
+
+def wall_map(gap_m: float) -> ObstacleMap:
+    """A wall across the workspace at x = 2.5 with one gap of ``gap_m`` centred on y = 2."""
+    lo, hi = 2.0 - gap_m / 2, 2.0 + gap_m / 2
+    return ObstacleMap(
+        workspace=WORKSPACE, wall_x1=[2.5, 2.5], wall_y1=[0.0, hi], wall_x2=[2.5, 2.5], wall_y2=[lo, 4.0]
+    )
+
+
+def test_a_circle_occupies_exactly_the_cells_whose_centres_it_covers():
+    grid = Grid.over(WORKSPACE, 0.05)
+    grid.mark_circles(np.array([2.0]), np.array([2.0]), np.array([0.3]))
+    rows, cols = np.nonzero(grid.occupied[1:-1, 1:-1])
+    x, y = grid.centres(rows + 1, cols + 1)
+    assert np.all(np.hypot(x - 2.0, y - 2.0) <= 0.3)
+    assert len(rows) == pytest.approx(math.pi * 0.3**2 / 0.05**2, rel=0.1)
+
+
+def test_the_clearance_is_the_distance_to_the_obstacle_within_a_cell():
+    grid = Grid.from_map(ObstacleMap(workspace=WORKSPACE, xs=[2.0], ys=[2.0], radii=[0.3]), 0.05)
+    clearance = clearance_m(grid)
+    for x, y in [(2.0, 2.8), (3.0, 2.0), (1.5, 1.5)]:
+        exact = min(math.hypot(x - 2.0, y - 2.0) - 0.3, x, y, 5.0 - x, 4.0 - y)
+        assert clearance[grid.cell(x, y)] == pytest.approx(exact, abs=0.05 * math.sqrt(2))  # a cell diagonal
+
+
+def test_a_route_goes_through_a_gap_wider_than_the_body_and_keeps_to_its_middle():
+    grid = Grid.from_map(wall_map(0.8), 0.05)
+    clearance = clearance_m(grid)
+    route = plan_route(clearance, grid, (1.0, 2.0), (4.0, 2.0), R_B, RouteConfig())
+    assert route is not None
+    at_wall = np.argmin(np.abs(route.xs - 2.5))
+    assert abs(route.ys[at_wall] - 2.0) < 0.05  # down the middle of the gap
+    assert route.bottleneck_m == pytest.approx(0.4 - R_B, abs=0.05)  # what the gap allows beyond the body
+    assert (route.xs[0], route.ys[0], route.xs[-1], route.ys[-1]) == (1.0, 2.0, 4.0, 2.0)
+
+
+def test_no_route_through_a_gap_narrower_than_the_body():
+    grid = Grid.from_map(wall_map(0.3), 0.05)
+    assert plan_route(clearance_m(grid), grid, (1.0, 2.0), (4.0, 2.0), R_B, RouteConfig()) is None
+
+
+def test_the_route_keeps_its_margin_round_an_obstacle_in_open_space():
+    grid = Grid.from_map(
+        ObstacleMap(workspace=Workspace(x_min=0, x_max=8, y_min=0, y_max=6), xs=[4.0], ys=[3.0], radii=[0.5]), 0.05
+    )
+    config = RouteConfig()
+    route = plan_route(clearance_m(grid), grid, (1.0, 3.0), (7.0, 3.0), R_B, config)
+    body_clearance = np.hypot(route.xs - 4.0, route.ys - 3.0) - 0.5 - R_B
+    assert body_clearance.min() >= config.margin_m - 0.06  # the smoothing may cut a little of it
+
+
+def test_smoothing_holds_the_ends_and_rounds_a_staircase():
+    xs, ys = np.arange(10.0), np.array([0, 1, 1, 2, 2, 3, 3, 4, 4, 5], float)
+    sx, sy = smooth_polyline(xs, ys, 2)
+    assert (sx[0], sy[0], sx[-1], sy[-1]) == (0.0, 0.0, 9.0, 5.0)
+    assert np.abs(np.diff(sy, 2)).max() < np.abs(np.diff(ys, 2)).max()
+
+
+def test_line_clearance_sees_a_wall_across_the_segment():
+    grid = Grid.from_map(wall_map(0.3), 0.05)
+    clearance = clearance_m(grid)
+    assert line_clearance_m(clearance, grid, (1.0, 3.0), (4.0, 3.0)) < 0.05
+    assert line_clearance_m(clearance, grid, (0.5, 1.0), (2.0, 1.0)) > 0.4
+
+
+def guide_with_map(obstacle_map: ObstacleMap, goal=(4.0, 2.0)) -> RouteGuide:
+    guide = RouteGuide(RouteConfig(), R_B)
+    guide.set_map(obstacle_map)
+    guide.set_goal(*goal)
+    return guide
+
+
+def test_the_guide_pulls_straight_at_the_goal_when_the_line_is_clear():
+    guide = guide_with_map(ObstacleMap(workspace=WORKSPACE))
+    attractor = guide.attractor(1.0, 2.0, 0.0)
+    assert (attractor.x, attractor.y, attractor.is_subgoal, guide.mode) == (4.0, 2.0, False, "direct")
+
+
+def test_the_guide_engages_a_route_when_the_line_is_blocked_and_walks_its_subgoal_ahead():
+    guide = guide_with_map(wall_map(0.8), goal=(4.0, 3.5))
+    first = guide.attractor(1.0, 3.5, 0.0)
+    assert guide.mode == "route" and first.is_subgoal and guide.route is not None
+    assert math.hypot(first.x - 1.0, first.y - 3.5) == pytest.approx(RouteConfig().lookahead_m, abs=0.06)
+    assert first.distance_to_go_m == pytest.approx(guide.route.length_m, abs=0.01)
+    ahead = point_along(guide.route, 1.5)
+    second = guide.attractor(*ahead, 1.0)
+    assert second.distance_to_go_m < first.distance_to_go_m - 1.4  # progress is measured along the route
+
+
+def test_a_goal_that_no_route_reaches_is_unreachable_with_the_reason():
+    guide = guide_with_map(wall_map(0.3))
+    guide.attractor(1.0, 2.0, 0.0)
+    assert guide.mode == "unreachable" and "narrows below the body's 0.44 m width" in guide.detail
+
+
+def test_a_goal_inside_an_obstacle_is_unreachable():
+    guide = RouteGuide(RouteConfig(), R_B)
+    guide.set_map(ObstacleMap(workspace=WORKSPACE))
+    guide.set_goal(4.0, 2.0, overlap_m=0.12)
+    guide.attractor(1.0, 2.0, 0.0)
+    assert guide.mode == "unreachable" and "inside an obstacle" in guide.detail and "0.12 m" in guide.detail
+
+
+def scan_of_wall_at(distance_m: float, beams: int = 360) -> LaserScan:
+    """Every beam within ±60° of ahead hits a wall ``distance_m`` ahead (perpendicular); the rest see nothing."""
+    angles = np.arange(beams) * 2 * math.pi / beams
+    ranges = [distance_m / math.cos(a) if math.cos(a) > 0.5 else math.inf for a in angles]
+    return LaserScan(
+        stamp=0.0,
+        angle_min_rad=0.0,
+        angle_max_rad=(beams - 1) * 2 * math.pi / beams,
+        angle_increment_rad=2 * math.pi / beams,
+        range_min_m=0.12,
+        range_max_m=3.5,
+        ranges_m=[min(r, math.inf) if r <= 3.5 else math.inf for r in ranges],
+    )
+
+
+def test_the_scan_grid_holds_what_stood_still_for_four_scans_and_clears_what_moved():
+    grid = ScanGrid.over(WORKSPACE, 0.05)
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    wall_cell = grid.cell(2.5, 2.0)
+    for seen in range(1, 5):
+        grid.add_scan(scan_of_wall_at(1.5), pose)
+        assert bool(grid.occupied[wall_cell]) == (seen >= 4)
+    for _ in range(10):  # the "wall" moved 0.5 m further: beams now pass through its old cells
+        grid.add_scan(scan_of_wall_at(2.0), pose)
+    assert not grid.occupied[wall_cell] and grid.occupied[grid.cell(3.0, 2.0)]
