@@ -112,6 +112,11 @@ class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def modes(self) -> tuple[ObstacleSource, ...]:
         return ("map", "scan") if self.obstacles is None else (self.obstacles,)
 
+    def outcome_for(self, profile: str) -> str:
+        """The outcome a run of ``profile`` must reach. ``stalled`` describes a trap of the field itself
+        (u_trap): the smooth profile's route leads out of it, so there it is ``reached``."""
+        return "reached" if profile == "smooth" and self.outcome == "stalled" else self.outcome
+
 
 class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: Annotated[str, msgspec.Meta(min_length=1, max_length=128)]

@@ -45,6 +45,7 @@ class ComposedGraph:
         self._scan = publisher(keys.scan)
         self._desired = publisher(keys.desired_pose)
         self._cmd = publisher(keys.cmd_vel)
+        self._route = publisher(keys.route)
         self._summary = shell.publisher(keys.run_summary, express=False)
         shell.serve(keys.obstacles, scenario.obstacle_map())
         self._alive = AliveServices(shell.transport, keys)
@@ -66,7 +67,13 @@ class ComposedGraph:
         for member in MEMBERS:
             self.shell.transport.declare_token(self.shell.keys.alive(member))
         self.shell.set_state("running", "lockstep, composed")
-        summary = run_in_process(self.scenario, self.settings, observer=self._on_step, scan_observer=self._on_scan)
+        summary = run_in_process(
+            self.scenario,
+            self.settings,
+            observer=self._on_step,
+            scan_observer=self._on_scan,
+            route_observer=self._route.put,
+        )
         at_rest = Odometry(summary.sim_time_s, summary.final_x, summary.final_y, summary.final_heading_rad)
         self._odom.put(at_rest)
         self._summary.put(summary)

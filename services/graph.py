@@ -20,7 +20,7 @@ from typing import Literal
 import msgspec
 
 from apfnav.common.argtypes import float_in, positive_float
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RunSummary, Twist
+from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
 from apfnav.common.scenario import ObstacleSource, Scenario
 from apfnav.common.service import add_scenario_arguments
@@ -148,6 +148,7 @@ def run_in_process(
     settings: GraphSettings | None = None,
     observer: StepObserver | None = None,
     scan_observer: Callable[[LaserScan], None] | None = None,
+    route_observer: Callable[[RoutePlan], None] | None = None,
 ) -> RunSummary:
     """The whole loop in one process with lockstep semantics and no transport, to the episode's end.
 
@@ -171,6 +172,7 @@ def run_in_process(
         planner.set_obstacle_map(scenario.obstacle_map())
         controller.monitor.set_obstacle_map(scenario.obstacle_map())
     started = time.perf_counter()
+    route_version = -1
     while recorder.outcome is None:
         odom = sim.odometry()
         scan = sim.scan() if feeds or scan_observer is not None else None
@@ -184,6 +186,9 @@ def run_in_process(
         command = controller.command(odom, desired)
         if observer is not None:
             observer(odom, desired, command)
+        if route_observer is not None and planner.route is not None and planner.route.version != route_version:
+            route_version = planner.route.version
+            route_observer(planner.route_plan(odom.stamp))  # type: ignore[arg-type]
         step_episode(sim, recorder, command)
     wall = time.perf_counter() - started
     return recorder.summary(

@@ -15,14 +15,9 @@ def motion_of(summary: RunSummary) -> dict:
 
 
 def expected_outcome(scenario: Scenario, profile: str = "smooth") -> str:
-    """The outcome ``profile`` must reach on ``scenario``.
-
-    A suite file's ``stalled`` describes a trap of the field itself (u_trap); the smooth profile's
-    route leads out of it, so there it must be ``reached`` (within the time the field took to stall).
-    """
-    expected = scenario.expected
-    assert expected is not None, f"{scenario.name} has no [expected] section"
-    return "reached" if profile == "smooth" and expected.outcome == "stalled" else expected.outcome
+    """The outcome ``profile`` must reach on ``scenario`` (:meth:`Expected.outcome_for`)."""
+    assert scenario.expected is not None, f"{scenario.name} has no [expected] section"
+    return scenario.expected.outcome_for(profile)
 
 
 def envelope_violations(summary: RunSummary, scenario: Scenario, profile: str = "smooth") -> list[str]:

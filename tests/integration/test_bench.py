@@ -1,4 +1,8 @@
-"""`apfnav bench --quick` as a smoke test: it completes and produces every section (timings are not judged)."""
+"""`apfnav bench --quick` as a smoke test: it completes and produces every section (timings are not judged).
+
+It runs the whole suite twice (both profiles) through processes, over three minutes on 2 cores, so it
+is not part of the default `pytest` (which stays under ten): CI runs it on its own, `pytest -m bench`.
+"""
 
 import json
 import subprocess
@@ -8,7 +12,7 @@ import pytest
 
 from apfnav.common.scenario import bundled_scenario_names, load_scenario
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.bench]
 
 
 def test_quick_bench_completes_with_every_section(env, tmp_path):
@@ -23,7 +27,18 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads(out.read_text())
     sections = results["sections"]
-    expected = {"transport", "control_loop", "pacing", "lockstep", "sweep", "apf", "sensing", "codec", "navigation"}
+    expected = {
+        "transport",
+        "control_loop",
+        "pacing",
+        "lockstep",
+        "sweep",
+        "apf",
+        "sensing",
+        "routes",
+        "codec",
+        "navigation",
+    }
     assert set(sections) == expected
     assert [row["jobs"] for row in sections["sweep"]["rows"]] == [1, 2]
     assert all(row["episodes"] == 12 for row in sections["sweep"]["rows"])  # quick: 2 scenarios x 3 x 2
@@ -34,7 +49,12 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert [row["obstacles"] for row in sections["apf"]] == [1, 10, 100, 1000, 10000, 100000]
     assert {row["message"] for row in sections["codec"]} >= {"Odometry", "Twist", "DesiredPose"}
     suite = [load_scenario(name) for name in bundled_scenario_names()]
-    assert len(sections["navigation"]["rows"]) == sum(len(s.expected.modes) for s in suite)  # every mode, lockstep
+    # Every mode of every scenario, both profiles, lockstep.
+    assert len(sections["navigation"]["rows"]) == 2 * sum(len(s.expected.modes) for s in suite)
+    assert {row["profile"] for row in sections["navigation"]["rows"]} == {"smooth", "paper"}
+    assert [row["world"] for row in sections["routes"]["planning"]] == ["10 x 10 m", "50 x 50 m"]
+    assert all(row["median_ms"] > 0 for row in sections["routes"]["planning"])
+    assert {row["search"] for row in sections["routes"]["search"]} >= {"pyastar2d A* (C++)"}
     assert [row["circles"] for row in sections["sensing"]["raycast"]] == [10, 100, 1000]
     assert all(row["median_us"] > 0 for row in sections["sensing"]["planner_from_scan"])
     for heading in (
@@ -43,6 +63,7 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
         "Lockstep throughput",
         "APF force",
         "Sensing",
+        "Routes",
         "Codec",
         "Real-time pacing",
         "Navigation quality",

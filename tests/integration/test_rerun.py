@@ -28,12 +28,18 @@ ENTITY_PATHS = [
     "world/forces/attractive",
     "world/forces/repulsive",
     "world/forces/net",
+    "world/route",
+    "world/subgoal",
     "plots/d",
     "plots/alpha",
     "plots/psi",
     "plots/lyapunov_V",
     "plots/v",
     "plots/omega",
+    "plots/quality/clearance",
+    "plots/quality/angular_accel",
+    "plots/quality/linear_accel",
+    "plots/quality/stop_turn",
     "events",
 ]
 
@@ -69,6 +75,10 @@ def test_a_recorded_run_has_every_entity_one_v_row_per_command_and_the_final_pos
     assert np.max(np.abs(v)) <= 0.26 + 1e-9
     assert len(rec.static_points["world/obstacles"][0]) == 1
     assert any("reached" in text for text in rec.texts)
+    # The quality plots are the summary's metrics as they evolve (the default profile: no stop to spin).
+    _, clearance = rec.scalars["plots/quality/clearance"]
+    assert np.min(clearance) == pytest.approx(summary.min_clearance_m, abs=1e-6)
+    assert np.max(rec.scalars["plots/quality/stop_turn"][1]) == 0.0 == summary.stop_turn_events
     # One scan every 10 steps (5 Hz at 50 Hz), from step 0 to the last.
     assert rec.rows["world/scan"] == summary.steps // 10 + 1
     assert rec.timelines["world/scan"] == {"sim_time"}

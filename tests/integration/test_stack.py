@@ -18,22 +18,25 @@ NO_REMEDY_NEEDED = ["paper_no_obstacle", "paper_obstacle", "narrow_gap"]
 
 
 SUITE_MODES = [(name, mode) for name in bundled_scenario_names() for mode in load_scenario(name).expected.modes]
+#: Real time is about pacing, which the obstacle source does not change: each scenario once, in its first mode.
+REALTIME = [(name, load_scenario(name).expected.modes[0]) for name in bundled_scenario_names()]
+CASES = [(*case, "lockstep") for case in SUITE_MODES] + [(*case, "realtime-x4") for case in REALTIME]
+CLOCKS = {"lockstep": ["--lockstep"], "realtime-x4": ["--speed", "4"]}
 
 
-@pytest.mark.parametrize("clock", [["--lockstep"], ["--speed", "4"]], ids=["lockstep", "realtime-x4"])
-@pytest.mark.parametrize(("name", "mode"), SUITE_MODES)
+@pytest.mark.parametrize(("name", "mode", "clock"), CASES)
 def test_every_scenario_meets_its_envelope_in_every_mode_it_supports(env, name, mode, clock):
     scenario = load_scenario(name)
-    rc, summary, stderr = run_launcher(env, name, "--obstacles", mode, *clock)
+    rc, summary, stderr = run_launcher(env, name, "--obstacles", mode, *CLOCKS[clock])
     assert envelope_violations(summary, scenario) == [], stderr[-2000:]
-    assert rc == (0 if scenario.expected.outcome == "reached" else 1)
+    assert rc == (0 if scenario.expected.outcome_for("smooth") == "reached" else 1)
     assert summary.loop_latency_us.p50 > 0 and summary.loop_latency_us.p99 >= summary.loop_latency_us.p50
 
 
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)
 def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name):
-    rc, summary, stderr = run_launcher(env, name, "--lockstep", "--no-remedies")
-    assert envelope_violations(summary, load_scenario(name)) == [], stderr[-2000:]
+    rc, summary, stderr = run_launcher(env, name, "--lockstep", "--no-remedies", "--profile", "paper")
+    assert envelope_violations(summary, load_scenario(name), "paper") == [], stderr[-2000:]
     assert rc == 0
 
 

@@ -38,7 +38,7 @@ from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, load_sce
 from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
 from apfnav.services.apf.core import ApfPlanner
-from apfnav.services.graph import GraphSettings, member_argv, run_in_process, start_graph, start_router
+from apfnav.services.graph import PROFILES, GraphSettings, member_argv, run_in_process, start_graph, start_router
 from apfnav.tools.bench.core import (
     latency_block,
     median_call_us,
@@ -47,9 +47,10 @@ from apfnav.tools.bench.core import (
     ratio,
     render_report,
 )
+from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
 
-SECTIONS = ("transport", "control_loop", "lockstep", "sweep", "apf", "sensing", "codec", "navigation")
+SECTIONS = ("transport", "control_loop", "lockstep", "sweep", "apf", "sensing", "routes", "codec", "navigation")
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
 APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
 NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
@@ -258,6 +259,10 @@ class Bench:
     def sensing(self) -> dict:
         return sensing(self.quick)
 
+    # 4c -------------------------------------------------------------------
+    def routes(self) -> dict:
+        return routes(self.quick)
+
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:
         samples = [
@@ -277,22 +282,25 @@ class Bench:
 
     # 7 --------------------------------------------------------------------
     def navigation(self, suite: Path) -> dict:
-        """Every scenario in every obstacle mode it supports; lockstep, and real time x4 unless quick."""
+        """Every scenario in every obstacle mode it supports, both profiles; lockstep, and real time x4 unless quick."""
         clocks = [("lockstep", ["--lockstep"])] + ([] if self.quick else [("realtime x4", ["--speed", "4"])])
         rows = []
         for path in sorted(suite.glob("*.toml")) + sorted(suite.glob("*.json")):
             scenario = load_scenario(path)
             modes = scenario.expected.modes if scenario.expected else ("map",)
-            for (clock, clock_args), mode in itertools.product(clocks, modes):
+            for (clock, clock_args), mode, profile in itertools.product(clocks, modes, PROFILES):
+                argv = ["run", str(path), *clock_args, "--obstacles", mode, "--profile", profile, "--json", "--quiet"]
                 done = subprocess.run(
-                    apfnav_argv("run", str(path), *clock_args, "--obstacles", mode, "--json", "--quiet"),
+                    apfnav_argv(*argv),
                     env=self.env,
                     capture_output=True,
                     text=True,
                     timeout=scenario.time_limit_s + 120,
                 )
-                row = navigation_row(scenario, summary_from_json(done.stdout.strip().splitlines()[-1]))
-                rows.append({"scenario": row.pop("scenario"), "obstacles": mode, "clock": clock, **row})
+                row = navigation_row(scenario, summary_from_json(done.stdout.strip().splitlines()[-1]), profile)
+                rows.append(
+                    {"scenario": row.pop("scenario"), "profile": profile, "obstacles": mode, "clock": clock, **row}
+                )
         return {"suite": str(suite), "rows": rows, "totals": navigation_totals(rows)}
 
 

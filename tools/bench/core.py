@@ -24,9 +24,9 @@ def barn_score(
     return t_star / min(max(time_s, 2.0 * t_star), 8.0 * t_star)
 
 
-def navigation_row(scenario: Scenario, summary: RunSummary) -> dict:
-    """One scenario's navigation-quality row from its run summary."""
-    expected = scenario.expected.outcome if scenario.expected else "reached"
+def navigation_row(scenario: Scenario, summary: RunSummary, profile: str = "smooth") -> dict:
+    """One scenario's navigation-quality row from its run summary (a run of ``profile``)."""
+    expected = scenario.expected.outcome_for(profile) if scenario.expected else "reached"
     reached = summary.outcome == "reached"
     straight = scenario.straight_line_m
     return {
@@ -201,6 +201,16 @@ SECTION_RENDERERS: dict[str, Callable] = {
         markdown_table(data["raycast"]),
         "",
         markdown_table(data["planner_from_scan"]),
+        "",
+    ],
+    "routes": lambda data: [
+        "## 4c. Routes: planning from an obstacle map (grid, distance transform, A*) at 0.05 m, ms",
+        "",
+        markdown_table(data["planning"]),
+        "",
+        "The search alone on the same cost grid, by library:",
+        "",
+        markdown_table(data["search"]),
         "",
     ],
     "codec": _table_section("## 5. Codec: encode + decode, µs"),
