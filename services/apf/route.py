@@ -28,17 +28,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
 
-try:
-    import pyastar2d
-    from scipy import ndimage
-except ImportError as exc:  # core dependencies; a broken install gets one line, not a traceback
-    raise ImportError(f"apfnav's routes need {exc.name}: pip install 'apfnav' (it is a core dependency)") from exc
-
 from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
+
+
+def _libraries() -> tuple[ModuleType, ModuleType]:
+    """(scipy.ndimage, pyastar2d), imported when a route is first needed: scipy alone takes 0.3 s to import, and
+    only the planner of the default profile uses them (the sim, the controller and the tools never do)."""
+    try:
+        import pyastar2d
+        from scipy import ndimage
+    except ImportError as exc:  # core dependencies; a broken install gets one line, not a traceback
+        raise ImportError(f"apfnav's routes need {exc.name}: pip install 'apfnav' (a core dependency)") from None
+    return ndimage, pyastar2d
+
 
 #: Scan log-odds: a return adds HIT to its cell, a beam passing through a cell subtracts MISS.
 HIT = 0.9
@@ -195,6 +202,7 @@ def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: fl
 
 def clearance_m(grid: Grid) -> np.ndarray:
     """(R2): per cell, the distance to the nearest occupied cell's centre, m."""
+    ndimage, _ = _libraries()
     return ndimage.distance_transform_edt(~grid.occupied) * grid.resolution_m
 
 
@@ -240,7 +248,7 @@ def plan_route(
     gi, gj = grid.cell(*goal)
     cost[si, sj] = max(1.0, float(cost[si, sj])) if math.isfinite(cost[si, sj]) else 1.0
     cost[gi, gj] = max(1.0, float(cost[gi, gj])) if math.isfinite(cost[gi, gj]) else 1.0
-    path = pyastar2d.astar_path(cost, (si, sj), (gi, gj), allow_diagonal=True)
+    path = _libraries()[1].astar_path(cost, (si, sj), (gi, gj), allow_diagonal=True)
     if path is None:
         return None
     xs, ys = grid.centres(path[:, 0].astype(float), path[:, 1].astype(float))
