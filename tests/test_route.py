@@ -125,10 +125,10 @@ def test_a_goal_inside_an_obstacle_is_unreachable():
     assert guide.mode == "unreachable" and "inside an obstacle" in guide.detail and "0.12 m" in guide.detail
 
 
-def scan_of_wall_at(distance_m: float, beams: int = 360) -> LaserScan:
-    """Every beam within ±60° of ahead hits a wall ``distance_m`` ahead (perpendicular); the rest see nothing."""
+def scan_of_wall_at(distance_m: float, beams: int = 360, half_angle_rad: float = math.pi / 3) -> LaserScan:
+    """Every beam within ``half_angle_rad`` of ahead hits a wall ``distance_m`` ahead (perpendicular); the rest see nothing."""
     angles = np.arange(beams) * 2 * math.pi / beams
-    ranges = [distance_m / math.cos(a) if math.cos(a) > 0.5 else math.inf for a in angles]
+    ranges = [distance_m / math.cos(a) if math.cos(a) > math.cos(half_angle_rad) else math.inf for a in angles]
     return LaserScan(
         stamp=0.0,
         angle_min_rad=0.0,
@@ -150,3 +150,37 @@ def test_the_scan_grid_holds_what_stood_still_for_four_scans_and_clears_what_mov
     for _ in range(10):  # the "wall" moved 0.5 m further: beams now pass through its old cells
         grid.add_scan(scan_of_wall_at(2.0), pose)
     assert not grid.occupied[wall_cell] and grid.occupied[grid.cell(3.0, 2.0)]
+
+
+def test_from_the_scan_a_route_is_planned_again_when_something_standing_still_blocks_it():
+    guide = RouteGuide(RouteConfig(), R_B)
+    guide.set_window(WORKSPACE)
+    guide.set_goal(4.0, 2.0)
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    for _ in range(4):  # a 1.1 m wall 1.5 m ahead, seen standing still: the straight line is blocked
+        guide.add_scan(scan_of_wall_at(1.5, half_angle_rad=math.radians(20)), pose)
+    guide.attractor(1.0, 2.0, 0.0)
+    first = guide.route
+    assert guide.mode == "route" and first is not None
+    side_y = float(first.ys[np.argmin(np.abs(first.xs - 2.5))])
+    assert abs(side_y - 2.0) > 0.55 + R_B  # round one end of the wall
+    # Something new stands on the route: a wall across the side the route took, seen for four scans.
+    blocker = ObstacleMap(
+        workspace=WORKSPACE, wall_x1=[2.3], wall_y1=[side_y - 0.6], wall_x2=[2.3], wall_y2=[side_y + 0.6]
+    )
+    grid = Grid.from_map(blocker, 0.05)
+    guide.grid.log_odds[grid.occupied & ~grid_border(grid)] = 4.0
+    guide.grid.occupied = guide.grid.log_odds >= 3.0
+    guide.grid.mark_border()
+    guide._dirty = True  # what add_scan sets: the grid changed
+    version = guide.version
+    guide.attractor(1.0, 2.0, 1.0)
+    assert guide.version > version and guide.route is not first
+    rows, cols, _ = guide.grid.cells(guide.route.xs[1:-1], guide.route.ys[1:-1])
+    assert float(np.min(clearance_m(guide.grid)[rows, cols])) >= R_B  # the new route fits everywhere
+
+
+def grid_border(grid: Grid) -> np.ndarray:
+    border = np.zeros(grid.shape, dtype=bool)
+    border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
+    return border
