@@ -126,7 +126,7 @@ def test_a_goal_inside_an_obstacle_is_unreachable():
 
 
 def scan_of_wall_at(distance_m: float, beams: int = 360, half_angle_rad: float = math.pi / 3) -> LaserScan:
-    """Beams within ``half_angle_rad`` of ahead hit a wall ``distance_m`` ahead (perpendicular); the rest see nothing."""
+    """Beams within ``half_angle_rad`` of ahead hit a wall ``distance_m`` ahead (perpendicular); others see nothing."""
     angles = np.arange(beams) * 2 * math.pi / beams
     ranges = [distance_m / math.cos(a) if math.cos(a) > math.cos(half_angle_rad) else math.inf for a in angles]
     return LaserScan(
