@@ -184,3 +184,9 @@ def grid_border(grid: Grid) -> np.ndarray:
     border = np.zeros(grid.shape, dtype=bool)
     border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
     return border
+
+
+def test_a_goal_outside_the_mapped_area_is_unreachable_and_says_where_the_area_is():
+    guide = guide_with_map(ObstacleMap(workspace=WORKSPACE), goal=(7.0, 2.0))
+    guide.attractor(1.0, 2.0, 0.0)
+    assert guide.mode == "unreachable" and "outside the area the planner maps, x 0.00..5.00" in guide.detail

@@ -396,6 +396,14 @@ class RouteGuide:
                 f"goal ({gx:.2f}, {gy:.2f}) is inside an obstacle: the body there would overlap it by "
                 f"{self.goal_overlap_m:.2f} m",
             )
+        if not self._inside_window(gx, gy):
+            g = self.grid
+            x_max, y_max = g.x0 + g.shape[1] * g.resolution_m, g.y0 + g.shape[0] * g.resolution_m
+            return self._unreachable(
+                direct,
+                f"goal ({gx:.2f}, {gy:.2f}) is outside the area the planner maps, "
+                f"x {g.x0:.2f}..{x_max:.2f}, y {g.y0:.2f}..{y_max:.2f} m (the body must fit inside it)",
+            )
         changed = self._dirty
         if changed:
             self._clearance = clearance_m(self.grid)
@@ -442,6 +450,13 @@ class RouteGuide:
             self.mode, self.detail, self.route = "unreachable", detail, None
             self.version += 1
         return direct
+
+    def _inside_window(self, x: float, y: float) -> bool:
+        """The body at (x, y) fits inside the grid's window (its border cells are walls)."""
+        g, r = self.grid, self.robot_radius_m
+        assert g is not None
+        x_max, y_max = g.x0 + g.shape[1] * g.resolution_m, g.y0 + g.shape[0] * g.resolution_m
+        return g.x0 + r <= x <= x_max - r and g.y0 + r <= y <= y_max - r
 
     def _goal_cell_occupied(self) -> bool:
         assert self.grid is not None and self.goal is not None
