@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("rosbags", reason="the ros2 extra (pip install 'apfnav[ros2]') brings rosbags and xxhash")
 
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, Twist
+from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, Twist
 from apfnav.services.ros2_bridge import mapping
 from apfnav.services.ros2_bridge.wire import (
     QOS_RELIABLE_10,
@@ -164,6 +164,17 @@ def test_desired_pose_clock_and_tf():
     assert (clock.clock.sec, clock.clock.nanosec) == (2, 750_000_000)
     tf = mapping.tf_to_ros(Odometry(stamp=1.0, x=3.0, y=4.0, theta=1.0))
     assert tf.transforms[0].child_frame_id == "base_footprint" and tf.transforms[0].transform.translation.x == 3.0
+
+
+def test_the_route_is_a_path_in_odom_whose_poses_face_along_it():
+    plan = RoutePlan(stamp=2.0, version=3, mode="route", xs=[0.0, 1.0, 1.0], ys=[0.0, 0.0, 1.0], length_m=2.0)
+    path = deserialize(serialize(mapping.route_to_ros(plan), mapping.PATH), mapping.PATH)
+    assert path.header.frame_id == "odom" and (path.header.stamp.sec, len(path.poses)) == (2, 3)
+    assert [(p.pose.position.x, p.pose.position.y) for p in path.poses] == [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]
+    yaws = [2 * math.atan2(p.pose.orientation.z, p.pose.orientation.w) for p in path.poses]
+    assert yaws == pytest.approx([0.0, math.pi / 2, math.pi / 2])
+    empty = mapping.route_to_ros(RoutePlan(stamp=0.0, version=1, mode="direct"))
+    assert empty.poses == []
 
 
 def test_a_robots_epoch_stamps_are_rebased_to_its_first():

@@ -6,6 +6,7 @@
 | LaserScan | sensor_msgs/msg/LaserScan | ``base_scan`` |
 | Twist | geometry_msgs/msg/TwistStamped (or Twist) | ``base_link`` |
 | DesiredPose | geometry_msgs/msg/PoseStamped | ``odom`` |
+| RoutePlan | nav_msgs/msg/Path (topic ``plan``, as Nav2 names its global plan) | ``odom``; each pose faces the next |
 | (sim time) | rosgraph_msgs/msg/Clock, tf2_msgs/msg/TFMessage | ``odom`` → ``base_footprint`` |
 
 Sim time maps to ROS time as seconds + nanoseconds from 0. A real robot's
@@ -20,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, Twist
+from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, Twist
 from apfnav.services.ros2_bridge.wire import typestore
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -28,6 +29,7 @@ LASER_SCAN = "sensor_msgs/msg/LaserScan"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 TWIST = "geometry_msgs/msg/Twist"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
 CLOCK = "rosgraph_msgs/msg/Clock"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
@@ -144,6 +146,18 @@ def twist_from_ros(message: Any, stamp_s: float) -> Twist:
 
 def pose_to_ros(desired: DesiredPose) -> Any:
     return _t(POSE_STAMPED)(header=_header(desired.stamp, "odom"), pose=_pose(desired.x, desired.y, desired.theta))
+
+
+def route_to_ros(plan: RoutePlan) -> Any:
+    """The route as a Path in ``odom`` (empty when there is none); each pose's yaw points to the next point."""
+    xs, ys = plan.xs, plan.ys
+    poses = []
+    for i in range(len(xs)):
+        j = min(i + 1, len(xs) - 1)
+        k = j - 1 if j == i else i  # the last pose keeps the heading of the last segment
+        yaw = math.atan2(ys[j] - ys[k], xs[j] - xs[k]) if j != k else 0.0
+        poses.append(_t(POSE_STAMPED)(header=_header(plan.stamp, "odom"), pose=_pose(xs[i], ys[i], yaw)))
+    return _t(PATH)(header=_header(plan.stamp, "odom"), poses=poses)
 
 
 def clock_to_ros(stamp_s: float) -> Any:

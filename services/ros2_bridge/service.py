@@ -3,9 +3,9 @@
 ``--role mirror``: apfnav's sim appears as a TurtleBot3 to ROS 2 tools (``ros2 topic
 echo``, RViz, Foxglove): ``robot/odom`` → ``odom`` (and ``tf`` odom → base_footprint,
 and sim time on ``clock``), ``robot/scan`` → ``scan``, ``robot/cmd_vel`` → ``cmd_vel``,
-``robot/desired_pose`` → ``desired_pose``. The node ``apfnav_bridge`` declares its NN
-token and one MP token per topic, so ``ros2 node list`` and ``ros2 topic list -t``
-see it with the right types; every sample carries rmw_zenoh's 33-byte attachment
+``robot/desired_pose`` → ``desired_pose``, ``robot/route`` → ``plan`` (nav_msgs/Path).
+The node ``apfnav_bridge`` declares its NN token and one MP token per topic, so ``ros2 node
+list`` and ``ros2 topic list -t`` see it with the right types; every sample carries rmw_zenoh's 33-byte attachment
 (sequence from 1, source time, the XXH3 GID of its MP token). The wire is
 :mod:`apfnav.services.ros2_bridge.wire`, the message mapping
 :mod:`apfnav.services.ros2_bridge.mapping`.
@@ -25,8 +25,8 @@ import time
 from collections.abc import Callable
 from typing import Literal
 
-from apfnav.common.codec import DESIRED_POSE, ODOMETRY, SCAN, TWIST, InvalidMessageError, encode
-from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, Twist
+from apfnav.common.codec import DESIRED_POSE, ODOMETRY, ROUTE, SCAN, TWIST, InvalidMessageError, encode
+from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, RoutePlan, Twist
 from apfnav.common.scenario import ScenarioError, load_scenario
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
@@ -160,11 +160,13 @@ class MirrorBridge:
         self._scan = publish(topics["scan"], mapping.LASER_SCAN, QOS_SENSOR_DATA)
         self._cmd = publish(topics["cmd_vel"], cmd_type)
         self._desired = publish("desired_pose", mapping.POSE_STAMPED)
+        self._plan = publish("plan", mapping.PATH)
         keys = shell.keys
         shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
         shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.subscribe(keys.cmd_vel, TWIST, self.on_command)
         shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
+        shell.subscribe(keys.route, ROUTE, self.on_route)
         shell.set_state("running", f"mirroring {keys.namespace} as ROS 2 node {NODE} (domain {node.domain})")
 
     def on_odom(self, odom: Odometry) -> None:
@@ -182,6 +184,9 @@ class MirrorBridge:
 
     def on_desired(self, desired: DesiredPose) -> None:
         self._desired(mapping.pose_to_ros(desired), time.time())
+
+    def on_route(self, plan: RoutePlan) -> None:
+        self._plan(mapping.route_to_ros(plan), time.time())
 
 
 #: Commands older than this are never sent, and without a command for this long the robot gets a stop
