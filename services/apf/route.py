@@ -321,6 +321,7 @@ class RouteGuide:
     """
 
     def __init__(self, config: RouteConfig, robot_radius_m: float) -> None:
+        _libraries()  # imported now, at start-up, not in the first step that plans (0.3 s: a lockstep re-send)
         self.config = config
         self.robot_radius_m = robot_radius_m
         self.grid: Grid | None = None
