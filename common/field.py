@@ -7,7 +7,7 @@ e = p − g, ρ = ‖e‖, and the clearance d_i and normal n_i of (G1)/(G2) in
 (A2) F_att = −k_att e                                  from U_att = ½ k_att ρ²
 (A2c) conic beyond ρ_c (Choset et al., ch. 4): F_att = −k_att ρ_c e/ρ for ρ > ρ_c, from
      U_att = k_att ρ_c ρ − ½ k_att ρ_c² (continuous with (A2) at ρ = ρ_c; the smooth profile's)
-(A2s) sub-goal pull: F_att = −k_att ρ_c e/ρ at any distance (a sub-goal on a route (R5) gives
+(A2s) sub-goal pull: F_att = −k_att ρ_c e/ρ at any distance (a sub-goal on a route (P5) gives
      the direction to drive, not a place to stop at)
 (A3) ‖F_rep,i‖ = f(ρ) k_rep (1/d_i − 1/q*) d_i⁻², along n_i, for d_i < q*
      (from U_rep,i = ½ k_rep (1/d_i − 1/q*)²)

@@ -1,4 +1,4 @@
-"""Routes (R1)–(R6): grid, clearance, A*, sub-goals and unreachable goals, without Zenoh."""
+"""Routes (P1)–(P6): grid, clearance, A*, sub-goals and unreachable goals, without Zenoh."""
 
 import math
 

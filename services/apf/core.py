@@ -104,7 +104,7 @@ def balancing_clearance_m(pull_n: float, k_rep: float, q_star_m: float) -> float
 
 
 def smooth_apf_config() -> ApfConfig:
-    """The default profile's field: (A2c) conic attraction, repulsion scaled to it, routes (R1)–(R6).
+    """The default profile's field: (A2c) conic attraction, repulsion scaled to it, routes (P1)–(P6).
 
     The paper's quadratic pull is 68 N at 3.4 m from the goal and outweighs the repulsion until the
     last 13 cm, where the heading swings round. A constant 20 N pull beyond 1 m, met by a repulsion

@@ -5,22 +5,22 @@ maintained, C-backed libraries, chosen by measurement (``apfnav bench``'s route 
 ``scipy.ndimage.distance_transform_edt`` for the clearance and ``pyastar2d`` (A* in C++) for the
 search, about 3 × faster than scikit-image's ``MCP_Geometric`` (Dijkstra) on the same grids.
 
-(R1) Grid: square cells of ``resolution_m`` over the planning window (the workspace, or a window
+(P1) Grid: square cells of ``resolution_m`` over the planning window (the workspace, or a window
      round start and goal). A cell is occupied when an obstacle covers its centre: the map's
      circles rasterised, its walls sampled every half cell, the window's border (nothing beyond
      it is known). From the scan: log-odds per cell, +``HIT`` at each return, −``MISS`` at the
      cells a beam passed through; occupied once ``STATIC_LOG_ODDS`` is reached (seen standing
      still for four scans; a mover's trail clears again).
-(R2) Clearance c = EDT(free) · resolution: the distance from a cell's centre to the nearest
+(P2) Clearance c = EDT(free) · resolution: the distance from a cell's centre to the nearest
      occupied cell's centre (within half a cell diagonal of the obstacle's surface).
-(R3) Cost: ∞ where c < r_b (the body would overlap something); 1 + w ((r_b + m − c)/m)² where
+(P3) Cost: ∞ where c < r_b (the body would overlap something); 1 + w ((r_b + m − c)/m)² where
      c < r_b + m; 1 beyond. The route keeps the margin m where the free space allows it and runs
      down the middle of a passage narrower than that.
-(R4) Route: A* over the 8-connected grid from the robot's cell to the goal's; none: unreachable.
-(R5) Sub-goal: the farthest route point at most ``lookahead_m`` along the route ahead of the
+(P4) Route: A* over the 8-connected grid from the robot's cell to the goal's; none: unreachable.
+(P5) Sub-goal: the farthest route point at most ``lookahead_m`` along the route ahead of the
      point nearest the robot that the body reaches in a straight line (every grid point on the
      chord has c ≥ r_b): the field's moving attractor.
-(R6) Distance to go: the route's length from the robot's nearest route point on (what the stall
+(P6) Distance to go: the route's length from the robot's nearest route point on (what the stall
      detector measures progress by while a route is engaged: a route may lead away from the goal).
 """
 
@@ -60,10 +60,10 @@ STATIC_LOG_ODDS = 3.0
 @dataclass(frozen=True)
 class RouteConfig:
     resolution_m: float = 0.05
-    #: (R3) the clearance beyond the body the route keeps where it can, and the cost's weight.
+    #: (P3) the clearance beyond the body the route keeps where it can, and the cost's weight.
     margin_m: float = 0.45
     cost_weight: float = 12.0
-    #: (R5) how far along the route the sub-goal runs ahead of the robot.
+    #: (P5) how far along the route the sub-goal runs ahead of the robot.
     lookahead_m: float = 1.0
     #: Half-width of the moving average that turns A*'s staircase into a curve.
     smoothing_m: float = 0.25
@@ -75,7 +75,7 @@ class RouteConfig:
 
 @dataclass
 class Grid:
-    """(R1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2."""
+    """(P1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2."""
 
     x0: float
     y0: float
@@ -114,7 +114,7 @@ class Grid:
         res = self.resolution_m
         return self.x0 + (cols + 0.5) * res, self.y0 + (rows + 0.5) * res
 
-    # -- (R1) from the map ------------------------------------------------------
+    # -- (P1) from the map ------------------------------------------------------
     def mark_circles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
         """Occupy every cell whose centre a circle covers: one stencil per distinct radius in cells."""
         res = self.resolution_m
@@ -158,7 +158,7 @@ class Grid:
 
 
 class ScanGrid(Grid):
-    """(R1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it)."""
+    """(P1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it)."""
 
     def __post_init__(self) -> None:
         self.log_odds = np.zeros(self.shape)
@@ -201,13 +201,13 @@ def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: fl
 
 
 def clearance_m(grid: Grid) -> np.ndarray:
-    """(R2): per cell, the distance to the nearest occupied cell's centre, m."""
+    """(P2): per cell, the distance to the nearest occupied cell's centre, m."""
     ndimage, _ = _libraries()
     return ndimage.distance_transform_edt(~grid.occupied) * grid.resolution_m
 
 
 def route_cost(clearance: np.ndarray, robot_radius_m: float, config: RouteConfig) -> np.ndarray:
-    """(R3): float32 costs for A*, ∞ where the body does not fit."""
+    """(P3): float32 costs for A*, ∞ where the body does not fit."""
     shortfall = np.clip((robot_radius_m + config.margin_m - clearance) / config.margin_m, 0.0, None)
     cost = 1.0 + config.cost_weight * shortfall * shortfall
     cost[clearance < robot_radius_m] = np.inf
@@ -216,7 +216,7 @@ def route_cost(clearance: np.ndarray, robot_radius_m: float, config: RouteConfig
 
 @dataclass(frozen=True)
 class Route:
-    """(R4)'s answer: the route's points (cell centres, start to goal, the goal itself last) and its length."""
+    """(P4)'s answer: the route's points (cell centres, start to goal, the goal itself last) and its length."""
 
     xs: np.ndarray
     ys: np.ndarray
@@ -238,7 +238,7 @@ def plan_route(
     robot_radius_m: float,
     config: RouteConfig,
 ) -> Route | None:
-    """(R3)–(R4): the cheapest route from ``start`` to ``goal``, or None when there is none.
+    """(P3)–(P4): the cheapest route from ``start`` to ``goal``, or None when there is none.
 
     The start and goal cells are made passable (the robot is there; the goal was checked
     against the obstacles' exact geometry): discretisation alone never refuses them.
@@ -263,7 +263,7 @@ def smooth_polyline(xs: np.ndarray, ys: np.ndarray, half_window: int) -> tuple[n
     """A moving average over 2·``half_window`` + 1 points, the ends held: A*'s 45° staircase becomes a curve.
 
     The average of points in free space can cut a corner by at most the window's sagitta; the field's
-    repulsion and the sub-goal's line-of-sight test (R5) keep the body clear of what that cuts.
+    repulsion and the sub-goal's line-of-sight test (P5) keep the body clear of what that cuts.
     """
     n = len(xs)
     if n < 3:
@@ -298,14 +298,14 @@ RouteMode = Literal["direct", "route", "unreachable"]
 
 @dataclass(frozen=True)
 class Attractor:
-    """Where the field pulls this step: the goal, or a sub-goal (R5) on the route."""
+    """Where the field pulls this step: the goal, or a sub-goal (P5) on the route."""
 
     x: float
     y: float
     is_subgoal: bool
-    #: (R6) when a route is engaged, else the straight distance to the goal.
+    #: (P6) when a route is engaged, else the straight distance to the goal.
     distance_to_go_m: float
-    #: The clearance beyond the body the free space allows at the route point nearest the robot (R2), m.
+    #: The clearance beyond the body the free space allows at the route point nearest the robot (P2), m.
     passage_m: float = math.inf
 
 
@@ -490,7 +490,7 @@ class RouteGuide:
         return bool(rows.size) and float(np.min(self._clearance[rows, cols])) < self.robot_radius_m
 
     def _subgoal(self, x: float, y: float, nearest: int) -> Attractor:
-        """(R5) and (R6), from the robot's projection onto the route."""
+        """(P5) and (P6), from the robot's projection onto the route."""
         route = self.route
         assert route is not None and self._clearance is not None and self.grid is not None
         px, py = point_along(route, self._along_m)

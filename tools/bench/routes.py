@@ -1,7 +1,7 @@
 """The bench's route section: planning time on square worlds, and the search libraries compared.
 
-Planning is everything a (re)plan costs from an obstacle map: the grid (R1), its distance transform
-(R2), the costs (R3) and the search (R4). The comparison runs each candidate search on the same
+Planning is everything a (re)plan costs from an obstacle map: the grid (P1), its distance transform
+(P2), the costs (P3) and the search (P4). The comparison runs each candidate search on the same
 cost grid, which is how ``pyastar2d`` was chosen over scikit-image's ``MCP_Geometric``.
 """
 
