@@ -16,12 +16,14 @@ search, about 3 × faster than scikit-image's ``MCP_Geometric`` (Dijkstra) on th
 (P3) Cost: ∞ where c < r_b (the body would overlap something); 1 + w ((r_b + m − c)/m)² where
      c < r_b + m; 1 beyond. The route keeps the margin m where the free space allows it and runs
      down the middle of a passage narrower than that.
-(P4) Route: A* over the 8-connected grid from the robot's cell to the goal's; none: unreachable.
-(P5) Sub-goal: the farthest route point at most ``lookahead_m`` along the route ahead of the
-     point nearest the robot that the body reaches in a straight line (every grid point on the
-     chord has c ≥ r_b): the field's moving attractor.
-(P6) Distance to go: the route's length from the robot's nearest route point on (what the stall
-     detector measures progress by while a route is engaged: a route may lead away from the goal).
+(P4) Route: A* over the 8-connected grid from the robot's cell to the goal's (none: unreachable),
+     its staircase smoothed by a moving average over ±``smoothing_m``.
+(P5) Sub-goal: the point ``lookahead_m`` along the route beyond the robot's projection onto it,
+     brought nearer (× 0.7 at a time) until the body reaches it in a straight line (every grid
+     point on the chord has c ≥ r_b): the field's moving attractor.
+(P6) Distance to go: the route's length beyond the robot's projection, plus the distance to it
+     (what the stall detector measures progress by while a route is engaged: a route may lead
+     away from the goal).
 """
 
 from __future__ import annotations
