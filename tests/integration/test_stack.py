@@ -15,11 +15,13 @@ from tests.integration.conftest import REPO, GraphWatcher, pids_with_marker, run
 pytestmark = pytest.mark.integration
 
 NO_REMEDY_NEEDED = ["paper_no_obstacle", "paper_obstacle", "narrow_gap"]
+ORIGINAL_FIVE = ["paper_no_obstacle", "paper_obstacle", "goal_near_obstacle", "narrow_gap", "u_trap"]
 
 
 SUITE_MODES = [(name, mode) for name in bundled_scenario_names() for mode in load_scenario(name).expected.modes]
-#: Real time is about pacing, which the obstacle source does not change: each scenario once, in its first mode.
-REALTIME = [(name, load_scenario(name).expected.modes[0]) for name in bundled_scenario_names()]
+#: Real time is about pacing, which neither the obstacle source nor the obstacles change: the five original
+#: scenarios (a route engaged in u_trap) in map mode, and crossing_mover from the scan (lockstep covers the rest).
+REALTIME = [(name, "map") for name in ORIGINAL_FIVE] + [("crossing_mover", "scan")]
 CASES = [(*case, "lockstep") for case in SUITE_MODES] + [(*case, "realtime-x4") for case in REALTIME]
 CLOCKS = {"lockstep": ["--lockstep"], "realtime-x4": ["--speed", "4"]}
 
