@@ -41,8 +41,13 @@ def lockstep_bag(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def realtime_bags(tmp_path_factory):
-    """A run at real time x4 recorded twice: one recorder stopped by SIGTERM, one killed with SIGKILL
-    once the run is over and a flush has passed. (finished bag, killed bag, summary)."""
+    """A run at real time x2 recorded twice: one recorder stopped by SIGTERM, one killed with SIGKILL
+    once the run is over and a flush has passed. (finished bag, killed bag, summary).
+
+    x2, not x4: the sim's odometry publisher drops on a congested link (a late odometry is worth less
+    than the next), and at 200 Hz with eight processes on 2 CI cores one of the two recorders once
+    missed one sample of 1,142, which the comparison of the two bags below would call a loss by recover.
+    """
     folder = tmp_path_factory.mktemp("realtime")
     finished, killed = folder / "finished.mcap", folder / "killed.mcap"
     with ProcessGroup(env=QUIET) as group:
@@ -55,7 +60,7 @@ def realtime_bags(tmp_path_factory):
             watcher.wait_until(lambda w: "recorder" in w.alive, what="the recorders up")
             time.sleep(1.0)  # both recorders' subscriptions routed (the run's sim waits for one of them only)
             rc, summary, stderr = run_launcher(
-                QUIET, "paper_no_obstacle", "--speed", "4", "--connect", router, "--wait-for", "recorder"
+                QUIET, "paper_no_obstacle", "--speed", "2", "--connect", router, "--wait-for", "recorder"
             )
             assert rc == 0, stderr[-2000:]
             time.sleep(2.5)  # a status sample after the run makes each recorder flush its last chunk
