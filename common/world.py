@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import circle_clearances, segment_clearances
+from .messages import ObstacleMap
 from .scenario import Mover, Scenario
 
 
@@ -102,16 +103,20 @@ class StaticWorld:
 
     @classmethod
     def of(cls, scenario: Scenario) -> StaticWorld:
-        walls = scenario.walls
+        return cls.of_map(scenario.obstacle_map(), scenario.robot_radius)
+
+    @classmethod
+    def of_map(cls, obstacle_map: ObstacleMap, body_radius_m: float) -> StaticWorld:
+        m = obstacle_map
         return cls(
-            cx=np.array([c.x for c in scenario.obstacles], dtype=float),
-            cy=np.array([c.y for c in scenario.obstacles], dtype=float),
-            grown=np.array([c.radius for c in scenario.obstacles], dtype=float) + scenario.robot_radius,
-            x1=np.array([w.x1 for w in walls], dtype=float),
-            y1=np.array([w.y1 for w in walls], dtype=float),
-            x2=np.array([w.x2 for w in walls], dtype=float),
-            y2=np.array([w.y2 for w in walls], dtype=float),
-            body_radius_m=scenario.robot_radius,
+            cx=np.asarray(m.xs, dtype=float),
+            cy=np.asarray(m.ys, dtype=float),
+            grown=np.asarray(m.radii, dtype=float) + body_radius_m,
+            x1=np.asarray(m.wall_x1, dtype=float),
+            y1=np.asarray(m.wall_y1, dtype=float),
+            x2=np.asarray(m.wall_x2, dtype=float),
+            y2=np.asarray(m.wall_y2, dtype=float),
+            body_radius_m=body_radius_m,
         )
 
     def circle_clearance(self, x: float, y: float) -> float:

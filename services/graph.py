@@ -172,7 +172,6 @@ def run_in_process(
         planner.set_obstacle_map(scenario.obstacle_map())
         controller.monitor.set_obstacle_map(scenario.obstacle_map())
     started = time.perf_counter()
-    route_version = -1
     while recorder.outcome is None:
         odom = sim.odometry()
         scan = sim.scan() if feeds or scan_observer is not None else None
@@ -186,9 +185,9 @@ def run_in_process(
         command = controller.command(odom, desired)
         if observer is not None:
             observer(odom, desired, command)
-        if route_observer is not None and planner.route is not None and planner.route.version != route_version:
-            route_version = planner.route.version
-            route_observer(planner.route_plan(odom.stamp))  # type: ignore[arg-type]
+        plan = planner.take_route_plan(odom.stamp) if route_observer is not None else None
+        if plan is not None:
+            route_observer(plan)  # type: ignore[misc]
         step_episode(sim, recorder, command)
     wall = time.perf_counter() - started
     return recorder.summary(

@@ -215,3 +215,13 @@ def test_goal_factor_pull_follows_the_derivative_of_f_for_any_exponent(n, rho_re
         pytest.approx(loop_reference_forces(obstacles, x, y, config)[0], rel=1e-12),
         pytest.approx(loop_reference_forces(obstacles, x, y, config)[1], rel=1e-12),
     )
+
+
+def test_the_smooth_profiles_repulsion_balances_its_pull_at_about_a_fifth_of_a_metre():
+    """README: k_rep = 0.3 and q* = 0.6 m meet the 20 N conic pull head-on at 0.21 m of clearance."""
+    from apfnav.services.apf.core import balancing_clearance_m, smooth_apf_config
+
+    cfg = smooth_apf_config()
+    d = balancing_clearance_m(cfg.k_att * cfg.conic_radius_m, cfg.k_rep, cfg.q_star_m)
+    assert cfg.k_rep * (1 / d - 1 / cfg.q_star_m) / d**2 == pytest.approx(20.0, rel=1e-6)
+    assert 0.21 < d < 0.22

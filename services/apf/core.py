@@ -89,11 +89,6 @@ SMOOTH_Q_STAR_M = 0.6
 SMOOTH_K_REP = 0.3
 
 
-def balancing_k_rep(pull_n: float, clearance_m: float, q_star_m: float) -> float:
-    """k_rep for which (A3)'s ‖F_rep‖ = k_rep (1/d − 1/q*)/d² equals ``pull_n`` at d = ``clearance_m``."""
-    return pull_n * clearance_m * clearance_m / (1.0 / clearance_m - 1.0 / q_star_m)
-
-
 def balancing_clearance_m(pull_n: float, k_rep: float, q_star_m: float) -> float:
     """The clearance d < q* at which (A3)'s ‖F_rep‖ equals ``pull_n`` (bisection: ‖F_rep‖ falls with d)."""
     lo, hi = 1e-4, q_star_m
@@ -176,7 +171,8 @@ class ApfPlanner:
         self._stamps = StampOrder(strict=True)
         self._answers: AnswerCache[DesiredPose] = AnswerCache()
         self.route = RouteGuide(self.config.route, self.config.robot_radius_m) if self.config.routes else None
-        self._route_version = -1
+        self._route_version = -1  # the route the stall detector measures progress along
+        self._published_version = -1  # the route last handed out by take_route_plan
         self._route_map: ObstacleMap | None = None
 
     # -- world ---------------------------------------------------------------
@@ -379,11 +375,13 @@ class ApfPlanner:
             )
         )
 
-    def route_plan(self, stamp: float) -> RoutePlan | None:
-        """The route as a message (None without routes)."""
+    def take_route_plan(self, stamp: float) -> RoutePlan | None:
+        """The route as a message when it changed since the last call (None otherwise, and without routes):
+        what a shell puts on ``<ns>/route``."""
         guide = self.route
-        if guide is None:
+        if guide is None or guide.version == self._published_version:
             return None
+        self._published_version = guide.version
         route = guide.route
         if route is None:
             return RoutePlan(stamp=stamp, version=guide.version, mode=guide.mode, detail=guide.detail)

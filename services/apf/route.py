@@ -95,6 +95,14 @@ class Grid:
         rows = max(3, math.ceil((workspace.y_max - workspace.y_min) / resolution_m))
         return cls(workspace.x_min, workspace.y_min, resolution_m, (rows, cols))
 
+    @property
+    def x_max(self) -> float:
+        return self.x0 + self.shape[1] * self.resolution_m
+
+    @property
+    def y_max(self) -> float:
+        return self.y0 + self.shape[0] * self.resolution_m
+
     def mark_border(self) -> None:
         self.occupied[0, :] = self.occupied[-1, :] = True
         self.occupied[:, 0] = self.occupied[:, -1] = True
@@ -307,8 +315,6 @@ class Attractor:
     is_subgoal: bool
     #: (P6) when a route is engaged, else the straight distance to the goal.
     distance_to_go_m: float
-    #: The clearance beyond the body the free space allows at the route point nearest the robot (P2), m.
-    passage_m: float = math.inf
 
 
 class RouteGuide:
@@ -337,19 +343,16 @@ class RouteGuide:
         self._clearance: np.ndarray | None = None
         self._dirty = False
         self._progress = 0
-        self._from_scan = False
         self._along_m = 0.0
 
     # -- inputs ------------------------------------------------------------------
     def set_map(self, obstacle_map: ObstacleMap) -> None:
         self.grid = Grid.from_map(obstacle_map, self.config.resolution_m)
-        self._from_scan = False
         self._dirty = True
 
     def set_window(self, workspace: Workspace) -> None:
         """Scan mode: the window the scans are gathered over (the grid starts empty)."""
         self.grid = ScanGrid.over(workspace, self.config.resolution_m)
-        self._from_scan = True
         self._dirty = True
 
     def add_scan(self, scan: LaserScan, pose: Odometry) -> None:
@@ -380,7 +383,7 @@ class RouteGuide:
 
     def reset(self) -> None:
         """A new episode (sim time back to 0): the scans seen so far are of the old one."""
-        if self._from_scan and self.grid is not None:
+        if isinstance(self.grid, ScanGrid):
             self.grid = ScanGrid(self.grid.x0, self.grid.y0, self.grid.resolution_m, self.grid.shape)
         if self.goal is not None:
             self.set_goal(*self.goal, overlap_m=self.goal_overlap_m)
@@ -401,17 +404,16 @@ class RouteGuide:
             )
         if not self._inside_window(gx, gy):
             g = self.grid
-            x_max, y_max = g.x0 + g.shape[1] * g.resolution_m, g.y0 + g.shape[0] * g.resolution_m
             return self._unreachable(
                 direct,
                 f"goal ({gx:.2f}, {gy:.2f}) is outside the area the planner maps, "
-                f"x {g.x0:.2f}..{x_max:.2f}, y {g.y0:.2f}..{y_max:.2f} m (the body must fit inside it)",
+                f"x {g.x0:.2f}..{g.x_max:.2f}, y {g.y0:.2f}..{g.y_max:.2f} m (the body must fit inside it)",
             )
         changed = self._dirty
         if changed:
             self._clearance = clearance_m(self.grid)
             self._dirty = False
-            if self._from_scan and self._goal_cell_occupied():
+            if isinstance(self.grid, ScanGrid) and self._goal_cell_occupied():
                 return self._unreachable(direct, f"goal ({gx:.2f}, {gy:.2f}) is inside an obstacle seen by the lidar")
         clearance = self._clearance
         assert clearance is not None
@@ -438,7 +440,7 @@ class RouteGuide:
         assert self.grid is not None and self._clearance is not None and self.goal is not None
         route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
         if route is None:
-            # From the scan too at once: the grid holds only what stood still for four scans (a mover does not).
+            # From the scan too at once: its grid holds only what stood still for four scans (a mover does not).
             width = 2.0 * self.robot_radius_m
             return self._unreachable(
                 direct,
@@ -458,8 +460,7 @@ class RouteGuide:
         """The body at (x, y) fits inside the grid's window (its border cells are walls)."""
         g, r = self.grid, self.robot_radius_m
         assert g is not None
-        x_max, y_max = g.x0 + g.shape[1] * g.resolution_m, g.y0 + g.shape[0] * g.resolution_m
-        return g.x0 + r <= x <= x_max - r and g.y0 + r <= y <= y_max - r
+        return g.x0 + r <= x <= g.x_max - r and g.y0 + r <= y <= g.y_max - r
 
     def _goal_cell_occupied(self) -> bool:
         assert self.grid is not None and self.goal is not None
@@ -506,7 +507,6 @@ class RouteGuide:
             if line_clearance_m(self._clearance, self.grid, (x, y), (sx, sy)) >= self.robot_radius_m:
                 break
             ahead *= 0.7
-        passage = float(self._clearance[self.grid.cell(px, py)]) - self.robot_radius_m
         if s_m >= route.length_m:
-            return Attractor(float(route.xs[-1]), float(route.ys[-1]), False, to_go, passage)
-        return Attractor(sx, sy, True, to_go, passage)
+            return Attractor(float(route.xs[-1]), float(route.ys[-1]), False, to_go)
+        return Attractor(sx, sy, True, to_go)

@@ -45,7 +45,6 @@ class ApfService:
         self._have_map = obstacles == "scan"  # the scan is the world: nothing to wait for
         self._stalled = False
         self._unreachable = ""
-        self._route_version = -1
         if self._scan_feed is not None and workspace is not None:
             planner.set_window(workspace)
         keys = shell.keys
@@ -102,10 +101,7 @@ class ApfService:
                     self.planner.set_window(window_around(odom.x, odom.y, goal.x, goal.y))
                 self._scan_feed.on_odom(odom)
             desired = self.planner.step(odom)
-            plan = None
-            if route is not None and route.version != self._route_version:
-                self._route_version = route.version
-                plan = self.planner.route_plan(odom.stamp)
+            plan = self.planner.take_route_plan(odom.stamp)
         self._desired.put(desired)
         self.shell.note_stamp(odom.stamp)
         if plan is not None and self._route is not None:

@@ -31,11 +31,10 @@ import numpy as np
 import rerun as rr
 
 from apfnav.common.episode import StampOrder
-from apfnav.common.geometry import circle_clearances, segment_clearances
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.scan import scan_points
 from apfnav.common.stats import stop_turning
-from apfnav.common.world import MoverPaths
+from apfnav.common.world import MoverPaths, StaticWorld
 
 TIMELINE = "sim_time"
 #: Arrow length per newton of force, m/N (F_att is tens of newtons far from the goal).
@@ -83,12 +82,12 @@ class BridgeCore:
         self._odom_count = 0
         self._last_stamp = 0.0
         self._stamps = StampOrder()
-        self._map: ObstacleMap | None = None
+        self._world: StaticWorld | None = None
         self._goal: Goal | None = None
         self._previous: Odometry | None = None
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> list[LogItem]:
-        self._map = obstacle_map
+        self._world = StaticWorld.of_map(obstacle_map, self.robot_radius_m)
         ws = obstacle_map.workspace
         corners = [(ws.x_min, ws.y_min), (ws.x_max, ws.y_min), (ws.x_max, ws.y_max), (ws.x_min, ws.y_max)]
         return [
@@ -183,13 +182,12 @@ class BridgeCore:
         return [LogItem(f"plots/quality/{name}", rr.Scalars([v]), time_s=odom.stamp) for name, v in values.items()]
 
     def _map_clearance(self, x: float, y: float) -> float | None:
-        m = self._map
-        if m is None or not (m.xs or m.wall_x1):
+        """The body's clearance to the map's nearest circle or wall, as the sim measures it (None: no map or empty)."""
+        world = self._world
+        if world is None:
             return None
-        r = self.robot_radius_m
-        circles = circle_clearances(x - np.asarray(m.xs), y - np.asarray(m.ys), np.asarray(m.radii) + r)[0]
-        walls = segment_clearances(x, y, *(np.asarray(v) for v in (m.wall_x1, m.wall_y1, m.wall_x2, m.wall_y2)), r)[0]
-        return float(np.min(np.concatenate([circles, walls])))
+        clearance = min(world.circle_clearance(x, y), world.wall_clearance(x, y))
+        return clearance if math.isfinite(clearance) else None
 
     def on_route(self, plan: RoutePlan) -> list[LogItem]:
         """The planner's route (cleared without one); an unreachable goal is an event too."""
