@@ -40,6 +40,7 @@ except ImportError as exc:  # the bag extra is not installed
     raise ImportError(f"bags need the bag extra ({missing} is missing): pip install 'apfnav[bag]'") from None
 
 from .codec import Codec, InvalidMessageError, codec_for_key
+from .messages import LaserScan, Odometry, Twist
 from .transport import key_matches
 
 CHANNEL_FAMILIES = ("exact", "json", "ros2")
@@ -111,6 +112,23 @@ class RosChannels:
             "scan": [("/scan", m.LASER_SCAN, "sensor", m.scan_to_ros)],
             "cmd_vel": [("/cmd_vel", m.TWIST_STAMPED, "reliable", lambda c: m.twist_to_ros(c, True))],
         }
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Convert, serialise and describe one message of every channel now, not on the run's first
+        samples: the first of each builds rosbags' types and serialiser (~0.1 s of one core, holding
+        the GIL), and a recorder that stalls while the run starts is a subscriber the router drops
+        odometry for."""
+        samples = {
+            "odom": Odometry(0.0, 0.0, 0.0, 0.0),
+            "scan": LaserScan(0.0, 0.0, 0.0, 1.0, 0.1, 1.0, [1.0]),
+            "cmd_vel": Twist(0.0, 0.0, 0.0),
+        }
+        for topic, channels in self.by_topic.items():
+            for _ros_topic, ros_type, qos, convert in channels:
+                self.wire.serialize(convert(samples[topic]), ros_type)
+                self.schema(ros_type)
+                self.metadata(ros_type, qos)
 
     def schema(self, ros_type: str) -> bytes:
         text, _ = self.wire.typestore().generate_msgdef(ros_type, ros_version=2)

@@ -44,9 +44,11 @@ def realtime_bags(tmp_path_factory):
     """A run at real time x2 recorded twice: one recorder stopped by SIGTERM, one killed with SIGKILL
     once the run is over and a flush has passed. (finished bag, killed bag, summary).
 
-    x2, not x4: the sim's odometry publisher drops on a congested link (a late odometry is worth less
-    than the next), and at 200 Hz with eight processes on 2 CI cores one of the two recorders once
-    missed one sample of 1,142, which the comparison of the two bags below would call a loss by recover.
+    The sim's odometry publisher drops on a congested link (a late odometry is worth less than the
+    next), so a recorder that stalls while the run starts misses a sample, which the comparison of the
+    two bags below would call a loss by recover. Twice in CI one recorder missed one sample in the
+    run's first 0.3 s: its first odometry built rosbags' types for ~0.1 s of a core. The writer now
+    does that before the recorder announces itself (``RosChannels._warm_up``), and the run goes at x2.
     """
     folder = tmp_path_factory.mktemp("realtime")
     finished, killed = folder / "finished.mcap", folder / "killed.mcap"
