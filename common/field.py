@@ -149,3 +149,58 @@ def check_goal(
 def heading_error(goal_theta_rad: float | None, theta_rad: float) -> float | None:
     """wrap(θ_goal − θ) for (C1), or None when the goal leaves the heading free."""
     return None if goal_theta_rad is None else wrap_angle(goal_theta_rad - theta_rad)
+
+
+#: (R3) acts on neighbours within this cone (cos 60°) of the way to go.
+SIDE_CONE_COS = 0.5
+
+
+def neighbour_forces(
+    x: float,
+    y: float,
+    heading_x: float,
+    heading_y: float,
+    neighbours: np.ndarray,
+    robot_radius_m: float,
+    k_rep: float,
+    q_star_m: float,
+    side_gain: float,
+    min_clearance_m: float,
+) -> tuple[float, float, float]:
+    """(R1)–(R3): the push of the other robots of a fleet on this one; (F_x, F_y, nearest clearance d_j).
+
+    ``neighbours`` is an (n, 5) array of (x_j, y_j, vx_j, vy_j, r_j), already extrapolated to now;
+    h = (``heading_x``, ``heading_y``) is the unit direction the robot means to go (its attractor's pull).
+
+    (R1) d_j = max(‖p − p_j‖ − r_b − r_j, d_min): the bodies' clearance.
+    (R2) F_j = k_n (1/d_j − 1/q_n) / d_j² · n_j for d_j < q_n, n_j = (p − p_j)/‖p − p_j‖: (A3) for a robot.
+    (R3) keep right: + s ‖F_j‖ (h_y, −h_x), the right-hand side of the way to go, when p_j is ahead on it
+         (h · (p_j − p) > cos 60° ‖p_j − p‖: within 60° of h; wider, a robot keeps circling one that
+         stands still instead of passing it), closing in or not: two robots stopped face to face must still step
+         aside, or the radial push alone holds them in a symmetric standstill. h is the pull's
+         direction, not the heading: a robot that turned aside still knows where it is going.
+         Every robot veering to its own right is a side convention that needs no messages: it breaks
+         the head-on swap (both step aside the same way) and turns a circle swap into a roundabout.
+    """
+    if neighbours.size == 0:
+        return 0.0, 0.0, math.inf
+    dx = x - neighbours[:, 0]
+    dy = y - neighbours[:, 1]
+    dist = np.hypot(dx, dy)
+    clearance = dist - robot_radius_m - neighbours[:, 4]
+    nearest = float(np.min(clearance))
+    d = np.maximum(clearance, min_clearance_m)
+    inside = d < q_star_m
+    if not inside.any():
+        return 0.0, 0.0, nearest
+    d, dx, dy, dist = d[inside], dx[inside], dy[inside], np.maximum(dist[inside], 1e-9)
+    magnitude = k_rep * (1.0 / d - 1.0 / q_star_m) / (d * d)
+    fx = float(np.dot(magnitude, dx / dist))
+    fy = float(np.dot(magnitude, dy / dist))
+    if side_gain:
+        hx, hy = heading_x, heading_y
+        ahead = -(hx * dx + hy * dy) > SIDE_CONE_COS * dist  # p_j − p = −(dx, dy)
+        push = side_gain * float(np.sum(magnitude[ahead]))
+        fx += push * hy
+        fy -= push * hx
+    return fx, fy, nearest

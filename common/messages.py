@@ -265,6 +265,10 @@ class RunSummary(msgspec.Struct, tag=True, frozen=True):
     mean_abs_angular_accel_rad_s2: float = 0.0
     #: Path length / straight line from start to goal (None when the run did not reach the goal).
     path_ratio: float | None = None
+    #: A fleet's run (design.md "Fleets"): each robot's own summary, by name (None: one robot) ...
+    robots: dict[str, RunSummary] | None = None
+    #: ... and the body-to-body contacts between its robots, each touching pair once.
+    robot_collisions: int | None = None
 
 
 def summary_to_builtins(summary: RunSummary) -> dict:

@@ -39,6 +39,8 @@ class GoalSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     x: Metres
     y: Metres
     theta: Radians | None = None
+    #: Overrides ``[expected].goal_tolerance_m`` for this goal (a fleet robot's own tolerance).
+    tolerance_m: PositiveMetres | None = None
 
 
 class Circle(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -134,6 +136,8 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     @property
     def goal_tolerance_m(self) -> float:
+        if self.goal.tolerance_m is not None:
+            return self.goal.tolerance_m
         return self.expected.goal_tolerance_m if self.expected else 0.05
 
     def goal_message(self) -> Goal:
@@ -155,6 +159,80 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     @property
     def straight_line_m(self) -> float:
         return math.hypot(self.goal.x - self.start.x, self.goal.y - self.start.y)
+
+
+RobotName = Annotated[str, msgspec.Meta(pattern="^[a-z0-9_]+$", min_length=1, max_length=32)]
+
+
+class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One robot of a fleet (design.md "Fleets"): its name (its key namespace under the fleet's), start and goal."""
+
+    name: RobotName
+    start: Pose2D
+    goal: GoalSpec
+
+
+class Fleet(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A scenario with ``[[robots]]`` instead of one start and goal: many robots in one world.
+
+    Every robot sees the same obstacles, walls and movers; each is the others' moving obstacle.
+    :meth:`member` is the single-robot scenario of one robot (what its planner and controller
+    are built from), so everything that works for one robot works for each robot of a fleet.
+    """
+
+    name: Annotated[str, msgspec.Meta(min_length=1, max_length=128)]
+    workspace: Workspace
+    robots: Annotated[list[RobotSpec], msgspec.Meta(min_length=1, max_length=10_000)]
+    description: str = ""
+    robot_radius: PositiveMetres = WAFFLE_PI_RADIUS_M
+    time_limit_s: PositiveSeconds = 120.0
+    obstacles: list[Circle] = []
+    walls: list[Wall] = []
+    movers: list[Mover] = []
+    lidar: Lidar = Lidar()
+    expected: Expected | None = None
+
+    @property
+    def names(self) -> list[str]:
+        return [robot.name for robot in self.robots]
+
+    def member(self, name: str) -> Scenario:
+        """The single-robot scenario of robot ``name`` (the same world, that robot's start and goal)."""
+        for robot in self.robots:
+            if robot.name == name:
+                fields = {f: getattr(self, f) for f in self.__struct_fields__ if f != "robots"}
+                return Scenario(**fields, start=robot.start, goal=robot.goal)
+        raise KeyError(f"{self.name} has no robot {name!r} (robots: {', '.join(self.names)})")
+
+    def members(self) -> dict[str, Scenario]:
+        """Every robot's single-robot scenario, in the scenario's order."""
+        return {name: self.member(name) for name in self.names}
+
+    def obstacle_map(self) -> ObstacleMap:
+        return self.member(self.robots[0].name).obstacle_map()
+
+
+def _check_fleet(fleet: Fleet) -> None:
+    """Each robot as a single-robot scenario, then what only a fleet can get wrong: names, and bodies
+    that overlap at the start (a collision before anything moved) or at the goals (one cannot arrive)."""
+    names = fleet.names
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise ValueError(f"robot name {name!r} is used twice - at `$.robots[{i}].name`")
+    for i, member in enumerate(fleet.members().values()):
+        try:
+            _check_geometry(member)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("`$.", f"`$.robots[{i}].", 1)) from None
+    contact = 2.0 * fleet.robot_radius
+    for what in ("start", "goal"):
+        points = [(getattr(r, what).x, getattr(r, what).y) for r in fleet.robots]
+        for i, (xi, yi) in enumerate(points):
+            for j in range(i):
+                if math.hypot(xi - points[j][0], yi - points[j][1]) < contact:
+                    raise ValueError(
+                        f"robots {names[j]!r} and {names[i]!r} overlap at their {what}s - at `$.robots[{i}].{what}`"
+                    )
 
 
 def _check_geometry(scenario: Scenario) -> None:
@@ -204,24 +282,55 @@ def _check_mover(scenario: Scenario, i: int, mover: Mover) -> None:
             raise ValueError(f"mover {i} starts inside wall {j} - at {at}")
 
 
-def parse_scenario(data: bytes | str, source: str, fmt: Literal["toml", "json"]) -> Scenario:
-    """Parse scenario text; ``source`` names it in errors."""
+def parse_world(data: bytes | str, source: str, fmt: Literal["toml", "json"]) -> Scenario | Fleet:
+    """Parse scenario text, one robot or a fleet (``[[robots]]``); ``source`` names it in errors."""
     try:
         raw = tomllib.loads(data if isinstance(data, str) else data.decode()) if fmt == "toml" else json.loads(data)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{source}: not valid {fmt.upper()}: {exc}") from None
+    fleet = isinstance(raw, dict) and "robots" in raw
     try:
-        scenario = msgspec.convert(raw, Scenario)
-        _check_geometry(scenario)
+        if fleet and ("start" in raw or "goal" in raw):
+            raise ValueError("a fleet gives each robot's start and goal under [[robots]], not `start`/`goal`")
+        world = msgspec.convert(raw, Fleet if fleet else Scenario)
+        _check_fleet(world) if isinstance(world, Fleet) else _check_geometry(world)
     except (msgspec.ValidationError, ValueError) as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    return scenario
+    return world
+
+
+def parse_scenario(data: bytes | str, source: str, fmt: Literal["toml", "json"]) -> Scenario:
+    """Parse a one-robot scenario; a fleet is refused with a line saying what runs one."""
+    return _one_robot(parse_world(data, source, fmt), source)
+
+
+def _one_robot(world: Scenario | Fleet, source: str) -> Scenario:
+    if isinstance(world, Fleet):
+        raise ScenarioError(
+            f"{source}: a fleet of {len(world.robots)} robots; this command runs one robot "
+            f"(fleets run with apfnav run, sim, apf and lyapunov, or one robot with --ns fleet/<name>)"
+        )
+    return world
+
+
+def bundled_world_names() -> list[str]:
+    """Names of every scenario shipped inside the package (the public suite), fleets included."""
+    folder = resources.files(__package__) / "scenarios"
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
 def bundled_scenario_names() -> list[str]:
-    """Names of the scenarios shipped inside the package (the public suite)."""
-    folder = resources.files(__package__) / "scenarios"
-    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+    """The one-robot scenarios of the suite."""
+    return [name for name in bundled_world_names() if not _is_fleet_file(name)]
+
+
+def bundled_fleet_names() -> list[str]:
+    """The fleet scenarios of the suite."""
+    return [name for name in bundled_world_names() if _is_fleet_file(name)]
+
+
+def _is_fleet_file(name: str) -> bool:
+    return isinstance(load_world(bundled_scenario_dir() / f"{name}.toml"), Fleet)
 
 
 def bundled_scenario_dir() -> Path:
@@ -232,18 +341,23 @@ def bundled_scenario_dir() -> Path:
 def scenario_path(path_or_name: str | Path) -> Path:
     """The file of a scenario given as a path or a shipped name (not checked to exist)."""
     path = Path(path_or_name)
-    if not path.exists() and path.suffix == "" and str(path_or_name) in bundled_scenario_names():
+    if not path.exists() and path.suffix == "" and str(path_or_name) in bundled_world_names():
         path = bundled_scenario_dir() / f"{path_or_name}.toml"
     return path
 
 
 def load_scenario(path_or_name: str | Path) -> Scenario:
-    """Load a scenario file, or a shipped scenario by name (e.g. ``paper_obstacle``)."""
+    """Load a one-robot scenario file, or a shipped scenario by name (e.g. ``paper_obstacle``)."""
+    return _one_robot(load_world(path_or_name), str(scenario_path(path_or_name)))
+
+
+def load_world(path_or_name: str | Path) -> Scenario | Fleet:
+    """Load a scenario file or shipped name, one robot or a fleet."""
     path = scenario_path(path_or_name)
     try:
         data = path.read_bytes()
     except OSError as exc:
-        names = ", ".join(bundled_scenario_names())
+        names = ", ".join(bundled_world_names())
         raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror}); shipped scenarios: {names}") from None
     fmt: Literal["toml", "json"] = "json" if path.suffix.lower() == ".json" else "toml"
-    return parse_scenario(data, str(path), fmt)
+    return parse_world(data, str(path), fmt)

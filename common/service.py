@@ -258,10 +258,15 @@ class ServiceShell:
 
     def subscribe(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> None:
         """Call ``handler`` with each valid message on ``key``; count and drop the rest."""
+        self.subscribe_keyed(key, codec, lambda _key, message: handler(message))
+
+    def subscribe_keyed(self, key_expr: str, codec: Codec[T], handler: Callable[[str, T], None]) -> None:
+        """:meth:`subscribe` for a key expression that may match many keys (``fleet/*/odom``):
+        ``handler(key, message)`` is told which key each message came on."""
 
         times = self.board.handler_times
 
-        def _on_payload(_key: str, payload: bytes) -> None:
+        def _on_payload(key: str, payload: bytes) -> None:
             times.arrived()
             self.board.count(received=1)
             try:
@@ -269,11 +274,11 @@ class ServiceShell:
             except InvalidMessageError as exc:
                 self._reject(key, str(exc))
             else:
-                self._guarded(key, handler, message)
+                self._guarded(key, lambda m: handler(key, m), message)
             finally:
                 times.done()
 
-        self.transport.subscribe(key, _on_payload)
+        self.transport.subscribe(key_expr, _on_payload)
 
     def _guarded(self, key: str, handler: Callable[[T], None], message: T) -> None:
         try:

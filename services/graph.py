@@ -20,9 +20,10 @@ from typing import Literal
 import msgspec
 
 from apfnav.common.argtypes import float_in, positive_float
+from apfnav.common.fleet import FleetTable
 from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
-from apfnav.common.scenario import ObstacleSource, Scenario
+from apfnav.common.scenario import Fleet, ObstacleSource, Scenario
 from apfnav.common.service import add_scenario_arguments
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.apf.core import ApfConfig, ApfPlanner, scan_feed, smooth_apf_config
@@ -35,6 +36,7 @@ from apfnav.services.lyapunov.core import (
     smooth_lyapunov_config,
 )
 from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
+from apfnav.services.sim.fleet import FleetSim
 
 StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
 
@@ -143,6 +145,40 @@ def build_sim(scenario: Scenario, config: SimConfig) -> tuple[WaffleSim, RunReco
     return sim, RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
 
 
+@dataclass
+class RobotLoop:
+    """One robot's planner and controller wired as in a lockstep graph (the feeds of scan mode too)."""
+
+    planner: ApfPlanner
+    controller: Controller
+    feeds: list
+
+    @classmethod
+    def of(cls, scenario: Scenario, settings: GraphSettings) -> RobotLoop:
+        planner = build_planner(settings.planner, scenario.robot_radius, scenario.goal_tolerance_m)
+        controller = build_controller(settings.controller, scenario.robot_radius)
+        goal = scenario.goal_message()
+        planner.set_goal(goal)
+        controller.set_goal(goal)
+        feeds = []
+        if settings.obstacles == "scan":
+            feeds = [scan_feed(planner), monitor_scan_feed(controller.monitor)]
+            planner.set_window(scenario.workspace)
+        else:
+            planner.set_obstacle_map(scenario.obstacle_map())
+            controller.monitor.set_obstacle_map(scenario.obstacle_map())
+        return cls(planner, controller, feeds)
+
+    def answer(self, odom: Odometry, scan: LaserScan | None) -> tuple[DesiredPose, Twist]:
+        """Step k's scan (when the lidar fired) and odometry → the desired pose and the command."""
+        for feed in self.feeds:
+            if scan is not None:
+                feed.on_scan(scan)
+            feed.on_odom(odom)
+        desired = self.planner.step(odom)
+        return desired, self.controller.command(odom, desired)
+
+
 def run_in_process(
     scenario: Scenario,
     settings: GraphSettings | None = None,
@@ -159,33 +195,17 @@ def run_in_process(
     """
     settings = settings or GraphSettings()
     sim, recorder = build_sim(scenario, settings.sim)
-    planner = build_planner(settings.planner, scenario.robot_radius, scenario.goal_tolerance_m)
-    controller = build_controller(settings.controller, scenario.robot_radius)
-    goal = scenario.goal_message()
-    planner.set_goal(goal)
-    controller.set_goal(goal)
-    feeds = []
-    if settings.obstacles == "scan":
-        feeds = [scan_feed(planner), monitor_scan_feed(controller.monitor)]
-        planner.set_window(scenario.workspace)
-    else:
-        planner.set_obstacle_map(scenario.obstacle_map())
-        controller.monitor.set_obstacle_map(scenario.obstacle_map())
+    loop = RobotLoop.of(scenario, settings)
     started = time.perf_counter()
     while recorder.outcome is None:
         odom = sim.odometry()
-        scan = sim.scan() if feeds or scan_observer is not None else None
+        scan = sim.scan() if loop.feeds or scan_observer is not None else None
         if scan is not None and scan_observer is not None:
             scan_observer(scan)
-        for feed in feeds:
-            if scan is not None:
-                feed.on_scan(scan)
-            feed.on_odom(odom)
-        desired = planner.step(odom)
-        command = controller.command(odom, desired)
+        desired, command = loop.answer(odom, scan)
         if observer is not None:
             observer(odom, desired, command)
-        plan = planner.take_route_plan(odom.stamp) if route_observer is not None else None
+        plan = loop.planner.take_route_plan(odom.stamp) if route_observer is not None else None
         if plan is not None:
             route_observer(plan)  # type: ignore[misc]
         step_episode(sim, recorder, command)
@@ -193,6 +213,41 @@ def run_in_process(
     return recorder.summary(
         sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0, clock="lockstep", speed=0.0
     )
+
+
+FleetObserver = Callable[[str, Odometry, DesiredPose, Twist], None]
+
+
+def build_fleet_sim(fleet: Fleet, config: SimConfig) -> FleetSim:
+    return FleetSim(fleet, config)
+
+
+def run_fleet_in_process(
+    fleet: Fleet, settings: GraphSettings | None = None, observer: FleetObserver | None = None
+) -> RunSummary:
+    """A fleet's whole loop in one process, with the lockstep graph's semantics: at step k every running
+    robot answers its odometry k, seeing the others through a :class:`FleetTable` as the planner
+    processes do (their odometry of step k − 1, carried forward), then the fleet steps together."""
+    settings = settings or GraphSettings()
+    sim = build_fleet_sim(fleet, settings.sim)
+    loops = {name: RobotLoop.of(scenario, settings) for name, scenario in sim.members.items()}
+    table = FleetTable(fleet.robot_radius)
+    started = time.perf_counter()
+    while sim.outcome is None:
+        odoms = sim.odometry()
+        scans = sim.scans()
+        for name, odom in odoms.items():
+            table.update(name, odom)
+        commands: dict[str, Twist | None] = {}
+        for name in sim.running:
+            odom = odoms[name]
+            loops[name].planner.set_neighbours(table.neighbours_of(name, odom.stamp))
+            desired, command = loops[name].answer(odom, scans.get(name))
+            if observer is not None:
+                observer(name, odom, desired, command)
+            commands[name] = command
+        sim.step(commands)
+    return sim.summary(wall_time_s=time.perf_counter() - started, clock="lockstep", speed=0.0)
 
 
 # -- settings <-> flags --------------------------------------------------------

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from apfnav.common.field import at_rest, check_goal, goal_factor, heading_error, point_mass_step
@@ -39,8 +39,11 @@ def brute_force_segment_distance(x, y, x1, y1, x2, y2, samples=20001):
 @settings(max_examples=150, deadline=None)
 @given(x=coordinate, y=coordinate, x1=coordinate, y1=coordinate, x2=coordinate, y2=coordinate)
 def test_segment_clearance_is_the_distance_to_the_nearest_point_of_the_segment(x, y, x1, y1, x2, y2):
-    d, nx, ny = segment_clearances(x, y, np.array([x1]), np.array([y1]), np.array([x2]), np.array([y2]), 0.22)
     length = math.hypot(x2 - x1, y2 - y1)
+    # A wall shorter than 1 µm is refused by the scenario parser; (G2) guards its division for such a
+    # segment by measuring from the first end, off by up to its length (hypothesis found 1.4e-9 m).
+    assume(length >= 1e-6)
+    d, nx, ny = segment_clearances(x, y, np.array([x1]), np.array([y1]), np.array([x2]), np.array([y2]), 0.22)
     # Sampling the segment bounds the error by half a sample spacing.
     assert d[0] + 0.22 == pytest.approx(brute_force_segment_distance(x, y, x1, y1, x2, y2), abs=length / 20000 + 1e-9)
     if d[0] + 0.22 > 1e-6:

@@ -5,7 +5,13 @@ from pathlib import Path
 
 import pytest
 
-from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, bundled_scenario_names, load_scenario
+from apfnav.common.scenario import (
+    ScenarioError,
+    bundled_fleet_names,
+    bundled_scenario_dir,
+    bundled_scenario_names,
+    load_scenario,
+)
 
 SHARED_SUITE = Path(__file__).resolve().parents[2] / "shared" / "scenarios"
 
@@ -56,8 +62,10 @@ def test_the_suite_has_walls_and_movers_and_next_holds_what_cannot_run_yet():
     assert load_scenario("crossing_mover").expected.modes == ("scan",)
     assert load_scenario("corridor_walls").expected.modes == ("map", "scan")
     assert len(load_scenario("room_door").walls) == 5  # in the suite since routes (issue 13)
-    with pytest.raises(ScenarioError, match="robots"):  # fleets: another issue
-        load_scenario(bundled_scenario_dir() / "next" / "fleet_swap2.toml")
+    assert {"fleet_swap2", "fleet_cross4", "fleet_circle8"} <= set(bundled_fleet_names())  # since issue 14
+    assert not set(bundled_fleet_names()) & set(bundled_scenario_names())
+    with pytest.raises(ScenarioError, match="a fleet of 2 robots; this command runs one robot"):
+        load_scenario("fleet_swap2")
 
 
 WORLD = GOOD + """

@@ -27,6 +27,7 @@ from apfnav.common.field import (
     desired_heading,
     goal_factor,
     goal_factor_pull,
+    neighbour_forces,
     period_from_stamps,
     point_mass_step,
     repulsive_magnitudes,
@@ -73,6 +74,14 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: Scan mode with routes: a return the route's grid has not seen standing still (a mover) counts as a
     #: circle of this radius, so the field keeps that much more room from what moves.
     moving_margin_m: float = 0.2
+    #: Fleets, (R1)–(R3): the other robots push from this far off (bodies' clearance) ...
+    neighbour_q_star_m: float = 1.0
+    #: ... with this gain ...
+    neighbour_k_rep: float = 0.4
+    #: ... and every robot veers to its right, by this fraction of that push, past one ahead that closes in.
+    neighbour_side_gain: float = 1.0
+    #: A neighbour within q_n moving faster than this is traffic: standing still then is waiting, not a stall.
+    neighbour_moving_mps: float = 0.02
 
     def without_remedies(self) -> ApfConfig:
         """The plain Khatib field (no Ge–Cui factor, no vortex)."""
@@ -174,6 +183,7 @@ class ApfPlanner:
         self._route_version = -1  # the route the stall detector measures progress along
         self._published_version = -1  # the route last handed out by take_route_plan
         self._route_map: ObstacleMap | None = None
+        self._neighbours = np.empty((0, 5))
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
@@ -191,6 +201,10 @@ class ApfPlanner:
             self._d2 = np.empty(n)
             self._tmp = np.empty(n)
             self._mask = np.empty(n, dtype=bool)
+
+    def set_neighbours(self, neighbours: np.ndarray) -> None:
+        """The other robots of a fleet as (x, y, vx, vy, radius) rows, at the time of the next :meth:`step`."""
+        self._neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 5)
 
     def set_walls(self, x1: np.ndarray, y1: np.ndarray, x2: np.ndarray, y2: np.ndarray) -> None:
         """Replace the wall set: each segment is one repulsive term from its nearest point (G2)."""
@@ -346,7 +360,7 @@ class ApfPlanner:
             if self.route.version != self._route_version:  # a new route: progress is measured along it afresh
                 self._route_version = self.route.version
                 self._stall.reset()
-        forces = self.forces(odom.x, odom.y, attractor)
+        forces = self._with_neighbours(self.forces(odom.x, odom.y, attractor), odom)
         fx, fy = forces.net
         stalled = cfg.stall_detection and self._stall.update(
             odom.stamp, goal_distance if progress is None else progress
@@ -374,6 +388,40 @@ class ApfPlanner:
                 **self._route_fields(attractor),
             )
         )
+
+    def _with_neighbours(self, forces: Forces, odom: Odometry) -> Forces:
+        """The field plus (R1)–(R3) from the other robots; a neighbour moving within reach restarts the
+        stall window (waiting for traffic is not a local minimum)."""
+        near = self._neighbours
+        if not near.size:
+            return forces
+        cfg = self.config
+        ax, ay = forces.attractive
+        pull = math.hypot(ax, ay)
+        hx, hy = (ax / pull, ay / pull) if pull > 1e-9 else (math.cos(odom.theta), math.sin(odom.theta))
+        nx, ny, _ = neighbour_forces(
+            odom.x,
+            odom.y,
+            hx,
+            hy,
+            near,
+            cfg.robot_radius_m,
+            cfg.neighbour_k_rep,
+            cfg.neighbour_q_star_m,
+            cfg.neighbour_side_gain,
+            cfg.min_clearance_m,
+        )
+        clearance = np.hypot(odom.x - near[:, 0], odom.y - near[:, 1]) - cfg.robot_radius_m - near[:, 4]
+        moving = np.hypot(near[:, 2], near[:, 3]) > cfg.neighbour_moving_mps
+        if np.any(moving & (clearance < cfg.neighbour_q_star_m)):
+            self._stall.restart_window(odom.stamp)
+        # (A4) for robots too: the others' push fades within ρ_ref of the goal, so a robot can come to
+        # rest on its goal beside a neighbour parked on its own (not at a sub-goal: only the goal).
+        gx, gy = self._goal_xy()
+        factor, _ = self._goal_factor(math.hypot(odom.x - gx, odom.y - gy))
+        nx, ny = factor * nx, factor * ny
+        rep = (forces.repulsive[0] + nx, forces.repulsive[1] + ny)
+        return Forces(forces.attractive, rep, (forces.net[0] + nx, forces.net[1] + ny))
 
     def take_route_plan(self, stamp: float) -> RoutePlan | None:
         """The route as a message when it changed since the last call (None otherwise, and without routes):

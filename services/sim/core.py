@@ -71,15 +71,18 @@ class Clearances:
     walls: float
     movers: float
     bounds: float
+    #: The other robots of a fleet (inf alone).
+    robots: float = math.inf
 
     @property
     def obstacles(self) -> float:
-        """What the summary's min_clearance_m covers: circles, walls and movers."""
-        return min(self.circles, self.walls, self.movers)
+        """What the summary's min_clearance_m covers: circles, walls, movers and the other robots."""
+        return min(self.circles, self.walls, self.movers, self.robots)
 
     def touched(self) -> str | None:
         """What the body overlaps, if anything."""
-        for name, value in (("an obstacle", self.circles), ("a wall", self.walls), ("a mover", self.movers)):
+        kinds = (("an obstacle", self.circles), ("a wall", self.walls), ("a mover", self.movers))
+        for name, value in (*kinds, ("another robot", self.robots)):
             if value < 0.0:
                 return name
         return "the workspace bound" if self.bounds < 0.0 else None
@@ -91,6 +94,23 @@ class StepResult:
 
     collided: bool
     clearances: Clearances
+
+
+@dataclass
+class Proposal:
+    """Where one period under the command in force would take the body (not yet taken)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    clearances: Clearances
+
+
+#: The other robots of a fleet as seen by one of them: (xs, ys, radii), metres.
+Others = tuple[np.ndarray, np.ndarray, np.ndarray]
+NO_OTHERS: Others = (np.empty(0), np.empty(0), np.empty(0))
 
 
 class WaffleSim:
@@ -111,6 +131,10 @@ class WaffleSim:
         # The lidar rate in whole sim steps (LDS-01's 5 Hz at 50 Hz: every 10th step).
         self.scan_every_steps = max(1, round(self.config.rate_hz / scenario.lidar.rate_hz))
         self._scan: LaserScan | None = None
+        #: A fleet staggers its robots' scans over the lidar period: this robot fires on steps ≡ phase.
+        self.scan_phase = 0
+        #: The other robots (set by the fleet before each scan and step): the lidar sees them, the body hits them.
+        self.others: Others = NO_OTHERS
 
     @property
     def stamp(self) -> float:
@@ -119,12 +143,16 @@ class WaffleSim:
 
     def scan(self) -> LaserScan | None:
         """The scan taken at the current step when the lidar fires on it (cast once per step), else None."""
-        if self.step_index % self.scan_every_steps:
+        if (self.step_index - self.scan_phase) % self.scan_every_steps:
             return None
         if self._scan is None or self._scan.stamp != self.stamp:
             st = self.state
             mx, my = self.movers.positions(self.stamp)
-            self._scan = self.lidar.scan(self.stamp, st.x, st.y, st.theta, (mx, my, self.movers.radii))
+            radii = self.movers.radii
+            if self.others[0].size:  # the other robots are moving circles to the lidar
+                ox, oy, oradii = self.others
+                mx, my, radii = np.concatenate([mx, ox]), np.concatenate([my, oy]), np.concatenate([radii, oradii])
+            self._scan = self.lidar.scan(self.stamp, st.x, st.y, st.theta, (mx, my, radii))
         return self._scan
 
     def odometry(self) -> Odometry:
@@ -153,18 +181,27 @@ class WaffleSim:
         mx, my = self.movers.positions(t_s)
         return float(np.min(circle_clearances(x - mx, y - my, self.movers.radii + self.scenario.robot_radius)[0]))
 
+    def _robot_clearance(self, x: float, y: float) -> float:
+        """Smallest clearance between this body at (x, y) and the other robots' bodies (inf: alone)."""
+        ox, oy, oradii = self.others
+        if not ox.size:
+            return math.inf
+        return float(np.min(np.hypot(x - ox, y - oy) - oradii)) - self.scenario.robot_radius
+
     def clearances(self, x: float, y: float, t_s: float) -> Clearances:
-        """The body's clearances at (x, y) at sim time ``t_s``."""
+        """The body's clearances at (x, y) at sim time ``t_s`` (the other robots where :attr:`others` has them)."""
         world = self.world
         return Clearances(
             circles=world.circle_clearance(x, y),
             walls=world.wall_clearance(x, y),
             movers=self.mover_clearance(x, y, t_s),
             bounds=bounds_clearance(x, y, self.scenario.workspace, self.scenario.robot_radius),
+            robots=self._robot_clearance(x, y),
         )
 
-    def step(self) -> StepResult:
-        """Advance one period under the command in force; a collision stops the robot at contact."""
+    def propose(self) -> Proposal:
+        """Where one period under the command in force (limited, slewed, (G4)) takes the body, and its
+        clearances there at the next step's time; nothing changes until :meth:`commit`."""
         cfg, st = self.config, self.state
         dt = cfg.period_s
         v_cmd, omega_cmd = self.command_in_force()
@@ -175,17 +212,30 @@ class WaffleSim:
         v = _slew(v_cmd, st.v, lin)
         omega = _slew(omega_cmd, st.omega, ang)
         x, y, theta = arc_step(st.x, st.y, st.theta, v, omega, dt)
+        return Proposal(x, y, theta, v, omega, self.clearances(x, y, (self.step_index + 1) * dt))
+
+    def commit(self, proposal: Proposal, collided: bool) -> StepResult:
+        """Take the proposed step, or, on contact, stop where the body was (the last free pose)."""
+        st = self.state
         self.step_index += 1
-        clearances = self.clearances(x, y, self.stamp)
-        collided = clearances.touched() is not None
         if collided:
-            # The body stops at contact: keep the last free pose, zero the speed.
             self.collisions += 1
             st.v = st.omega = 0.0
             self._last_command = None
         else:
-            st.x, st.y, st.theta, st.v, st.omega = x, y, theta, v, omega
-        return StepResult(collided=collided, clearances=clearances)
+            p = proposal
+            st.x, st.y, st.theta, st.v, st.omega = p.x, p.y, p.theta, p.v, p.omega
+        return StepResult(collided=collided, clearances=proposal.clearances)
+
+    def hold(self) -> None:
+        """A period at rest where the body is (a fleet robot whose run is over stays in the world)."""
+        self.step_index += 1
+        self.state.v = self.state.omega = 0.0
+
+    def step(self) -> StepResult:
+        """Advance one period under the command in force; a collision stops the robot at contact."""
+        proposal = self.propose()
+        return self.commit(proposal, proposal.clearances.touched() is not None)
 
 
 @dataclass

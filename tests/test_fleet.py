@@ -1,0 +1,148 @@
+"""Fleets without a network: the scenario format, the shared world, what each planner sees of the others,
+mutual avoidance and the fleet summary (design.md "Fleets")."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apfnav.common.field import neighbour_forces
+from apfnav.common.fleet import FleetKeys, FleetTable, choose_robots, parse_shard, shard_robots
+from apfnav.common.messages import Odometry, Twist
+from apfnav.common.scenario import Fleet, ScenarioError, load_world, parse_world
+from apfnav.services.graph import run_fleet_in_process
+from apfnav.services.sim.fleet import FleetSim
+
+HERE = Path(__file__).parent
+
+SWAP = """
+name = "swap"
+time_limit_s = 60.0
+[workspace]
+x_min = 0.0
+x_max = 6.0
+y_min = 0.0
+y_max = 3.0
+[[robots]]
+name = "a"
+start = { x = 1.0, y = 1.5, theta = 0.0 }
+goal = { x = 5.0, y = 1.5 }
+[[robots]]
+name = "b"
+start = { x = 5.0, y = 1.5, theta = 3.1416 }
+goal = { x = 1.0, y = 1.5 }
+"""
+
+
+def swap(text: str = SWAP) -> Fleet:
+    fleet = parse_world(text, "swap.toml", "toml")
+    assert isinstance(fleet, Fleet)
+    return fleet
+
+
+def test_a_fleet_file_gives_each_robot_a_single_robot_scenario_in_the_same_world():
+    fleet = load_world("fleet_circle8")
+    assert isinstance(fleet, Fleet) and fleet.names == [f"r{i}" for i in range(1, 9)]
+    r3 = fleet.member("r3")
+    assert (r3.start.x, r3.start.y, r3.goal.x, r3.goal.y) == (3.5, 6.0, 3.5, 1.0)
+    assert r3.workspace == fleet.workspace and r3.robot_radius == 0.22 and r3.time_limit_s == 180.0
+    with pytest.raises(KeyError, match="no robot 'r9'"):
+        fleet.member("r9")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (('name = "b"', 'name = "a"'), r"robot name 'a' is used twice - at `\$.robots\[1\].name`"),
+        (('name = "b"', 'name = "B"'), r"robots\[1\].name"),
+        (("x = 5.0, y = 1.5, theta = 3.1416", "x = 1.3, y = 1.5, theta = 3.1416"), "overlap at their starts"),
+        (("goal = { x = 1.0, y = 1.5 }", "goal = { x = 5.2, y = 1.6 }"), "'a' and 'b' overlap at their goals"),
+        (("goal = { x = 5.0, y = 1.5 }", "goal = { x = 5.9, y = 1.5 }"), r"does not fit .*robots\[0\]"),
+        (('name = "swap"', 'name = "swap"\nstart = { x = 1.0, y = 1.0 }'), "not `start`/`goal`"),
+    ],
+)
+def test_a_bad_fleet_is_refused_naming_the_robot_and_the_field(change, message):
+    with pytest.raises(ScenarioError, match=message):
+        swap(SWAP.replace(*change, 1) if change[0] != 'name = "b"' else SWAP.replace(*change))
+
+
+def test_shards_split_a_fleet_by_the_scenarios_order_and_robots_must_exist():
+    names = [f"r{i}" for i in range(1, 8)]
+    assert shard_robots(names, 1, 2) == ["r1", "r3", "r5", "r7"] and shard_robots(names, 2, 2) == ["r2", "r4", "r6"]
+    assert sorted(shard_robots(names, 1, 3) + shard_robots(names, 2, 3) + shard_robots(names, 3, 3)) == sorted(names)
+    assert parse_shard("2/3") == (2, 3)
+    for bad in ("0/2", "3/2", "x", "1/2/3"):
+        with pytest.raises(ValueError, match="--shard"):
+            parse_shard(bad)
+    assert choose_robots(names, ["r2"], None) == ["r2"] and choose_robots(names, None, None) == names
+    with pytest.raises(ValueError, match="no robot r9"):
+        choose_robots(names, ["r1", "r9"], None)
+    keys = FleetKeys("fleet")
+    assert keys.robot("r2").odom == "fleet/r2/odom" and keys.every("alive/apf") == "fleet/*/alive/apf"
+    assert keys.robot_of("fleet/r2/cmd_vel") == "r2" and keys.robot_of("robot/odom") is None
+
+
+def test_a_planner_sees_the_others_from_their_odometry_strictly_older_than_its_own_carried_forward():
+    table = FleetTable(radius_m=0.22)
+    table.update("a", Odometry(0.0, 1.0, 1.0, 0.0))
+    table.update("b", Odometry(0.0, 3.0, 1.0, math.pi, v=0.2))
+    assert table.neighbours_of("a", 0.0).shape == (0, 5)  # nothing is older than step 0
+    table.update("b", Odometry(0.02, 2.996, 1.0, math.pi, v=0.2))  # b's step 1 came before a's
+    rows = table.neighbours_of("a", 0.02)
+    # b's step 0, carried 0.02 s forward at its velocity: whatever arrived first within step 1.
+    assert rows == pytest.approx(np.array([[3.0 - 0.2 * 0.02, 1.0, -0.2, 0.2 * math.sin(math.pi), 0.22]]))
+    table.update("a", Odometry(0.02, 1.0, 1.0, 0.0))
+    assert table.neighbours_of("b", 0.02)[0, :2] == pytest.approx([1.0, 1.0])
+    assert table.neighbours_of("a", 0.04)[0, 0] == pytest.approx(2.996 - 0.2 * 0.02)  # now step 1 is older
+
+
+def test_keep_right_pushes_a_robot_to_its_right_past_one_ahead_and_not_past_one_behind():
+    ahead = np.array([[1.0, 0.0, 0.0, 0.0, 0.22]])  # a robot 1 m ahead on the way to go (+x)
+    fx, fy, nearest = neighbour_forces(0.0, 0.0, 1.0, 0.0, ahead, 0.22, 0.4, 1.0, 1.0, 1e-3)
+    assert nearest == pytest.approx(0.56) and fx < 0.0 and fy == pytest.approx(fx)  # back and right, equally
+    behind = np.array([[-1.0, 0.0, 0.0, 0.0, 0.22]])
+    fx, fy, _ = neighbour_forces(0.0, 0.0, 1.0, 0.0, behind, 0.22, 0.4, 1.0, 1.0, 1e-3)
+    assert fx > 0.0 and fy == 0.0
+    far = np.array([[3.0, 0.0, 0.0, 0.0, 0.22]])
+    assert neighbour_forces(0.0, 0.0, 1.0, 0.0, far, 0.22, 0.4, 1.0, 1.0, 1e-3)[:2] == (0.0, 0.0)
+
+
+def test_robots_driven_into_each_other_touch_once_and_stop_and_each_lidar_sees_the_other():
+    sim = FleetSim(swap(SWAP.replace("x = 5.0, y = 1.5, theta", "x = 3.0, y = 1.5, theta")))
+    a_scan = sim.scans()["a"]  # a looks along +x from 0.064 m behind its centre: b's near side is 2 - 0.22 m off
+    assert a_scan.ranges_m[0] == pytest.approx(2.0 - 0.22 + 0.064, abs=0.05)
+    while sim.outcome is None:
+        sim.step({"a": Twist(sim.stamp, 0.26, 0.0), "b": Twist(sim.stamp, 0.26, 0.0)})
+    summary = sim.summary(wall_time_s=1.0, clock="lockstep", speed=0.0)
+    assert summary.outcome == "collision" and summary.robot_collisions == 1
+    assert {r.outcome for r in summary.robots.values()} == {"collision"}
+    assert summary.robots["a"].detail == "body touched another robot"
+    a, b = sim.robots["a"].state, sim.robots["b"].state
+    assert b.x - a.x >= 0.44 and a.v == b.v == 0.0  # stopped at the last free pose, not inside each other
+
+
+FLEET_SUITE = ["fleet_swap2", "fleet_cross4", "fleet_circle8", str(HERE / "scenarios/fleet_random12.toml")]
+
+
+@pytest.mark.parametrize("name", FLEET_SUITE)
+def test_the_fleet_suite_is_reached_without_a_robot_touching_another(name, capsys):
+    fleet = load_world(name)
+    summary = run_fleet_in_process(fleet)
+    assert summary.outcome == "reached", summary.detail
+    assert summary.robot_collisions == 0 and summary.collisions == 0
+    assert set(summary.robots) == set(fleet.names) and all(r.outcome == "reached" for r in summary.robots.values())
+    assert summary.min_clearance_m >= fleet.expected.min_clearance_m
+    if fleet.expected.max_time_s is not None:
+        assert summary.time_to_goal_s <= fleet.expected.max_time_s
+    assert summary.time_to_goal_s == max(r.time_to_goal_s for r in summary.robots.values())
+    with capsys.disabled():
+        clearance = summary.min_clearance_m
+        print(f"\n[fleet] {fleet.name}: all in at {summary.time_to_goal_s} s, min clearance {clearance:.3f} m")
+
+
+def test_two_robots_that_cannot_pass_in_a_corridor_end_as_a_fleet_deadlock():
+    corridor = SWAP.replace("y_max = 3.0", "y_max = 0.6").replace("y = 1.5", "y = 0.3")
+    summary = run_fleet_in_process(swap(corridor))
+    assert summary.outcome == "stalled" and summary.detail.startswith("fleet deadlock")
+    assert summary.robot_collisions == 0
