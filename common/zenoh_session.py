@@ -184,6 +184,10 @@ def _default_listen(mode: str, secure: bool) -> tuple[str, ...]:
     return ()
 
 
+#: Batches Zenoh may queue per link at the loop's priority before it drops (its default is 2).
+TX_QUEUE_BATCHES = 16
+
+
 def build_config(options: ConnectionOptions) -> zenoh.Config:
     """A :class:`zenoh.Config` for ``options`` (the only Zenoh config builder in apfnav)."""
     if options.config_file is not None:
@@ -205,6 +209,11 @@ def build_config(options: ConnectionOptions) -> zenoh.Config:
         ("connect/timeout_ms", str(options.connect_timeout_ms)),
         ("connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}'),
     ]
+    if options.config_file is None:
+        # The loop's keys go at interactive_high, each sample its own batch (express). Zenoh queues two
+        # batches per priority and link and then drops (congestion control "drop"): a fleet's step is a
+        # burst of one odometry, desired pose and command per robot, so the queue holds a step's worth.
+        settings.append(("transport/link/tx/queue/size/interactive_high", str(TX_QUEUE_BATCHES)))
     if options.connect:
         settings.append(("connect/endpoints", json.dumps(list(options.connect))))
     if options.secure_dir is not None:

@@ -27,10 +27,11 @@ import msgspec
 
 from apfnav.common.argtypes import positive_float
 from apfnav.common.codec import ODOMETRY, InvalidMessageError
+from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summary_to_json, write_summary
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
-from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
+from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
 from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import (
@@ -42,6 +43,7 @@ from apfnav.common.zenoh_session import (
     open_session,
     options_from_args,
 )
+from apfnav.services.fleet import fleet_namespace
 from apfnav.services.graph import (
     GraphSettings,
     add_obstacle_arguments,
@@ -98,21 +100,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_connection_args(parser)
 
 
-class Observer:
-    """The launcher's own session: the latest odometry (for the progress line) and who is alive."""
+class LatestOdometry:
+    """The newest valid odometry of one robot, polled (not a callback per 50 Hz sample: on 2 cores
+    every process woken per step slows the loop; the bench measures it)."""
 
     def __init__(self, transport: ZenohTransport, keys: Keys) -> None:
-        self.transport = transport
+        self._poll = transport.subscribe_latest(keys.odom)
         self._latest: Odometry | None = None
-        self.alive = AliveServices(transport, keys)
-        # Polled once a second, not a callback per 50 Hz sample: on 2 cores every process woken per step
-        # slows the loop (the bench measures it).
-        self._poll_odom = transport.subscribe_latest(keys.odom)
 
-    @property
-    def latest(self) -> Odometry | None:
-        """The newest valid odometry seen (polled now)."""
-        payload = self._poll_odom()
+    def get(self) -> Odometry | None:
+        payload = self._poll()
         if payload is not None:
             try:
                 self._latest = ODOMETRY.decode(payload)
@@ -120,7 +117,29 @@ class Observer:
                 pass  # the services count bad input; the progress line only needs good odometry
         return self._latest
 
-    def progress_line(self, scenario: Scenario) -> str | None:
+
+class Observer:
+    """The launcher's own session: the latest odometry of each robot (for the progress line) and who is alive."""
+
+    def __init__(self, transport: ZenohTransport, keys: Keys, scenario: Scenario | Fleet) -> None:
+        self.transport = transport
+        self.alive = AliveServices(transport, keys)
+        self.scenario = scenario
+        if isinstance(scenario, Fleet):
+            fleet = FleetKeys(keys.namespace)
+            self.robots = {name: LatestOdometry(transport, fleet.robot(name)) for name in scenario.names}
+        else:
+            self.robots = {"": LatestOdometry(transport, keys)}
+
+    @property
+    def latest(self) -> Odometry | None:
+        """The newest valid odometry seen of a one-robot run (polled now)."""
+        return self.robots[""].get() if "" in self.robots else None
+
+    def progress_line(self) -> str | None:
+        scenario = self.scenario
+        if isinstance(scenario, Fleet):
+            return self._fleet_line(scenario)
         odom = self.latest
         if odom is None:
             return None
@@ -130,9 +149,28 @@ class Observer:
             f"v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
         )
 
+    def _fleet_line(self, fleet: Fleet) -> str | None:
+        """Robots within their goal tolerance of all, and the one farthest from its goal."""
+        members = fleet.members()
+        seen = {name: odom for name, latest in self.robots.items() if (odom := latest.get()) is not None}
+        if not seen:
+            return None
+        distance = {n: math.hypot(o.x - members[n].goal.x, o.y - members[n].goal.y) for n, o in seen.items()}
+        arrived = sum(distance[n] <= members[n].goal_tolerance_m for n in distance)
+        worst = max(distance, key=distance.__getitem__)
+        stamp = max(o.stamp for o in seen.values())
+        return (
+            f"t={stamp:7.2f}s  robots at their goals {arrived}/{len(fleet.robots)}  "
+            f"farthest {worst} {distance[worst]:6.3f} m from its goal"
+        )
 
-def error_summary(scenario: Scenario, detail: str, wall_s: float, last: Odometry | None) -> RunSummary:
-    """The summary of a run that ended without the sim's: the last odometry seen (or the start) as its end."""
+
+def error_summary(scenario: Scenario | Fleet, detail: str, wall_s: float, last: Odometry | None) -> RunSummary:
+    """The summary of a run that ended without the sim's: the last odometry seen (or the start) as its end
+    (a fleet's: its first robot's start, with no per-robot summaries)."""
+    if isinstance(scenario, Fleet):
+        first = scenario.member(scenario.names[0])
+        return msgspec.structs.replace(error_summary(first, detail, wall_s, None), scenario=scenario.name)
     x, y, theta = (last.x, last.y, last.theta) if last else (scenario.start.x, scenario.start.y, scenario.start.theta)
     return RunSummary(
         scenario=scenario.name,
@@ -173,14 +211,26 @@ def format_summary(summary: RunSummary) -> str:
             f"collisions       {summary.collisions}   stalls {summary.stalls}",
             f"steps/s          {summary.steps_per_s}   wall {summary.wall_time_s} s",
             f"loop latency     p50 {lat and lat.p50} us  p99 {lat and lat.p99} us",
+            *_fleet_lines(summary),
         ]
     )
+
+
+def _fleet_lines(summary: RunSummary) -> list[str]:
+    """A fleet summary's own part: robot-to-robot contacts, then one line per robot."""
+    if summary.robots is None:
+        return []
+    lines = [f"robot contacts   {summary.robot_collisions}   robots {len(summary.robots)}"]
+    for name, robot in summary.robots.items():
+        clearance = _metres(robot.min_clearance_m)
+        lines.append(f"  {name:<14} {robot.outcome:<11} at {robot.time_to_goal_s} s  min clearance {clearance}")
+    return lines
 
 
 class Launch:
     """One ``apfnav run``: the processes, the observer session, and how the run ended."""
 
-    def __init__(self, args: argparse.Namespace, scenario: Scenario, options: ConnectionOptions) -> None:
+    def __init__(self, args: argparse.Namespace, scenario: Scenario | Fleet, options: ConnectionOptions) -> None:
         self.args = args
         self.scenario = scenario
         self.options = options
@@ -204,7 +254,7 @@ class Launch:
             router = start_router(self.group, str(self.options.secure_dir) if self.options.secure_dir else None)
             self.options = dataclasses.replace(self.options, connect=(router.endpoint,))
         try:
-            self.observer = Observer(ZenohTransport(open_session(self.options)), self.keys)
+            self.observer = Observer(ZenohTransport(open_session(self.options)), self.keys, self.scenario)
         except ConfigError as exc:
             print(f"apfnav run: progress display off: {exc}", file=sys.stderr)
 
@@ -254,7 +304,7 @@ class Launch:
                 self.stop_reason = f"no result within {wall_timeout:.0f} wall seconds"
                 return
             if not args.quiet and self.observer is not None and time.monotonic() >= next_line:
-                line = self.observer.progress_line(self.scenario)
+                line = self.observer.progress_line()
                 if line:
                     print(line, file=sys.stderr, flush=True)
                 next_line += 1.0
@@ -307,6 +357,16 @@ class Launch:
             return self.result(summary_path)
 
 
+def fleet_flags(args: argparse.Namespace) -> None:
+    """ValueError for what a fleet run does not do (yet): one process for all, a bag."""
+    if args.composed:
+        raise ValueError("--composed runs one robot; a fleet runs as sim, apf and lyapunov processes")
+    if args.record or args.view or args.serve:
+        raise ValueError("--record/--view/--serve show one robot; for a fleet run apfnav bridge beside it")
+    if args.bag:
+        raise ValueError("--bag records one robot; record a robot of a fleet with apfnav record --ns fleet/<name>")
+
+
 def missing_extra(args: argparse.Namespace) -> None:
     """ValueError naming the extra a flag needs when it is not installed (checked before anything starts)."""
     if (args.record or args.view or args.serve) and importlib.util.find_spec("rerun") is None:
@@ -317,7 +377,10 @@ def missing_extra(args: argparse.Namespace) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_world(args.scenario)
+        if isinstance(scenario, Fleet):
+            args.ns = fleet_namespace(args.ns)  # the fleet's robots under <ns>/<name>/, "fleet" by default
+            fleet_flags(args)
         options = options_from_args(args)
         if options.mode == "router":
             raise ValueError("--mode router: the services are peers or clients of a router, not routers")

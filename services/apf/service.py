@@ -17,14 +17,19 @@ from __future__ import annotations
 
 import argparse
 import threading
+from collections.abc import Callable
+
+import numpy as np
 
 from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
+from apfnav.common.fleet import FleetTable
 from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry, Workspace
 from apfnav.common.scenario import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, run_service
 from apfnav.services.apf.core import ApfPlanner, scan_feed
 from apfnav.services.apf.route import window_around
-from apfnav.services.graph import add_member_arguments, build_planner, planner_from_args
+from apfnav.services.fleet import FleetDispatch, RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
+from apfnav.services.graph import PlannerSettings, add_member_arguments, build_planner, planner_from_args
 
 SERVICE = "apf"
 
@@ -37,9 +42,11 @@ class ApfService:
         goal: Goal | None,
         obstacles: ObstacleSource = "map",
         workspace: Workspace | None = None,
+        neighbours: Callable[[Odometry], np.ndarray] | None = None,
     ) -> None:
         self.shell = shell
         self.planner = planner
+        self._neighbours = neighbours  # a fleet's other robots at an odometry's time ((R1)-(R3))
         self._lock = threading.Lock()
         self._scan_feed = scan_feed(planner) if obstacles == "scan" else None
         self._have_map = obstacles == "scan"  # the scan is the world: nothing to wait for
@@ -100,6 +107,8 @@ class ApfService:
                     goal = self.planner.goal
                     self.planner.set_window(window_around(odom.x, odom.y, goal.x, goal.y))
                 self._scan_feed.on_odom(odom)
+            if self._neighbours is not None:
+                self.planner.set_neighbours(self._neighbours(odom))
             desired = self.planner.step(odom)
             plan = self.planner.take_route_plan(odom.stamp)
         self._desired.put(desired)
@@ -113,10 +122,13 @@ class ApfService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_member_arguments(parser, SERVICE)
+    add_fleet_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     settings = planner_from_args(args)
+    if names_a_fleet(args):
+        return run_fleet_planner(args, settings)
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
         planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
@@ -124,3 +136,21 @@ def main(args: argparse.Namespace) -> int:
         return ApfService(shell, planner, setup.goal, args.obstacles, workspace)
 
     return run_service(SERVICE, args, build)
+
+
+def run_fleet_planner(args: argparse.Namespace, settings: PlannerSettings) -> int:
+    """One planner for the robots of a fleet this process serves; each sees every robot's odometry
+    (:class:`FleetTable`, one for the process) for mutual avoidance."""
+    tables: list[FleetTable] = []
+
+    def build(shell: RobotShell, setup: ServiceSetup, dispatch: FleetDispatch) -> ApfService:
+        if not tables:
+            tables.append(FleetTable(setup.robot_radius_m))
+            dispatch.observe("odom", ODOMETRY, tables[0].update)
+        table, name = tables[0], shell.name
+        planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
+        workspace = setup.scenario.workspace if setup.scenario is not None else None
+        others = lambda odom: table.neighbours_of(name, odom.stamp)  # noqa: E731 - bound per robot
+        return ApfService(shell, planner, setup.goal, args.obstacles, workspace, neighbours=others)  # type: ignore[arg-type]
+
+    return run_fleet_member(SERVICE, args, build)

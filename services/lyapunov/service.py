@@ -18,6 +18,7 @@ from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
 from apfnav.common.scenario import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, run_service
+from apfnav.services.fleet import add_fleet_arguments, names_a_fleet, run_fleet_member
 from apfnav.services.graph import add_member_arguments, build_controller, controller_from_args
 from apfnav.services.lyapunov.core import CommandMatcher, Controller, monitor_scan_feed
 
@@ -99,13 +100,16 @@ class LyapunovService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_member_arguments(parser, SERVICE)
+    add_fleet_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     settings = controller_from_args(args)
 
-    def build(shell: ServiceShell, setup: ServiceSetup) -> LyapunovService:
+    def build(shell: ServiceShell, setup: ServiceSetup, *_fleet: object) -> LyapunovService:
         controller = build_controller(settings, setup.robot_radius_m)
         return LyapunovService(shell, controller, setup.goal, settings.planner, args.obstacles)
 
+    if names_a_fleet(args):  # one controller per robot it serves, each following its robot's planner
+        return run_fleet_member(SERVICE, args, build)  # type: ignore[arg-type]
     return run_service(SERVICE, args, build)

@@ -207,9 +207,9 @@ class FleetSim:
                 f"fleet deadlock: no robot got {self.deadlock.progress_m * 100:.0f} cm nearer its goal for "
                 f"{self.deadlock.window_s:g} s ({', '.join(running)} still out)"
             )
-            self._end_all("stalled", detail)
+            self.end_all("stalled", detail)
         elif self.stamp >= self.fleet.time_limit_s - 1e-9:
-            self._end_all("timeout", f"time limit of {self.fleet.time_limit_s} s of sim time")
+            self.end_all("timeout", f"time limit of {self.fleet.time_limit_s} s of sim time")
 
     def _name_deadlock(self) -> None:
         """Robots whose planners each reported a stall with another stalled robot within reach were
@@ -221,7 +221,7 @@ class FleetSim:
         if locked and self.outcome_detail is None:
             self.outcome_detail = f"fleet deadlock: {', '.join(locked)} stalled within reach of each other"
 
-    def _end_all(self, outcome: str, detail: str) -> None:
+    def end_all(self, outcome: str, detail: str) -> None:
         self.outcome_detail = detail
         for name in self.running:
             self.recorders[name].finish(outcome, detail)  # type: ignore[arg-type]

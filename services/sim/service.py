@@ -30,9 +30,10 @@ from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import TWIST, InvalidMessageError
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
-from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
+from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import ServiceShell
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
+from apfnav.services.fleet import fleet_namespace
 from apfnav.services.graph import add_sim_arguments, build_sim, sim_config_from_args
 from apfnav.services.sim.core import SimConfig, step_episode
 
@@ -318,7 +319,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_world(args.scenario)
+        if isinstance(scenario, Fleet):  # the fleet's keys: <ns>/<robot>/..., ns "fleet" unless given
+            args.ns = fleet_namespace(args.ns)
         options = options_from_args(args, identity=SERVICE)
         keys = Keys(args.ns)
     except (ScenarioError, ConfigError, ValueError) as exc:
@@ -326,7 +329,13 @@ def main(args: argparse.Namespace) -> int:
         return 2
     with ServiceShell.connect(SERVICE, options, keys) as shell:
         shell.install_signal_handlers()
-        service = SimService(shell, scenario, sim_config_from_args(args), EpisodeSettings.from_args(args))
+        config, episode = sim_config_from_args(args), EpisodeSettings.from_args(args)
+        if isinstance(scenario, Fleet):
+            from apfnav.services.sim.fleet_service import FleetSimService  # imports this module
+
+            service: SimService | FleetSimService = FleetSimService(shell, scenario, config, episode)
+        else:
+            service = SimService(shell, scenario, config, episode)
         shell.start_status()
         summary = service.run_episode()
         if args.summary is not None:
