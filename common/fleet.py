@@ -95,12 +95,14 @@ class FleetTable:
     def __init__(self, radius_m: float) -> None:
         self.radius_m = radius_m
         self._index: dict[str, int] = {}
+        self._by_name: list[tuple[str, int]] = []  # sorted: the rows' order, whatever the arrival order
         self._current: list[Odometry | None] = []
         self._previous: list[Odometry | None] = []
 
     def _slot(self, name: str) -> int:
         if name not in self._index:
             self._index[name] = len(self._current)
+            self._by_name = sorted(self._index.items())
             self._current.append(None)
             self._previous.append(None)
         return self._index[name]
@@ -121,7 +123,7 @@ class FleetTable:
     def neighbours_of(self, name: str, stamp: float) -> np.ndarray:
         """(n, 5) rows (x, y, vx, vy, radius) of the other robots at sim time ``stamp``."""
         rows = []
-        for other, i in self._index.items():
+        for other, i in self._by_name:  # by name: the field's sums come out the same on every host
             if other == name:
                 continue
             odom = self._current[i]

@@ -5,12 +5,14 @@ import shutil
 import subprocess
 import uuid
 
+import msgspec
 import pytest
 import yaml
 
 from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
-from apfnav.services.graph import GraphSettings, member_argv
+from apfnav.common.scenario import load_world
+from apfnav.services.graph import GraphSettings, member_argv, run_fleet_in_process
 from tests.integration.conftest import REPO
 
 pytestmark = pytest.mark.integration
@@ -94,9 +96,8 @@ def can_make_namespaces() -> bool:
     return os.geteuid() == 0 and shutil.which("ip") is not None
 
 
-@pytest.fixture
-def hosts():
-    namespaces = Namespaces(["router", "sim", "apf", "lyapunov"])
+def made_namespaces(names: list[str]):
+    namespaces = Namespaces(names)
     try:
         namespaces.create()
         yield namespaces
@@ -104,6 +105,16 @@ def hosts():
         namespaces.delete()
         leftover = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
         assert namespaces.tag not in leftover
+
+
+@pytest.fixture
+def hosts():
+    yield from made_namespaces(["router", "sim", "apf", "lyapunov"])
+
+
+@pytest.fixture
+def fleet_hosts():
+    yield from made_namespaces(["router", "sim", "shard1", "shard2"])
 
 
 @pytest.mark.skipif(not can_make_namespaces(), reason="network namespaces need root and iproute2")
@@ -148,3 +159,34 @@ def test_health_check_says_alive_not_alive_and_gives_up_on_a_missing_router(rout
     assert health("lyapunov", "--connect", router).returncode == 1  # not started
     unreachable = health("router", "--connect", f"tcp/127.0.0.1:{free_loopback_port()}", "--timeout-s", "1")
     assert unreachable.returncode == 1 and "cannot open" in unreachable.stderr
+
+
+@pytest.mark.skipif(not can_make_namespaces(), reason="network namespaces need root and iproute2")
+def test_a_fleet_with_its_planner_split_over_two_hosts_and_the_sim_on_a_third(fleet_hosts, processes, tmp_path, capsys):
+    """fleet_cross4 in lockstep: planner shard 1/2 (r1, r3) and 2/2 (r2, r4) each on a host of its own,
+    the sim with the controller on a third, one router on a fourth."""
+    hosts = fleet_hosts
+    router = f"tcp/{hosts.address['router']}:7447"
+    processes.start("router", hosts.argv("router", apfnav_argv("router", "--listen", router)))
+
+    def on(host: str, *argv: str) -> list[str]:
+        connection = ["--connect", router, "--listen", f"tcp/{hosts.address[host]}:0"]
+        return hosts.argv(host, apfnav_argv(*argv, *connection))
+
+    for k in (1, 2):
+        processes.start(f"apf{k}", on(f"shard{k}", "apf", "--scenario", "fleet_cross4", "--shard", f"{k}/2"))
+    processes.start("lyapunov", on("sim", "lyapunov", "--scenario", "fleet_cross4"))
+    summary_path = tmp_path / "summary.json"
+    sim = processes.start("sim", on("sim", "sim", "fleet_cross4", "--lockstep", "--summary", str(summary_path)))
+    assert sim.popen.wait(timeout=180) == 0
+    summary = summary_from_json(summary_path.read_bytes())
+    assert summary.outcome == "reached" and summary.robot_collisions == 0 and summary.lockstep_timeouts == 0
+    in_process = run_fleet_in_process(load_world("fleet_cross4"))
+    timing = ("wall_time_s", "steps_per_s", "loop_latency_us", "robots")
+    # Across hosts, the very run the in-process fleet loop computes (all but the timings).
+    assert summary == msgspec.structs.replace(in_process, **{f: getattr(summary, f) for f in timing})
+    ends = {n: (r.final_x, r.final_y, r.time_to_goal_s) for n, r in in_process.robots.items()}
+    assert {n: (r.final_x, r.final_y, r.time_to_goal_s) for n, r in summary.robots.items()} == ends
+    lat = summary.loop_latency_us
+    with capsys.disabled():
+        print(f"\n[fleet, 4 namespaces, lockstep] {summary.steps_per_s} steps/s, p50 {lat.p50} us, p99 {lat.p99} us")
