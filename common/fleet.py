@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,6 +27,7 @@ class FleetKeys:
     """The keys of a fleet under one namespace: each robot's :class:`Keys`, and the wildcards over them."""
 
     namespace: str = DEFAULT_FLEET_NAMESPACE
+    _split: dict[str, tuple[str | None, str]] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         Keys(self.namespace)  # validates the namespace
@@ -39,11 +41,19 @@ class FleetKeys:
 
     def robot_of(self, key: str) -> str | None:
         """The robot a concrete key belongs to, or None when the key is not a robot's."""
-        rest = key.removeprefix(self.namespace + "/")
-        if rest == key:
-            return None
-        name = rest.split("/", 1)[0]
-        return name if _ROBOT.match(name) else None
+        return self.split(key)[0]
+
+    def split(self, key: str) -> tuple[str | None, str]:
+        """(robot, topic) of a concrete key (``fleet/r1/alive/apf`` → ``("r1", "alive/apf")``); (None, "")
+        when the key is not a robot's. Remembered per key: it is asked for every sample."""
+        known = self._split.get(key)
+        if known is None:
+            rest = key.removeprefix(self.namespace + "/")
+            name, _, topic = rest.partition("/")
+            known = (name, topic) if rest != key and _ROBOT.match(name) else (None, "")
+            if len(self._split) < 100_000:  # bounded: garbage keys cannot grow it for ever
+                self._split[key] = known
+        return known
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -95,43 +105,57 @@ class FleetTable:
     def __init__(self, radius_m: float) -> None:
         self.radius_m = radius_m
         self._index: dict[str, int] = {}
-        self._by_name: list[tuple[str, int]] = []  # sorted: the rows' order, whatever the arrival order
-        self._current: list[Odometry | None] = []
-        self._previous: list[Odometry | None] = []
+        self._names: list[str] = []
+        # Per robot, sorted by name (the rows' order, whatever the arrival order: the field's sums come
+        # out the same on every host): (x, y, vx, vy, stamp) now and one odometry before; NaN: none.
+        self._current = np.empty((0, 5))
+        self._previous = np.empty((0, 5))
+        # One robot's update never interleaves with another's read (they run on different threads).
+        self._lock = threading.Lock()
 
     def _slot(self, name: str) -> int:
         if name not in self._index:
-            self._index[name] = len(self._current)
-            self._by_name = sorted(self._index.items())
-            self._current.append(None)
-            self._previous.append(None)
+            names = sorted([*self._names, name])
+            order = [self._index.get(n, -1) for n in names]
+            blank = np.full((1, 5), np.nan)
+            self._current = np.vstack([self._current, blank])[order]
+            self._previous = np.vstack([self._previous, blank])[order]
+            self._names = names
+            self._index = {n: i for i, n in enumerate(names)}
         return self._index[name]
 
     def update(self, name: str, odom: Odometry) -> None:
         """Note robot ``name``'s odometry (a re-send of the same stamp changes nothing)."""
+        with self._lock:
+            self._update(name, odom)
+
+    def _update(self, name: str, odom: Odometry) -> None:
         i = self._slot(name)
-        current = self._current[i]
-        if current is not None and current.stamp == odom.stamp:
-            self._current[i] = odom
+        stamp = self._current[i, 4]
+        row = (odom.x, odom.y, odom.v * math.cos(odom.theta), odom.v * math.sin(odom.theta), odom.stamp)
+        if stamp == odom.stamp:
+            self._current[i] = row
             return
-        if current is not None and odom.stamp < current.stamp:  # a restarted sim: history starts again
-            self._previous[i] = None
+        if odom.stamp < stamp:  # a restarted sim: history starts again
+            self._previous[i] = np.nan
         else:
-            self._previous[i] = current
-        self._current[i] = odom
+            self._previous[i] = self._current[i]
+        self._current[i] = row
 
     def neighbours_of(self, name: str, stamp: float) -> np.ndarray:
         """(n, 5) rows (x, y, vx, vy, radius) of the other robots at sim time ``stamp``."""
-        rows = []
-        for other, i in self._by_name:  # by name: the field's sums come out the same on every host
-            if other == name:
-                continue
-            odom = self._current[i]
-            if odom is None or odom.stamp >= stamp - 1e-9:
-                odom = self._previous[i]
-            if odom is None or odom.stamp >= stamp - 1e-9 or stamp - odom.stamp > self.max_age_s:
-                continue
-            vx, vy = odom.v * math.cos(odom.theta), odom.v * math.sin(odom.theta)
-            ahead = stamp - odom.stamp
-            rows.append((odom.x + vx * ahead, odom.y + vy * ahead, vx, vy, self.radius_m))
-        return np.asarray(rows, dtype=float).reshape(-1, 5)
+        with self._lock:
+            current, previous, mine = self._current.copy(), self._previous.copy(), self._index.get(name)
+        use_previous = ~(current[:, 4] < stamp - 1e-9)  # NaN compares False: no current, use previous
+        rows = np.where(use_previous[:, None], previous, current)
+        ahead = stamp - rows[:, 4]
+        keep = (ahead > 1e-9) & (ahead <= self.max_age_s)  # NaN: no odometry old enough
+        if mine is not None:
+            keep[mine] = False
+        rows, ahead = rows[keep], ahead[keep]
+        out = np.empty((len(rows), 5))
+        out[:, 0] = rows[:, 0] + rows[:, 2] * ahead
+        out[:, 1] = rows[:, 1] + rows[:, 3] * ahead
+        out[:, 2:4] = rows[:, 2:4]
+        out[:, 4] = self.radius_m
+        return out

@@ -207,11 +207,11 @@ class ServiceShell:
         Called once the service's subscriptions exist, so "alive" means "listening".
         """
         self.transport.declare_token(self.keys.alive(self.name))
-        self.publish_status()
+        self._publish_status()
 
         def _loop() -> None:
             while not self.stop_event.wait(period_s):
-                self.publish_status()
+                self._publish_status()
 
         threading.Thread(target=_loop, name=f"{self.name}-status", daemon=True).start()
 
@@ -230,7 +230,7 @@ class ServiceShell:
         self.close()
 
     # -- status --------------------------------------------------------------
-    def publish_status(self) -> None:
+    def _publish_status(self) -> None:
         try:
             self._status_publisher.put(encode(self.board.snapshot()))
         except Exception as exc:  # a closed session during shutdown
@@ -239,7 +239,7 @@ class ServiceShell:
     def set_state(self, state: ServiceState, detail: str | None = None) -> None:
         if self.board.update(state, detail):
             self.log.info("state %s%s", state, f": {detail}" if detail else "")
-            self.publish_status()
+            self._publish_status()
 
     def note_stamp(self, stamp: float) -> None:
         self.board.last_stamp = stamp
@@ -256,31 +256,31 @@ class ServiceShell:
         publisher = self.transport.publisher(key, express=express, block_when_congested=block_when_congested)
         return CountingPublisher(self.board, publisher)
 
-    def subscribe(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> None:
-        """Call ``handler`` with each valid message on ``key``; count and drop the rest."""
-        self.subscribe_keyed(key, codec, lambda _key, message: handler(message))
+    def subscribe(self, key: str, codec: Codec[T], handler: Callable[..., None], *, keyed: bool = False) -> None:
+        """Call ``handler(message)`` with each valid message on ``key``; count and drop the rest.
 
-    def subscribe_keyed(self, key_expr: str, codec: Codec[T], handler: Callable[[str, T], None]) -> None:
-        """:meth:`subscribe` for a key expression that may match many keys (``fleet/*/odom``):
-        ``handler(key, message)`` is told which key each message came on."""
+        ``keyed``: ``key`` may match many keys (``fleet/*/odom``), and ``handler(key, message)`` is told
+        which one each message came on.
+        """
 
         times = self.board.handler_times
 
-        def _on_payload(key: str, payload: bytes) -> None:
+        def _on_payload(sample_key: str, payload: bytes) -> None:
             times.arrived()
             self.board.count(received=1)
             try:
                 message = codec.decode(payload)
             except InvalidMessageError as exc:
-                self._reject(key, str(exc))
+                self._reject(sample_key, str(exc))
             else:
-                self._guarded(key, lambda m: handler(key, m), message)
+                self.guarded(sample_key, (lambda m: handler(sample_key, m)) if keyed else handler, message)
             finally:
                 times.done()
 
-        self.transport.subscribe(key_expr, _on_payload)
+        self.transport.subscribe(key, _on_payload)
 
-    def _guarded(self, key: str, handler: Callable[[T], None], message: T) -> None:
+    def guarded(self, key: str, handler: Callable[[T], None], message: T) -> None:
+        """``handler(message)``, counting (not raising) a rejection or a failure, as for a subscription."""
         try:
             handler(message)
         except InvalidMessageError as exc:  # valid encoding, invalid meaning (e.g. a backward stamp)
@@ -316,7 +316,7 @@ class ServiceShell:
             while not self.stop_event.is_set():
                 value = self._query_once(key, codec)
                 if value is not None:
-                    self._guarded(key, handler, value)
+                    self.guarded(key, handler, value)
                     return
                 self.stop_event.wait(0.2)
 

@@ -65,11 +65,19 @@ def fleet_namespace(namespace: str) -> str:
 class FleetDispatch:
     """The process's shared subscriptions: one per topic, handed to the robots by their key."""
 
-    def __init__(self, shell: ServiceShell, keys: FleetKeys, service: str) -> None:
+    def __init__(
+        self, shell: ServiceShell, keys: FleetKeys, service: str, newest_only: frozenset[str] = frozenset()
+    ) -> None:
         self.shell = shell
         self.keys = keys
         self.service = service
         self._lock = threading.Lock()
+        # Topics whose robots' handlers see only each robot's newest message (see :meth:`_worker`).
+        self._newest_only = newest_only
+        self._pending: dict[tuple[str, str], object] = {}
+        self._pending_ready = threading.Condition()
+        if newest_only:
+            threading.Thread(target=self._worker, name=f"{service}-newest", daemon=True).start()
         # topic -> robot -> handlers; topic -> handlers that see every robot's messages (name, message)
         self._handlers: dict[str, dict[str, list[Callable[[object], None]]]] = {}
         self._observers: dict[str, list[Callable[[str, object], None]]] = {}
@@ -85,16 +93,41 @@ class FleetDispatch:
         self._handlers[topic] = {}
         self._observers.setdefault(topic, [])
 
+        newest_only = topic in self._newest_only
+
         def on_message(key: str, message: object) -> None:
-            name = self.keys.robot_of(key)
-            if name is None or key != self.keys.robot(name).namespace + "/" + topic:
-                return  # a deeper key under the wildcard (fleet/x/status/...) is not this topic
+            name, its_topic = self.keys.split(key)
+            if name is None or its_topic != topic:
+                return  # not a robot's key of this topic
             for observer in self._observers[topic]:
                 observer(name, message)
+            if newest_only:
+                with self._pending_ready:
+                    self._pending[(topic, name)] = message
+                    self._pending_ready.notify()
+                return
             for handler in self._handlers[topic].get(name, ()):
                 handler(message)
 
-        self.shell.subscribe_keyed(self.keys.every(topic), codec, on_message)
+        self.shell.subscribe(self.keys.every(topic), codec, on_message, keyed=True)
+
+    def _worker(self) -> None:
+        """Hands each robot's newest pending message to its handlers, on a thread of its own.
+
+        The Zenoh thread only files a sample (a robot's newer one replaces its older); when a step's
+        work for many robots takes longer than a period, an odometry already superseded is never
+        planned for (the sim applies the newest command anyway), so the process cannot fall ever
+        further behind. In lockstep nothing is superseded: the sim sends step k + 1 only once every
+        robot has answered step k.
+        """
+        while not self.shell.stop_event.is_set():
+            with self._pending_ready:
+                while not self._pending and not self.shell.stop_event.is_set():
+                    self._pending_ready.wait(0.5)
+                batch, self._pending = self._pending, {}
+            for (topic, name), message in batch.items():
+                for handler in self._handlers.get(topic, {}).get(name, ()):
+                    self.shell.guarded(f"{self.keys.robot(name).namespace}/{topic}", handler, message)
 
     def route(self, topic: str, codec: Codec[T], name: str, handler: Callable[[T], None]) -> None:
         with self._lock:
@@ -138,13 +171,12 @@ class FleetDispatch:
             self.shell.transport.watch_tokens(self.keys.every("alive/*"), self._on_token)
 
     def _on_token(self, key: str, alive: bool) -> None:
-        name = self.keys.robot_of(key)
-        prefix = None if name is None else self.keys.robot(name).alive("")
-        if name is None or prefix is None or not key.startswith(prefix):
+        name, topic = self.keys.split(key)
+        if name is None or not topic.startswith("alive/"):
             return
         for callback in self._alive.get(name, ()):
             try:
-                callback(key.removeprefix(prefix), alive)
+                callback(topic.removeprefix("alive/"), alive)
             except Exception:
                 self.shell.log.exception("liveliness handler failed")
 
@@ -184,7 +216,10 @@ class RobotShell:
         return key.removeprefix(self._prefix)
 
     def publisher(self, key: str, *, express: bool = True, block_when_congested: bool = False) -> CountingPublisher:
-        return self.dispatch.shell.publisher(key, express=express, block_when_congested=block_when_congested)
+        """A publisher on one of this robot's keys, batched whatever ``express`` says: the process answers
+        a step's burst of many robots, and batches carry them in a few writes instead of one each."""
+        del express
+        return self.dispatch.shell.publisher(key, express=False, block_when_congested=block_when_congested)
 
     def subscribe(self, key: str, codec: Codec[T], handler: Callable[[T], None]) -> None:
         self.dispatch.route(self._topic(key), codec, self.name, handler)
@@ -237,6 +272,7 @@ def run_fleet_member(
     service: str,
     args: argparse.Namespace,
     build: Callable[[RobotShell, ServiceSetup, FleetDispatch], object],
+    newest_only: frozenset[str] = frozenset(),
 ) -> int:
     """Resolve the robots (exit 2 on bad input), open one session, build each robot's service on its
     :class:`RobotShell`, declare the robots' tokens, run until a signal."""
@@ -249,7 +285,7 @@ def run_fleet_member(
     first = next(iter(members.setups.values()))
     with ServiceShell.connect(members.process_name, first.options, Keys(keys.namespace)) as shell:
         shell.install_signal_handlers()
-        dispatch = FleetDispatch(shell, keys, service)
+        dispatch = FleetDispatch(shell, keys, service, newest_only)
         for name, setup in members.setups.items():
             build(RobotShell(dispatch, name), setup, dispatch)
         dispatch.declare_robots(members.robots)

@@ -396,6 +396,11 @@ class ApfPlanner:
         if not near.size:
             return forces
         cfg = self.config
+        dx, dy = odom.x - near[:, 0], odom.y - near[:, 1]
+        reach = cfg.neighbour_q_star_m + cfg.robot_radius_m + near[:, 4]
+        near = near[dx * dx + dy * dy < reach * reach]  # only those within q_n push (and count as traffic)
+        if not near.size:
+            return forces
         ax, ay = forces.attractive
         pull = math.hypot(ax, ay)
         hx, hy = (ax / pull, ay / pull) if pull > 1e-9 else (math.cos(odom.theta), math.sin(odom.theta))

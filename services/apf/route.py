@@ -24,6 +24,9 @@ search, about 3 × faster than scikit-image's ``MCP_Geometric`` (Dijkstra) on th
 (P6) Distance to go: the route's length beyond the robot's projection, plus the distance to it
      (what the stall detector measures progress by while a route is engaged: a route may lead
      away from the goal).
+(P7) The straight line's check: a line to the goal measured c_line from (x₀, y₀) bounds the line
+     from (x, y) by c_line − ‖(x, y) − (x₀, y₀)‖ (every point of one is that near the other), less
+     two cells for sampling; while that bound clears the margin the line is not measured again.
 """
 
 from __future__ import annotations
@@ -344,6 +347,8 @@ class RouteGuide:
         self._dirty = False
         self._progress = 0
         self._along_m = 0.0
+        #: (x, y, clearance) of the last straight line to the goal measured on this clearance grid.
+        self._line_from: tuple[float, float, float] | None = None
 
     # -- inputs ------------------------------------------------------------------
     def set_map(self, obstacle_map: ObstacleMap) -> None:
@@ -376,6 +381,7 @@ class RouteGuide:
     def set_goal(self, x: float, y: float, overlap_m: float = 0.0) -> None:
         """A new goal; ``overlap_m`` > 0: the map's exact geometry puts the body at the goal into an obstacle."""
         self.goal = (x, y)
+        self._line_from = None
         self.goal_overlap_m = overlap_m
         self.mode, self.detail, self.route = "direct", "", None
         self._progress = 0
@@ -412,6 +418,7 @@ class RouteGuide:
         changed = self._dirty
         if changed:
             self._clearance = clearance_m(self.grid)
+            self._line_from = None
             self._dirty = False
             if isinstance(self.grid, ScanGrid) and self._goal_cell_occupied():
                 return self._unreachable(direct, f"goal ({gx:.2f}, {gy:.2f}) is inside an obstacle seen by the lidar")
@@ -434,7 +441,17 @@ class RouteGuide:
         assert self.grid is not None and self.goal is not None
         ends = min(clearance[self.grid.cell(x, y)], clearance[self.grid.cell(*self.goal)])
         wanted = min(self.robot_radius_m + self.config.line_margin_m, float(ends) - self.grid.resolution_m)
-        return line_clearance_m(clearance, self.grid, (x, y), self.goal) >= max(wanted, self.robot_radius_m)
+        wanted = max(wanted, self.robot_radius_m)
+        if self._line_from is not None:
+            # (P7) Every point of the line from here is within δ (how far the robot moved) of the line
+            # measured there, so its clearance is at least that one's less δ, less two cells for the
+            # grid's sampling: clear without measuring again (in the open, most steps).
+            x0, y0, measured = self._line_from
+            if measured - math.hypot(x - x0, y - y0) - 2.0 * self.grid.resolution_m >= wanted:
+                return True
+        measured = line_clearance_m(clearance, self.grid, (x, y), self.goal)
+        self._line_from = (x, y, measured)
+        return measured >= wanted
 
     def _engage(self, x: float, y: float, stamp: float, direct: Attractor) -> Attractor:
         assert self.grid is not None and self._clearance is not None and self.goal is not None

@@ -153,4 +153,5 @@ def run_fleet_planner(args: argparse.Namespace, settings: PlannerSettings) -> in
         others = lambda odom: table.neighbours_of(name, odom.stamp)  # noqa: E731 - bound per robot
         return ApfService(shell, planner, setup.goal, args.obstacles, workspace, neighbours=others)  # type: ignore[arg-type]
 
-    return run_fleet_member(SERVICE, args, build)
+    # Odometry newest-only: a planner behind in real time plans for where the robots are, not were.
+    return run_fleet_member(SERVICE, args, build, newest_only=frozenset({"odom"}))

@@ -133,7 +133,7 @@ class WaffleSim:
         self._scan: LaserScan | None = None
         #: A fleet staggers its robots' scans over the lidar period: this robot fires on steps ≡ phase.
         self.scan_phase = 0
-        #: The other robots (set by the fleet before each scan and step): the lidar sees them, the body hits them.
+        #: The other robots (set by a fleet around a scan): the lidar sees them, and the body would hit them.
         self.others: Others = NO_OTHERS
 
     @property
@@ -141,9 +141,14 @@ class WaffleSim:
         """Sim time of the current state; k·dt exactly, so repeated runs stamp identically."""
         return self.step_index * self.config.period_s
 
+    @property
+    def fires_now(self) -> bool:
+        """Does the lidar fire on the current step?"""
+        return (self.step_index - self.scan_phase) % self.scan_every_steps == 0
+
     def scan(self) -> LaserScan | None:
         """The scan taken at the current step when the lidar fires on it (cast once per step), else None."""
-        if (self.step_index - self.scan_phase) % self.scan_every_steps:
+        if not self.fires_now:
             return None
         if self._scan is None or self._scan.stamp != self.stamp:
             st = self.state
@@ -174,7 +179,7 @@ class WaffleSim:
             return 0.0, 0.0
         return self._last_command.v, self._last_command.omega
 
-    def mover_clearance(self, x: float, y: float, t_s: float) -> float:
+    def _mover_clearance(self, x: float, y: float, t_s: float) -> float:
         """Smallest (G1) clearance to a mover where it is at sim time ``t_s`` (inf: none)."""
         if not self.movers.count:
             return math.inf
@@ -194,7 +199,7 @@ class WaffleSim:
         return Clearances(
             circles=world.circle_clearance(x, y),
             walls=world.wall_clearance(x, y),
-            movers=self.mover_clearance(x, y, t_s),
+            movers=self._mover_clearance(x, y, t_s),
             bounds=bounds_clearance(x, y, self.scenario.workspace, self.scenario.robot_radius),
             robots=self._robot_clearance(x, y),
         )

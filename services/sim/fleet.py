@@ -30,7 +30,7 @@ import numpy as np
 from apfnav.common.messages import LaserScan, Odometry, RunSummary, Twist
 from apfnav.common.scenario import Fleet
 from apfnav.common.stats import percentiles_us
-from apfnav.services.sim.core import Proposal, RunRecorder, SimConfig, WaffleSim
+from apfnav.services.sim.core import NO_OTHERS, Proposal, RunRecorder, SimConfig, WaffleSim
 
 #: Stalled robots closer than this (bodies' clearance: the planners' neighbour reach) block each other.
 DEADLOCK_REACH_M = 1.0
@@ -80,7 +80,6 @@ class FleetSim:
         self.deadlock = DeadlockWatch(window_s=deadlock_window_s)
         self.outcome_detail: str | None = None  # set when the fleet ends as a whole (deadlock, time limit)
         self.step_index = 0
-        self._place_others()
 
     # -- what the robots see ---------------------------------------------------
     @property
@@ -91,24 +90,25 @@ class FleetSim:
         states = [sim.state for sim in self.robots.values()]
         return np.array([s.x for s in states]), np.array([s.y for s in states])
 
-    def _place_others(self) -> None:
-        """Give each robot's lidar and body the others where they are now."""
-        xs, ys = self._positions()
-        radii = np.full(len(xs), self.radius_m)
-        for i, sim in enumerate(self.robots.values()):
-            keep = np.arange(len(xs)) != i
-            sim.others = (xs[keep], ys[keep], radii[keep])
-
     def odometry(self) -> dict[str, Odometry]:
         return {name: sim.odometry() for name, sim in self.robots.items()}
 
     def scans(self) -> dict[str, LaserScan]:
-        """The scans the robots take at this step (the robots whose lidar fires on it)."""
-        scans = {}
-        for name, sim in self.robots.items():
-            scan = sim.scan()
-            if scan is not None:
-                scans[name] = scan
+        """The scans the robots take at this step (the robots whose lidar fires on it), each seeing the
+        others as moving circles where they are now."""
+        scans: dict[str, LaserScan] = {}
+        firing = [i for i, sim in enumerate(self.robots.values()) if sim.fires_now]
+        if not firing:
+            return scans
+        xs, ys = self._positions()
+        radii = np.full(len(xs), self.radius_m)
+        sims = list(self.robots.values())
+        for i in firing:
+            sim = sims[i]
+            keep = np.arange(len(xs)) != i
+            sim.others = (xs[keep], ys[keep], radii[keep])
+            scans[self.names[i]] = sim.scan()  # type: ignore[assignment]
+            sim.others = NO_OTHERS  # body to body is judged by the fleet, against where the others go
         return scans
 
     @property
@@ -140,11 +140,8 @@ class FleetSim:
                 if recorder.outcome is None:
                     self.robots[name].accept_command(command)
         running = self.running
-        proposals: dict[str, Proposal] = {}
-        for name in running:
-            p = self.robots[name].propose()
-            # Body to body is judged below against where the others go, not where they were.
-            proposals[name] = replace(p, clearances=replace(p.clearances, robots=math.inf))
+        # Body to body is judged below against where the others go (a robot's own ``others`` is empty).
+        proposals: dict[str, Proposal] = {name: self.robots[name].propose() for name in running}
         collided = {name for name, p in proposals.items() if p.clearances.touched() is not None}
         self._robot_contacts(proposals, collided)
         before = {name: replace(self.robots[name].state) for name in running}
@@ -156,7 +153,6 @@ class FleetSim:
             result = sim.commit(proposals[name], name in collided)
             self.recorders[name].record_step(before[name], sim.state, result, sim.stamp)
         self.step_index += 1
-        self._place_others()
         self._check_end()
 
     def _robot_contacts(self, proposals: dict[str, Proposal], collided: set[str]) -> None:
@@ -173,9 +169,8 @@ class FleetSim:
             new = False
             for i, name in enumerate(names):
                 if name in proposals:
-                    p = proposals[name]
-                    robots = min(float(nearest[i]), p.clearances.robots)  # the contact, not where it stayed
-                    proposals[name] = replace(p, clearances=replace(p.clearances, robots=robots))
+                    clearances = proposals[name].clearances
+                    clearances.robots = min(float(nearest[i]), clearances.robots)  # the contact, not where it stayed
                     if nearest[i] < 0.0 and name not in collided:
                         collided.add(name)
                         new = True

@@ -49,12 +49,14 @@ class FleetSimService:
         obstacle_map = fleet.obstacle_map()
         for name in self.names:
             keys = self.keys.robot(name)
-            self._odom[name] = shell.publisher(keys.odom)
-            self._scan[name] = shell.publisher(keys.scan)
+            # Batched, not express: a step's odometry of every robot leaves in a few batches, not one
+            # syscall per robot (a third less CPU per put; under a millisecond more latency).
+            self._odom[name] = shell.publisher(keys.odom, express=False)
+            self._scan[name] = shell.publisher(keys.scan, express=False)
             self._summary[name] = shell.publisher(keys.run_summary, express=False)
             shell.serve(keys.obstacles, obstacle_map)
         self._fleet_summary = shell.publisher(shell.keys.run_summary, express=False)
-        shell.subscribe_keyed(self.keys.every("cmd_vel"), TWIST, self._on_command)
+        shell.subscribe(self.keys.every("cmd_vel"), TWIST, self._on_command, keyed=True)
         self._controllers: set[str] = set()
         self._alive: set[str] = set()
         self._alive_lock = threading.Lock()
@@ -63,9 +65,9 @@ class FleetSimService:
 
     # -- inputs --------------------------------------------------------------
     def _on_command(self, key: str, command: Twist) -> None:
-        name = self.keys.robot_of(key)
-        inbox = self.inboxes.get(name) if name is not None else None
-        if inbox is not None and key == self.keys.robot(name).cmd_vel:  # type: ignore[arg-type]
+        name, topic = self.keys.split(key)
+        inbox = self.inboxes.get(name) if name is not None and topic == "cmd_vel" else None
+        if inbox is not None:
             inbox.offer(command)
 
     def _on_controller(self, key: str, alive: bool) -> None:

@@ -34,7 +34,7 @@ from apfnav.common.messages import (
     summary_from_json,
 )
 from apfnav.common.processes import ProcessGroup, apfnav_argv
-from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, load_scenario
+from apfnav.common.scenario import Fleet, ScenarioError, bundled_scenario_dir, load_scenario, load_world
 from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
 from apfnav.services.apf.core import ApfPlanner
@@ -47,10 +47,13 @@ from apfnav.tools.bench.core import (
     ratio,
     render_report,
 )
+from apfnav.tools.bench.fleet_bench import fleets
 from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
 
-SECTIONS = ("transport", "control_loop", "lockstep", "sweep", "apf", "sensing", "routes", "codec", "navigation")
+SECTIONS = (
+    "transport", "control_loop", "lockstep", "sweep", "apf", "sensing", "routes", "codec", "navigation", "fleets"
+)
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
 APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
 NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
@@ -263,6 +266,10 @@ class Bench:
     def routes(self) -> dict:
         return routes(self.quick)
 
+    # 8 --------------------------------------------------------------------
+    def fleets(self) -> dict:
+        return fleets(self.env, self.quick)
+
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:
         samples = [
@@ -286,7 +293,9 @@ class Bench:
         clocks = [("lockstep", ["--lockstep"])] + ([] if self.quick else [("realtime x4", ["--speed", "4"])])
         rows = []
         for path in sorted(suite.glob("*.toml")) + sorted(suite.glob("*.json")):
-            scenario = load_scenario(path)
+            scenario = load_world(path)
+            if isinstance(scenario, Fleet):
+                continue  # the fleets section runs these
             modes = scenario.expected.modes if scenario.expected else ("map",)
             for (clock, clock_args), mode, profile in itertools.product(clocks, modes, PROFILES):
                 argv = ["run", str(path), *clock_args, "--obstacles", mode, "--profile", profile, "--json", "--quiet"]
@@ -342,7 +351,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     try:
         for path in suite.glob("*.toml"):
-            load_scenario(path)
+            load_world(path)
     except ScenarioError as exc:
         print(f"apfnav bench: {exc}", file=sys.stderr)
         return 2

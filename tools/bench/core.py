@@ -216,6 +216,21 @@ SECTION_RENDERERS: dict[str, Callable] = {
     "codec": _table_section("## 5. Codec: encode + decode, µs"),
     "pacing": _table_section("## 6. Real-time pacing: sim step lateness against its deadlines, whole graph at 50 Hz"),
     "navigation": _navigation_section,
+    "fleets": lambda data: [
+        "## 8. Fleets: the fleet scenarios beside ORCA (holonomic discs; an anchor, not a like-for-like)",
+        "",
+        markdown_table(data["suite"]),
+        "",
+        f"Scale: one world at 50 Hz in real time for {data['scale']['run_s']:g} s, one controller, "
+        "one planner (two shards from 100 robots); CPU is % of one core after start-up:",
+        "",
+        markdown_table(data["scale"]["realtime"]),
+        "",
+        "The same fleets in lockstep:",
+        "",
+        markdown_table(data["scale"]["lockstep"]),
+        "",
+    ],
 }
 
 

@@ -90,3 +90,33 @@ def fleet_toml(fleet: Fleet) -> str:
         lines += ["", "[expected]", f'outcome = "{e.outcome}"', f"min_clearance_m = {e.min_clearance_m}"]
         lines.append(f"goal_tolerance_m = {e.goal_tolerance_m}")
     return "\n".join(lines) + "\n"
+
+
+def scale_fleet(count: int, seed: int = 7, spacing_m: float = 1.2, travel_m: float = 19.0) -> Fleet:
+    """``count`` robots in a square block that drive ``travel_m`` across to a block of goals, each row's
+    goals shuffled so paths cross: at 0.26 m/s nobody arrives within a minute, so a 60 s run is all traffic."""
+    side = math.ceil(math.sqrt(count))
+    rng = np.random.default_rng(seed)
+    robots = []
+    for i in range(count):
+        row, col = divmod(i, side)
+        goal_row = row if count < 4 else int(rng.integers(0, math.ceil(count / side)))
+        robots.append((row, col, goal_row))
+    taken: set[tuple[int, int]] = set()
+    specs = []
+    for i, (row, col, goal_row) in enumerate(robots):
+        while (goal_row, col) in taken:  # one goal per cell
+            goal_row = (goal_row + 1) % math.ceil(count / side)
+        taken.add((goal_row, col))
+        x, y = 1.0 + col * spacing_m, 1.0 + row * spacing_m
+        gx, gy = 1.0 + travel_m + col * spacing_m, 1.0 + goal_row * spacing_m
+        specs.append(RobotSpec(name=f"r{i + 1}", start=Pose2D(x, y, 0.0), goal=GoalSpec(gx, gy)))
+    width = 2.0 + travel_m + side * spacing_m
+    height = 2.0 + math.ceil(count / side) * spacing_m
+    return Fleet(
+        name=f"fleet_scale{count}",
+        description=f"{count} robots drive {travel_m:g} m across an open floor to shuffled goals.",
+        workspace=Workspace(0.0, round(width, 3), 0.0, round(height, 3)),
+        robots=specs,
+        time_limit_s=60.0,
+    )
