@@ -151,7 +151,7 @@ def heading_error(goal_theta_rad: float | None, theta_rad: float) -> float | Non
     return None if goal_theta_rad is None else wrap_angle(goal_theta_rad - theta_rad)
 
 
-#: (R3) acts on neighbours within this cone (cos 60°) of the way to go.
+#: (F3) acts on neighbours within this cone (cos 60°) of the way to go.
 SIDE_CONE_COS = 0.5
 
 
@@ -167,14 +167,14 @@ def neighbour_forces(
     side_gain: float,
     min_clearance_m: float,
 ) -> tuple[float, float, float]:
-    """(R1)–(R3): the push of the other robots of a fleet on this one; (F_x, F_y, nearest clearance d_j).
+    """(F1)–(F3): the push of the other robots of a fleet on this one; (F_x, F_y, nearest clearance d_j).
 
     ``neighbours`` is an (n, 5) array of (x_j, y_j, vx_j, vy_j, r_j), already extrapolated to now;
     h = (``heading_x``, ``heading_y``) is the unit direction the robot means to go (its attractor's pull).
 
-    (R1) d_j = max(‖p − p_j‖ − r_b − r_j, d_min): the bodies' clearance.
-    (R2) F_j = k_n (1/d_j − 1/q_n) / d_j² · n_j for d_j < q_n, n_j = (p − p_j)/‖p − p_j‖: (A3) for a robot.
-    (R3) keep right: + s ‖F_j‖ (h_y, −h_x), the right-hand side of the way to go, when p_j is ahead on it
+    (F1) d_j = max(‖p − p_j‖ − r_b − r_j, d_min): the bodies' clearance.
+    (F2) F_j = k_n (1/d_j − 1/q_n) / d_j² · n_j for d_j < q_n, n_j = (p − p_j)/‖p − p_j‖: (A3) for a robot.
+    (F3) keep right: + s ‖F_j‖ (h_y, −h_x), the right-hand side of the way to go, when p_j is ahead on it
          (h · (p_j − p) > cos 60° ‖p_j − p‖: within 60° of h; wider, a robot keeps circling one that
          stands still instead of passing it), closing in or not: two robots stopped face to face must still step
          aside, or the radial push alone holds them in a symmetric standstill. h is the pull's

@@ -358,11 +358,9 @@ class Launch:
 
 
 def fleet_flags(args: argparse.Namespace) -> None:
-    """ValueError for what a fleet run does not do (yet): one process for all, a bag."""
+    """ValueError for what a fleet run does not do: one process for all, a bag of the whole fleet."""
     if args.composed:
         raise ValueError("--composed runs one robot; a fleet runs as sim, apf and lyapunov processes")
-    if args.record or args.view or args.serve:
-        raise ValueError("--record/--view/--serve show one robot; for a fleet run apfnav bridge beside it")
     if args.bag:
         raise ValueError("--bag records one robot; record a robot of a fleet with apfnav record --ns fleet/<name>")
 

@@ -74,7 +74,7 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: Scan mode with routes: a return the route's grid has not seen standing still (a mover) counts as a
     #: circle of this radius, so the field keeps that much more room from what moves.
     moving_margin_m: float = 0.2
-    #: Fleets, (R1)–(R3): the other robots push from this far off (bodies' clearance) ...
+    #: Fleets, (F1)–(F3): the other robots push from this far off (bodies' clearance) ...
     neighbour_q_star_m: float = 1.0
     #: ... with this gain ...
     neighbour_k_rep: float = 0.4
@@ -390,7 +390,7 @@ class ApfPlanner:
         )
 
     def _with_neighbours(self, forces: Forces, odom: Odometry) -> Forces:
-        """The field plus (R1)–(R3) from the other robots; a neighbour moving within reach restarts the
+        """The field plus (F1)–(F3) from the other robots; a neighbour moving within reach restarts the
         stall window (waiting for traffic is not a local minimum)."""
         near = self._neighbours
         if not near.size:

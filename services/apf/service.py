@@ -46,7 +46,7 @@ class ApfService:
     ) -> None:
         self.shell = shell
         self.planner = planner
-        self._neighbours = neighbours  # a fleet's other robots at an odometry's time ((R1)-(R3))
+        self._neighbours = neighbours  # a fleet's other robots at an odometry's time ((F1)-(F3))
         self._lock = threading.Lock()
         self._scan_feed = scan_feed(planner) if obstacles == "scan" else None
         self._have_map = obstacles == "scan"  # the scan is the world: nothing to wait for

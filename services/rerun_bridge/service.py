@@ -15,6 +15,7 @@ bound to 127.0.0.1 unless ``--bind`` says otherwise).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import logging
 import os
@@ -42,15 +43,17 @@ from apfnav.common.codec import (
     TWIST,
     Codec,
 )
+from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
-from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, ScenarioError, parse_scenario
+from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, ScenarioError, load_world, parse_scenario
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.stats import percentiles_us
 from apfnav.common.transport import LoopbackBus, LoopbackTransport
 from apfnav.common.world import MoverPaths
 from apfnav.common.zenoh_session import add_connection_args
+from apfnav.services.fleet import fleet_namespace
 from apfnav.services.rerun_bridge.core import TIMELINE, BridgeCore, LogItem
 
 SERVICE = "rerun_bridge"
@@ -124,7 +127,12 @@ class RerunBridge:
         self.lags_s: list[float] = []
         self.logged = 0
         self._last_states: dict[str, str] = {}
-        keys = shell.keys
+        self._subscribe()
+        self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)
+        self._worker.start()
+
+    def _subscribe(self) -> None:
+        shell, core, keys = self.shell, self.core, self.shell.keys
         self._route(keys.obstacles, OBSTACLE_MAP, core.on_obstacles)
         self._route(keys.goal, GOAL, core.on_goal)
         self._route(keys.odom, ODOMETRY, core.on_odom)
@@ -144,8 +152,6 @@ class RerunBridge:
             OBSTACLE_MAP,
             lambda m: self.enqueue(lambda: core.on_obstacles(m)),
         )
-        self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)
-        self._worker.start()
 
     def enqueue(self, convert: Callable[[], list[LogItem]], after: Callable[[], None] | None = None) -> None:
         """Convert and log on the worker thread; then call ``after`` (also there)."""
@@ -196,6 +202,69 @@ class RerunBridge:
         self._queue.put(None)
         self._worker.join(timeout=30)
         rr.disconnect()
+
+
+class FleetRerunBridge(RerunBridge):
+    """A fleet on one recording: each robot's entities under ``world/robots/<name>/`` (its body, path,
+    scan, desired pose, route, forces), its plots under ``plots/<name>/``, its events under
+    ``events/<name>``; the shared world (obstacles, bounds, movers) once, and the fleet summary."""
+
+    def __init__(self, shell: ServiceShell, fleet: Fleet, radius_m: float) -> None:
+        self.fleet_keys = FleetKeys(shell.keys.namespace)
+        movers = MoverPaths.of(fleet.member(fleet.names[0]))
+        self.cores = {name: BridgeCore(radius_m, movers) for name in fleet.names}
+        self.first = fleet.names[0]
+        super().__init__(shell, self.cores[self.first])
+        for name, member in fleet.members().items():
+            goal = member.goal_message()
+            self.enqueue(lambda n=name, g=goal: self._for_robot(n, self.cores[n].on_goal(g)))
+
+    def _subscribe(self) -> None:
+        shell = self.shell
+        handlers = {
+            "odom": (ODOMETRY, BridgeCore.on_odom),
+            "scan": (SCAN, BridgeCore.on_scan),
+            "desired_pose": (DESIRED_POSE, BridgeCore.on_desired),
+            "route": (ROUTE, BridgeCore.on_route),
+            "cmd_vel": (TWIST, BridgeCore.on_command),
+            "goal": (GOAL, BridgeCore.on_goal),
+            "run/summary": (RUN_SUMMARY, BridgeCore.on_summary),
+        }
+        for topic, (codec, convert) in handlers.items():
+            shell.subscribe(self.fleet_keys.every(topic), codec, self._robot_handler(topic, convert), keyed=True)
+        shell.subscribe(shell.keys.run_summary, RUN_SUMMARY, lambda summary: self.enqueue(
+            lambda: self.core.on_summary(summary), after=self._summary_logged))
+        shell.fetch(self.fleet_keys.robot(self.first).obstacles, OBSTACLE_MAP, self._on_map)
+
+    def _robot_handler(self, topic: str, convert: Callable) -> Callable[[str, object], None]:
+        def handle(key: str, message: object) -> None:
+            name, its_topic = self.fleet_keys.split(key)
+            if name in self.cores and its_topic == topic:
+                self.enqueue(lambda: self._for_robot(name, convert(self.cores[name], message)))
+
+        return handle
+
+    def _on_map(self, obstacle_map: object) -> None:
+        for name, core in self.cores.items():  # every robot's clearance plot needs the world
+            self.enqueue(lambda n=name, c=core: self._for_robot(n, c.on_obstacles(obstacle_map)))
+
+    def _for_robot(self, name: str, items: list[LogItem]) -> list[LogItem]:
+        return [item for item in (fleet_entity(item, name, name == self.first) for item in items) if item]
+
+
+#: Entities of the one world a fleet shares: logged once, not per robot.
+SHARED_ENTITIES = ("world/obstacles", "world/bounds", "world/movers")
+
+
+def fleet_entity(item: LogItem, robot: str, first: bool) -> LogItem | None:
+    """A robot's log item where a fleet's recording keeps it (None: a shared one another robot logs)."""
+    path = item.entity_path
+    if path.startswith(SHARED_ENTITIES):
+        return item if first else None
+    for prefix, fleet_prefix in (("world/", f"world/robots/{robot}/"), ("plots/", f"plots/{robot}/")):
+        if path.startswith(prefix):
+            return dataclasses.replace(item, entity_path=fleet_prefix + path.removeprefix(prefix))
+    return dataclasses.replace(item, entity_path=f"{path}/{robot}")
 
 
 def log_bag(bag_path: Path, sinks: list[object], robot_radius_m: float | None = None) -> RerunBridge:
@@ -274,6 +343,11 @@ def main(args: argparse.Namespace) -> int:
         rr.init(APPLICATION_ID, spawn=False)
         sinks = open_sinks(args, servers)
         rr.set_sinks(*sinks)
+        if fleet is not None:
+            bridge = FleetRerunBridge(shell, fleet, args.robot_radius or fleet.robot_radius)
+            where = ", ".join(type(s).__name__ for s in sinks)
+            shell.set_state("running", f"logging {len(fleet.robots)} robots to {where}")
+            return bridge
         movers = MoverPaths.of(setup.scenario) if setup.scenario is not None else None
         bridge = RerunBridge(shell, BridgeCore(setup.robot_radius_m, movers))
         goal = setup.goal
@@ -282,6 +356,7 @@ def main(args: argparse.Namespace) -> int:
         shell.set_state("running", "logging to " + ", ".join(type(s).__name__ for s in sinks))
         return bridge
 
+    fleet = _fleet_of(args)
     try:
         status = run_service(SERVICE, args, build)
     finally:
@@ -290,6 +365,20 @@ def main(args: argparse.Namespace) -> int:
             print(f"apfnav bridge: {bridge.lag_text()}", file=sys.stderr, flush=True)
         servers.stop_all()
     return status
+
+
+def _fleet_of(args: argparse.Namespace) -> Fleet | None:
+    """The fleet ``--scenario`` names (its keys then under ``fleet`` unless ``--ns`` says otherwise), or None.
+    The bridge's own setup is then the fleet namespace's, without a one-robot scenario."""
+    try:
+        world = load_world(args.scenario) if args.scenario else None
+    except ScenarioError:
+        return None  # run_service says what is wrong with it
+    if not isinstance(world, Fleet):
+        return None
+    args.ns = fleet_namespace(args.ns)
+    args.scenario = None
+    return world
 
 
 def _from_bag(args: argparse.Namespace, servers: ProcessGroup) -> int:

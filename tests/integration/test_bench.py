@@ -38,6 +38,7 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
         "routes",
         "codec",
         "navigation",
+        "fleets",
     }
     assert set(sections) == expected
     assert [row["jobs"] for row in sections["sweep"]["rows"]] == [1, 2]
@@ -48,6 +49,12 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert sections["lockstep"]["apfnav_steps_per_s"] > 0 and sections["lockstep"]["bare_steps_per_s"] > 0
     assert [row["obstacles"] for row in sections["apf"]] == [1, 10, 100, 1000, 10000, 100000]
     assert {row["message"] for row in sections["codec"]} >= {"Odometry", "Twist", "DesiredPose"}
+    fleets = sections["fleets"]
+    quick_fleets = [("fleet_cross4", "lockstep"), ("fleet_swap2", "lockstep")]
+    assert [(r["scenario"], r["clock"]) for r in fleets["suite"]] == quick_fleets
+    assert all(r["outcome"] == "reached" and r["robot_contacts"] == 0 for r in fleets["suite"])
+    assert [r["robots"] for r in fleets["scale"]["realtime"]] == [1, 10] and fleets["scale"]["realtime"][0]["steps"] > 0
+    assert all(r["robot_steps_per_s"] > 0 for r in fleets["scale"]["lockstep"])
     suite = [load_scenario(name) for name in bundled_scenario_names()]
     # Every mode of every scenario, both profiles, lockstep.
     assert len(sections["navigation"]["rows"]) == 2 * sum(len(s.expected.modes) for s in suite)
@@ -67,5 +74,6 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
         "Codec",
         "Real-time pacing",
         "Navigation quality",
+        "Fleets",
     ):
         assert heading in done.stdout

@@ -54,14 +54,15 @@ def _stopped_at(watcher: GraphWatcher, after_stamp: float) -> float | None:
 def test_killing_one_of_two_planner_shards_stops_only_its_robots_and_a_restart_brings_all_home(
     env, router, processes, tmp_path, capsys
 ):
-    """fleet_cross4 in real time with the planner split in two (--shard 1/2: r1, r3; 2/2: r2, r4)."""
+    """fleet_cross4 in real time x2 with the planner split in two (--shard 1/2: r1, r3; 2/2: r2, r4)."""
     connection = ["--connect", router]
     shard = {k: apfnav_argv("apf", "--scenario", "fleet_cross4", "--shard", f"{k}/2", *connection) for k in (1, 2)}
     processes.start("apf1", shard[1])
     processes.start("apf2", shard[2])
     processes.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "fleet_cross4", *connection))
     path = tmp_path / "summary.json"
-    sim = processes.start("sim", apfnav_argv("sim", "fleet_cross4", "--summary", str(path), *connection))
+    argv = apfnav_argv("sim", "fleet_cross4", "--speed", "2", "--summary", str(path), *connection)
+    sim = processes.start("sim", argv)
     transport = ZenohTransport(open_session(ConnectionOptions(mode="peer", connect=(router,))))
     try:
         robots = {name: GraphWatcher(transport, Keys(f"fleet/{name}")) for name in ("r1", "r2", "r3", "r4")}
@@ -93,3 +94,23 @@ def test_killing_one_of_two_planner_shards_stops_only_its_robots_and_a_restart_b
         arrived = summary["time_to_goal_s"]
         print(f"\n[fleet shards] killed at {killed_at:.2f} s sim; stopped after: {stop}; all in at {arrived} s")
 
+
+
+def test_a_recorded_fleet_shows_every_robot_with_its_path_under_its_own_name(env, tmp_path):
+    from apfnav.tools.report import read_recording
+
+    rc, summary, stderr = run_launcher(env, "fleet_swap2", "--lockstep", "--record", str(tmp_path / "fleet.rrd"))
+    assert rc == 0, stderr[-2000:]
+    rec = read_recording(tmp_path / "fleet.rrd")
+    for name, robot in summary.robots.items():
+        for entity in ("robot", "path", "goal", "desired_pose", "scan", "forces/net"):
+            assert f"world/robots/{name}/{entity}" in rec.rows, f"world/robots/{name}/{entity}"
+        assert rec.rows[f"plots/{name}/v"] == summary.steps + 1  # every step's command, and the last
+        t, xy = rec.positions[f"world/robots/{name}/robot"]
+        assert xy[-1] == pytest.approx([robot.final_x, robot.final_y], abs=1e-6)
+        path = rec.strips[f"world/robots/{name}/path"][0]  # logged every few steps: ends near the last pose
+        start = load_world("fleet_swap2").member(name).start
+        assert path[0] == pytest.approx([start.x, start.y], abs=1e-6) and len(path) > 100
+        assert abs(path[-1][0] - xy[-1][0]) < 0.02 and abs(path[-1][1] - xy[-1][1]) < 0.02
+    assert "world/bounds" in rec.rows and "world/robot" not in rec.rows  # one world; no robot outside it
+    assert any("reached" in text for text in rec.texts)
