@@ -61,7 +61,11 @@ def run_command(name: str, argv: Sequence[str] | None = None) -> int:
         return 2
     parser = argparse.ArgumentParser(prog=f"apfnav {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)
-    return _main(module, parser, argv)
+    status = _main(module, parser, argv)
+    from apfnav.common.service import exit_if_close_hung  # loaded by every service already
+
+    exit_if_close_hung(status)
+    return status
 
 
 def _main(module, parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:  # noqa: ANN001

@@ -36,6 +36,19 @@ T = TypeVar("T")
 
 LOG_LEVEL_ENV = "APFNAV_LOG"
 STATUS_PERIOD_S = 1.0
+#: How long a shell waits for its session to close before leaving it behind.
+CLOSE_TIMEOUT_S = 3.0
+#: Set when a session close was left behind (then the process must not wait for Zenoh's teardown).
+CLOSE_HUNG = False
+
+
+def exit_if_close_hung(status: int) -> None:
+    """After a command returned ``status``: if a session close hung, end the process now (os._exit skips the
+    interpreter teardown, which would wait on the same Zenoh threads), its output flushed first."""
+    if CLOSE_HUNG:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
 
 
 def setup_logging(service: str) -> logging.Logger:
@@ -216,12 +229,29 @@ class ServiceShell:
         threading.Thread(target=_loop, name=f"{self.name}-status", daemon=True).start()
 
     def close(self) -> None:
+        """Say "stopped" and close the session, waiting at most :data:`CLOSE_TIMEOUT_S` for it.
+
+        Zenoh's close can deadlock with a callback that waits for the GIL (zenoh-python issue #434's
+        kind); once in CI a service then outlived its 10 s stop grace. A close that does not return
+        in time is left behind and :func:`exit_if_close_hung` ends the process at once afterwards,
+        with its exit status, instead of hanging in the interpreter's teardown too.
+        """
+        global CLOSE_HUNG
         self.stop_event.set()
-        try:
-            self.set_state("stopped")
-            self.transport.close()
-        except Exception as exc:  # closing a session whose router is gone may raise; nothing to save
-            self.log.debug("close: %s", exc)
+
+        def _close() -> None:
+            try:
+                self.set_state("stopped")
+                self.transport.close()
+            except Exception as exc:  # closing a session whose router is gone may raise; nothing to save
+                self.log.debug("close: %s", exc)
+
+        closing = threading.Thread(target=_close, name=f"{self.name}-close", daemon=True)
+        closing.start()
+        closing.join(CLOSE_TIMEOUT_S)
+        if closing.is_alive():
+            CLOSE_HUNG = True
+            self.log.warning("the Zenoh session did not close within %.0f s: exiting without it", CLOSE_TIMEOUT_S)
 
     def __enter__(self) -> ServiceShell:
         return self
