@@ -120,11 +120,11 @@ class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return "reached" if profile == "smooth" and self.outcome == "stalled" else self.outcome
 
 
-class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class World(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What a one-robot scenario and a fleet share: the world and the run's limits and envelope."""
+
     name: Annotated[str, msgspec.Meta(min_length=1, max_length=128)]
     workspace: Workspace
-    start: Pose2D
-    goal: GoalSpec
     description: str = ""
     robot_radius: PositiveMetres = WAFFLE_PI_RADIUS_M
     time_limit_s: PositiveSeconds = 120.0
@@ -133,15 +133,6 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     movers: list[Mover] = []
     lidar: Lidar = Lidar()
     expected: Expected | None = None
-
-    @property
-    def goal_tolerance_m(self) -> float:
-        if self.goal.tolerance_m is not None:
-            return self.goal.tolerance_m
-        return self.expected.goal_tolerance_m if self.expected else 0.05
-
-    def goal_message(self) -> Goal:
-        return Goal(x=self.goal.x, y=self.goal.y, theta=self.goal.theta, tolerance_m=self.goal_tolerance_m)
 
     def obstacle_map(self) -> ObstacleMap:
         """What the map tells the planner: the static circles and the walls (never the movers)."""
@@ -155,6 +146,22 @@ class Scenario(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             wall_x2=[w.x2 for w in self.walls],
             wall_y2=[w.y2 for w in self.walls],
         )
+
+
+class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """One robot in a world: its start and goal."""
+
+    start: Pose2D
+    goal: GoalSpec
+
+    @property
+    def goal_tolerance_m(self) -> float:
+        if self.goal.tolerance_m is not None:
+            return self.goal.tolerance_m
+        return self.expected.goal_tolerance_m if self.expected else 0.05
+
+    def goal_message(self) -> Goal:
+        return Goal(x=self.goal.x, y=self.goal.y, theta=self.goal.theta, tolerance_m=self.goal_tolerance_m)
 
     @property
     def straight_line_m(self) -> float:
@@ -172,7 +179,7 @@ class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal: GoalSpec
 
 
-class Fleet(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class Fleet(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """A scenario with ``[[robots]]`` instead of one start and goal: many robots in one world.
 
     Every robot sees the same obstacles, walls and movers; each is the others' moving obstacle.
@@ -180,17 +187,7 @@ class Fleet(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     are built from), so everything that works for one robot works for each robot of a fleet.
     """
 
-    name: Annotated[str, msgspec.Meta(min_length=1, max_length=128)]
-    workspace: Workspace
     robots: Annotated[list[RobotSpec], msgspec.Meta(min_length=1, max_length=10_000)]
-    description: str = ""
-    robot_radius: PositiveMetres = WAFFLE_PI_RADIUS_M
-    time_limit_s: PositiveSeconds = 120.0
-    obstacles: list[Circle] = []
-    walls: list[Wall] = []
-    movers: list[Mover] = []
-    lidar: Lidar = Lidar()
-    expected: Expected | None = None
 
     @property
     def names(self) -> list[str]:
@@ -200,16 +197,13 @@ class Fleet(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         """The single-robot scenario of robot ``name`` (the same world, that robot's start and goal)."""
         for robot in self.robots:
             if robot.name == name:
-                fields = {f: getattr(self, f) for f in self.__struct_fields__ if f != "robots"}
-                return Scenario(**fields, start=robot.start, goal=robot.goal)
+                world = {f: getattr(self, f) for f in World.__struct_fields__}
+                return Scenario(**world, start=robot.start, goal=robot.goal)
         raise KeyError(f"{self.name} has no robot {name!r} (robots: {', '.join(self.names)})")
 
     def members(self) -> dict[str, Scenario]:
         """Every robot's single-robot scenario, in the scenario's order."""
         return {name: self.member(name) for name in self.names}
-
-    def obstacle_map(self) -> ObstacleMap:
-        return self.member(self.robots[0].name).obstacle_map()
 
 
 def _check_fleet(fleet: Fleet) -> None:

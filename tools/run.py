@@ -128,6 +128,7 @@ class Observer:
         if isinstance(scenario, Fleet):
             fleet = FleetKeys(keys.namespace)
             self.robots = {name: LatestOdometry(transport, fleet.robot(name)) for name in scenario.names}
+            self._members = scenario.members()  # each robot's goal and tolerance, for the progress line
         else:
             self.robots = {"": LatestOdometry(transport, keys)}
 
@@ -151,7 +152,7 @@ class Observer:
 
     def _fleet_line(self, fleet: Fleet) -> str | None:
         """Robots within their goal tolerance of all, and the one farthest from its goal."""
-        members = fleet.members()
+        members = self._members
         seen = {name: odom for name, latest in self.robots.items() if (odom := latest.get()) is not None}
         if not seen:
             return None

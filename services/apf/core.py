@@ -416,9 +416,7 @@ class ApfPlanner:
             cfg.neighbour_side_gain,
             cfg.min_clearance_m,
         )
-        clearance = np.hypot(odom.x - near[:, 0], odom.y - near[:, 1]) - cfg.robot_radius_m - near[:, 4]
-        moving = np.hypot(near[:, 2], near[:, 3]) > cfg.neighbour_moving_mps
-        if np.any(moving & (clearance < cfg.neighbour_q_star_m)):
+        if np.any(np.hypot(near[:, 2], near[:, 3]) > cfg.neighbour_moving_mps):  # all of them are within q_n
             self._stall.restart_window(odom.stamp)
         # (A4) for robots too: the others' push fades within ρ_ref of the goal, so a robot can come to
         # rest on its goal beside a neighbour parked on its own (not at a sub-goal: only the goal).

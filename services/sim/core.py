@@ -133,8 +133,6 @@ class WaffleSim:
         self._scan: LaserScan | None = None
         #: A fleet staggers its robots' scans over the lidar period: this robot fires on steps ≡ phase.
         self.scan_phase = 0
-        #: The other robots (set by a fleet around a scan): the lidar sees them, and the body would hit them.
-        self.others: Others = NO_OTHERS
 
     @property
     def stamp(self) -> float:
@@ -146,16 +144,17 @@ class WaffleSim:
         """Does the lidar fire on the current step?"""
         return (self.step_index - self.scan_phase) % self.scan_every_steps == 0
 
-    def scan(self) -> LaserScan | None:
-        """The scan taken at the current step when the lidar fires on it (cast once per step), else None."""
+    def scan(self, others: Others = NO_OTHERS) -> LaserScan | None:
+        """The scan taken at the current step when the lidar fires on it (cast once per step), else None;
+        ``others``: a fleet's other robots, moving circles to the lidar (body to body is the fleet's to judge)."""
         if not self.fires_now:
             return None
         if self._scan is None or self._scan.stamp != self.stamp:
             st = self.state
             mx, my = self.movers.positions(self.stamp)
             radii = self.movers.radii
-            if self.others[0].size:  # the other robots are moving circles to the lidar
-                ox, oy, oradii = self.others
+            if others[0].size:
+                ox, oy, oradii = others
                 mx, my, radii = np.concatenate([mx, ox]), np.concatenate([my, oy]), np.concatenate([radii, oradii])
             self._scan = self.lidar.scan(self.stamp, st.x, st.y, st.theta, (mx, my, radii))
         return self._scan
@@ -186,22 +185,14 @@ class WaffleSim:
         mx, my = self.movers.positions(t_s)
         return float(np.min(circle_clearances(x - mx, y - my, self.movers.radii + self.scenario.robot_radius)[0]))
 
-    def _robot_clearance(self, x: float, y: float) -> float:
-        """Smallest clearance between this body at (x, y) and the other robots' bodies (inf: alone)."""
-        ox, oy, oradii = self.others
-        if not ox.size:
-            return math.inf
-        return float(np.min(np.hypot(x - ox, y - oy) - oradii)) - self.scenario.robot_radius
-
     def clearances(self, x: float, y: float, t_s: float) -> Clearances:
-        """The body's clearances at (x, y) at sim time ``t_s`` (the other robots where :attr:`others` has them)."""
+        """The body's clearances at (x, y) at sim time ``t_s`` (to other robots: inf; a fleet fills that in)."""
         world = self.world
         return Clearances(
             circles=world.circle_clearance(x, y),
             walls=world.wall_clearance(x, y),
             movers=self._mover_clearance(x, y, t_s),
             bounds=bounds_clearance(x, y, self.scenario.workspace, self.scenario.robot_radius),
-            robots=self._robot_clearance(x, y),
         )
 
     def propose(self) -> Proposal:

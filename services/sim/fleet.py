@@ -30,7 +30,7 @@ import numpy as np
 from apfnav.common.messages import LaserScan, Odometry, RunSummary, Twist
 from apfnav.common.scenario import Fleet
 from apfnav.common.stats import percentiles_us
-from apfnav.services.sim.core import NO_OTHERS, Proposal, RunRecorder, SimConfig, WaffleSim
+from apfnav.services.sim.core import Proposal, RunRecorder, SimConfig, WaffleSim
 
 #: Stalled robots closer than this (bodies' clearance: the planners' neighbour reach) block each other.
 DEADLOCK_REACH_M = 1.0
@@ -104,11 +104,8 @@ class FleetSim:
         radii = np.full(len(xs), self.radius_m)
         sims = list(self.robots.values())
         for i in firing:
-            sim = sims[i]
             keep = np.arange(len(xs)) != i
-            sim.others = (xs[keep], ys[keep], radii[keep])
-            scans[self.names[i]] = sim.scan()  # type: ignore[assignment]
-            sim.others = NO_OTHERS  # body to body is judged by the fleet, against where the others go
+            scans[self.names[i]] = sims[i].scan((xs[keep], ys[keep], radii[keep]))  # type: ignore[assignment]
         return scans
 
     @property
@@ -140,7 +137,7 @@ class FleetSim:
                 if recorder.outcome is None:
                     self.robots[name].accept_command(command)
         running = self.running
-        # Body to body is judged below against where the others go (a robot's own ``others`` is empty).
+        # Body to body is judged below, against where the others go.
         proposals: dict[str, Proposal] = {name: self.robots[name].propose() for name in running}
         collided = {name for name, p in proposals.items() if p.clearances.touched() is not None}
         self._robot_contacts(proposals, collided)
