@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 import threading
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,6 +141,10 @@ class FleetTable:
         else:
             self._previous[i] = self._current[i]
         self._current[i] = row
+
+    def neighbours(self, name: str) -> Callable[[Odometry], np.ndarray]:
+        """Robot ``name``'s view of the others: their rows at the time of each of its odometries."""
+        return lambda odom: self.neighbours_of(name, odom.stamp)
 
     def neighbours_of(self, name: str, stamp: float) -> np.ndarray:
         """(n, 5) rows (x, y, vx, vy, radius) of the other robots at sim time ``stamp``."""

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict, deque
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -292,19 +291,3 @@ class ScanPlacer:
         while len(self._poses) > self._buffer:
             self._poses.popitem(last=False)
         return placed
-
-
-class ScanFeed:
-    """Scan mode for a core: each newly placed scan is handed to ``apply`` (the planner's or the monitor's)."""
-
-    def __init__(self, reach_m: float, apply: Callable[[PlacedScan], None]) -> None:
-        self.placer = ScanPlacer(reach_m)
-        self._apply = apply
-
-    def on_scan(self, scan: LaserScan) -> None:
-        self.placer.on_scan(scan)
-
-    def on_odom(self, odom: Odometry) -> None:
-        placed = self.placer.on_odom(odom)
-        if placed is not None:
-            self._apply(placed)

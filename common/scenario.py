@@ -17,6 +17,7 @@ from typing import Annotated, Literal
 import msgspec
 
 from .messages import Goal, Metres, ObstacleMap, PositiveMetres, Radians, Workspace
+from .obstacles import OBSTACLE_SOURCES, ObstacleSource
 
 #: The Waffle Pi's firmware radius, used when a scenario gives none.
 WAFFLE_PI_RADIUS_M = 0.22
@@ -97,9 +98,6 @@ class Lidar(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("lidar range_min_m must be below range_max_m")
 
 
-ObstacleSource = Literal["map", "scan"]
-
-
 class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The envelope a run should meet; read by tests and benchmarks, ignored by services."""
 
@@ -107,12 +105,16 @@ class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_time_s: PositiveSeconds | None = None
     min_clearance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1e6)] | None = None
     goal_tolerance_m: PositiveMetres = 0.05
-    #: The planner's obstacle source the scenario is meant for; None: both (movers need the scan).
+    #: The planner's obstacle source the scenario is meant for; None: every one (movers need the scan).
     obstacles: ObstacleSource | None = None
 
     @property
     def modes(self) -> tuple[ObstacleSource, ...]:
-        return ("map", "scan") if self.obstacles is None else (self.obstacles,)
+        """The sources the envelope holds for: a scenario meant for the scan holds layered too (its
+        obstacle layer is the scan's), one meant for the map only the map."""
+        if self.obstacles is None:
+            return OBSTACLE_SOURCES
+        return ("scan", "layered") if self.obstacles == "scan" else (self.obstacles,)
 
     def outcome_for(self, profile: str) -> str:
         """The outcome a run of ``profile`` must reach. ``stalled`` describes a trap of the field itself

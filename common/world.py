@@ -16,8 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import circle_clearances, segment_clearances
-from .messages import ObstacleMap
 from .scenario import Mover, Scenario
 
 
@@ -86,47 +84,3 @@ def _polyline(index: int, mover: Mover) -> tuple[int, np.ndarray, np.ndarray, fl
     arr = np.array(unique, dtype=float)
     cumulative = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(arr, axis=0).T))])
     return index, arr, cumulative, float(mover.speed or 0.0)
-
-
-@dataclass(frozen=True)
-class StaticWorld:
-    """The scenario's circles (radii grown by the body) and walls as arrays, for clearances (G1, G2)."""
-
-    cx: np.ndarray
-    cy: np.ndarray
-    grown: np.ndarray
-    x1: np.ndarray
-    y1: np.ndarray
-    x2: np.ndarray
-    y2: np.ndarray
-    body_radius_m: float
-
-    @classmethod
-    def of(cls, scenario: Scenario) -> StaticWorld:
-        return cls.of_map(scenario.obstacle_map(), scenario.robot_radius)
-
-    @classmethod
-    def of_map(cls, obstacle_map: ObstacleMap, body_radius_m: float) -> StaticWorld:
-        m = obstacle_map
-        return cls(
-            cx=np.asarray(m.xs, dtype=float),
-            cy=np.asarray(m.ys, dtype=float),
-            grown=np.asarray(m.radii, dtype=float) + body_radius_m,
-            x1=np.asarray(m.wall_x1, dtype=float),
-            y1=np.asarray(m.wall_y1, dtype=float),
-            x2=np.asarray(m.wall_x2, dtype=float),
-            y2=np.asarray(m.wall_y2, dtype=float),
-            body_radius_m=body_radius_m,
-        )
-
-    def circle_clearance(self, x: float, y: float) -> float:
-        """Smallest (G1) clearance to a static circle (inf: none)."""
-        if not self.cx.size:
-            return float("inf")
-        return float(np.min(circle_clearances(x - self.cx, y - self.cy, self.grown)[0]))
-
-    def wall_clearance(self, x: float, y: float) -> float:
-        """Smallest (G2) clearance to a wall (inf: none)."""
-        if not self.x1.size:
-            return float("inf")
-        return float(np.min(segment_clearances(x, y, self.x1, self.y1, self.x2, self.y2, self.body_radius_m)[0]))

@@ -18,21 +18,24 @@ from dataclasses import dataclass
 from typing import Literal
 
 import msgspec
+import numpy as np
 
 from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.fleet import FleetTable
 from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, RunSummary, Twist
+from apfnav.common.obstacles import OBSTACLE_SOURCES, ObstacleFeed, ObstacleSource
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
-from apfnav.common.scenario import Fleet, ObstacleSource, Scenario
+from apfnav.common.scenario import Fleet, Scenario
 from apfnav.common.service import add_scenario_arguments
 from apfnav.common.zenoh_session import add_connection_args
-from apfnav.services.apf.core import ApfConfig, ApfPlanner, scan_feed, smooth_apf_config
+from apfnav.services.apf.core import ApfConfig, ApfPlanner, Planning, smooth_apf_config
 from apfnav.services.lyapunov.core import (
     DEFAULT_STOP_DISTANCE_M,
     CollisionMonitor,
+    CommandMatcher,
     Controller,
     LyapunovConfig,
-    monitor_scan_feed,
+    monitor_feed,
     smooth_lyapunov_config,
 )
 from apfnav.services.sim.core import RunRecorder, SimConfig, WaffleSim, step_episode
@@ -97,20 +100,32 @@ class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True
         return msgspec.structs.replace(base, k1=k1, k2=base.k2 if self.k2 is None else self.k2)
 
 
+def profile_obstacles(profile: Profile) -> ObstacleSource:
+    """A profile's obstacle source: the default profile layers the map and the scan; the paper's plans
+    from the map, as the source paper did."""
+    return "layered" if profile == "smooth" else "map"
+
+
 class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Everything that decides what the graph computes (not how it is transported or paced).
 
-    ``obstacles``: where planner and collision monitor take the obstacles from, the map
-    (``robot/obstacles``: static circles and walls) or the lidar (``robot/scan``: everything, movers too).
+    ``obstacles``: where the planner takes the obstacles from (:mod:`apfnav.common.obstacles`): the map
+    (``robot/obstacles``: static circles and walls), the lidar (``robot/scan``: everything, movers too), or
+    both layered; None: the planner profile's (:func:`profile_obstacles`). The collision monitor watches
+    the scan whatever the source.
     """
 
     sim: SimConfig = SimConfig()
     planner: PlannerSettings = PlannerSettings()
     controller: ControllerSettings = ControllerSettings()
-    obstacles: ObstacleSource = "map"
+    obstacles: ObstacleSource | None = None
+
+    @property
+    def obstacle_source(self) -> ObstacleSource:
+        return profile_obstacles(self.planner.profile) if self.obstacles is None else self.obstacles
 
     @classmethod
-    def of_profile(cls, profile: Profile, obstacles: ObstacleSource = "map") -> GraphSettings:
+    def of_profile(cls, profile: Profile, obstacles: ObstacleSource | None = None) -> GraphSettings:
         """Planner and controller of one profile."""
         return cls(
             planner=PlannerSettings(profile=profile),
@@ -119,7 +134,7 @@ class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         )
 
     @classmethod
-    def without_remedies(cls, obstacles: ObstacleSource = "map", profile: Profile = "paper") -> GraphSettings:
+    def without_remedies(cls, obstacles: ObstacleSource | None = None, profile: Profile = "paper") -> GraphSettings:
         """The plain Khatib field (no Ge–Cui factor, no vortex), by default the paper's."""
         planner = PlannerSettings(profile=profile, goal_factor=False, vortex=False)
         return cls(planner=planner, controller=ControllerSettings(profile=profile), obstacles=obstacles)
@@ -147,36 +162,55 @@ def build_sim(scenario: Scenario, config: SimConfig) -> tuple[WaffleSim, RunReco
 
 @dataclass
 class RobotLoop:
-    """One robot's planner and controller wired as in a lockstep graph (the feeds of scan mode too)."""
+    """One robot's planner and controller as the shells run them: the same :class:`Planning` and
+    :class:`CommandMatcher` (with its monitor's feed), wired in one process as in a lockstep graph."""
 
-    planner: ApfPlanner
-    controller: Controller
-    feeds: list
+    planning: Planning
+    matcher: CommandMatcher
+    monitor: ObstacleFeed
 
     @classmethod
-    def of(cls, scenario: Scenario, settings: GraphSettings) -> RobotLoop:
+    def of(
+        cls, scenario: Scenario, settings: GraphSettings, neighbours: Callable[[Odometry], np.ndarray] | None = None
+    ) -> RobotLoop:
+        """``neighbours``: a fleet member's view of the others (:meth:`FleetTable.neighbours`)."""
         planner = build_planner(settings.planner, scenario.robot_radius, scenario.goal_tolerance_m)
         controller = build_controller(settings.controller, scenario.robot_radius)
-        goal = scenario.goal_message()
-        planner.set_goal(goal)
-        controller.set_goal(goal)
-        feeds = []
-        if settings.obstacles == "scan":
-            feeds = [scan_feed(planner), monitor_scan_feed(controller.monitor)]
-            planner.set_window(scenario.workspace)
-        else:
-            planner.set_obstacle_map(scenario.obstacle_map())
-            controller.monitor.set_obstacle_map(scenario.obstacle_map())
-        return cls(planner, controller, feeds)
+        source = settings.obstacle_source
+        planning = Planning(planner, source, scenario.workspace, neighbours)
+        loop = cls(planning, CommandMatcher(controller), None)  # type: ignore[arg-type]
+        loop.monitor = monitor_feed(controller.monitor, source)
+        loop.matcher.planner_alive = True  # the planner is in this process
+        goal, obstacle_map = scenario.goal_message(), scenario.obstacle_map()
+        loop.planning.on_goal(goal)
+        loop.matcher.set_goal(goal)
+        loop.planning.on_map(obstacle_map)  # the sim's map, as the shells query it (taken where wanted)
+        loop.monitor.on_map(obstacle_map)
+        return loop
 
-    def answer(self, odom: Odometry, scan: LaserScan | None) -> tuple[DesiredPose, Twist]:
-        """Step k's scan (when the lidar fired) and odometry → the desired pose and the command."""
-        for feed in self.feeds:
-            if scan is not None:
-                feed.on_scan(scan)
-            feed.on_odom(odom)
-        desired = self.planner.step(odom)
-        return desired, self.controller.command(odom, desired)
+    @property
+    def planner(self) -> ApfPlanner:
+        return self.planning.planner
+
+    @property
+    def wants_scan(self) -> bool:
+        return self.planning.feed.wants_scan or self.monitor.wants_scan
+
+    def answer(self, odom: Odometry, scan: LaserScan | None) -> tuple[DesiredPose, Twist, RoutePlan | None]:
+        """Step k's scan (when the lidar fired) and odometry → the desired pose, the command and the
+        route when it changed, by the calls the shells make on those messages."""
+        if scan is not None:
+            self.planning.on_scan(scan)
+            self.monitor.on_scan(scan)
+        self.monitor.on_odom(odom)
+        self.matcher.on_odom(odom)
+        answer = self.planning.on_odom(odom)
+        if answer is None:
+            raise RuntimeError("the planner has its map and goal in process: it answers every odometry")
+        desired, plan = answer
+        command = self.matcher.on_desired(desired)
+        assert command is not None  # its odometry came first
+        return desired, command, plan
 
 
 def run_in_process(
@@ -199,15 +233,14 @@ def run_in_process(
     started = time.perf_counter()
     while recorder.outcome is None:
         odom = sim.odometry()
-        scan = sim.scan() if loop.feeds or scan_observer is not None else None
+        scan = sim.scan() if loop.wants_scan or scan_observer is not None else None
         if scan is not None and scan_observer is not None:
             scan_observer(scan)
-        desired, command = loop.answer(odom, scan)
+        desired, command, plan = loop.answer(odom, scan)
         if observer is not None:
             observer(odom, desired, command)
-        plan = loop.planner.take_route_plan(odom.stamp) if route_observer is not None else None
-        if plan is not None:
-            route_observer(plan)  # type: ignore[misc]
+        if plan is not None and route_observer is not None:
+            route_observer(plan)
         step_episode(sim, recorder, command)
     wall = time.perf_counter() - started
     return recorder.summary(
@@ -230,8 +263,8 @@ def run_fleet_in_process(
     processes do (their odometry of step k − 1, carried forward), then the fleet steps together."""
     settings = settings or GraphSettings()
     sim = build_fleet_sim(fleet, settings.sim)
-    loops = {name: RobotLoop.of(scenario, settings) for name, scenario in sim.members.items()}
     table = FleetTable(fleet.robot_radius)
+    loops = {name: RobotLoop.of(scenario, settings, table.neighbours(name)) for name, scenario in sim.members.items()}
     started = time.perf_counter()
     while sim.outcome is None:
         odoms = sim.odometry()
@@ -241,8 +274,7 @@ def run_fleet_in_process(
         commands: dict[str, Twist | None] = {}
         for name in sim.running:
             odom = odoms[name]
-            loops[name].planner.set_neighbours(table.neighbours_of(name, odom.stamp))
-            desired, command = loops[name].answer(odom, scans.get(name))
+            desired, command, _ = loops[name].answer(odom, scans.get(name))
             if observer is not None:
                 observer(name, odom, desired, command)
             commands[name] = command
@@ -254,10 +286,15 @@ def run_fleet_in_process(
 def add_obstacle_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--obstacles",
-        choices=("map", "scan"),
-        default="map",
-        help="take obstacles from the map (robot/obstacles) or from the lidar alone (robot/scan); default map",
+        choices=OBSTACLE_SOURCES,
+        help="where the planner takes obstacles from: the map (robot/obstacles), the lidar alone (robot/scan), or "
+        "layered, both (default: the profile's, layered for smooth, map for paper)",
     )
+
+
+def obstacles_of(args: argparse.Namespace) -> ObstacleSource:
+    """The obstacle source those flags give (``--obstacles``, else the ``--profile``'s)."""
+    return profile_obstacles(args.profile) if args.obstacles is None else args.obstacles
 
 
 def add_profile_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
@@ -440,9 +477,10 @@ def member_argv(name: str, scenario: str, connection: Sequence[str], settings: G
         if settings.planner.profile != settings.controller.profile:
             raise ValueError("a composed graph runs one profile: the planner's and the controller's differ")
         own = [*sim_argv(settings.sim), *planner_argv(settings.planner), *controller_argv(settings.controller)[2:]]
-        return apfnav_argv("composed", scenario, *own, "--obstacles", settings.obstacles, *extra, *connection)
+        source = settings.obstacle_source
+        return apfnav_argv("composed", scenario, *own, "--obstacles", source, *extra, *connection)
     own = {"apf": planner_argv(settings.planner), "lyapunov": controller_argv(settings.controller)}
-    own = {name: [*flags, "--obstacles", settings.obstacles] for name, flags in own.items()}
+    own = {name: [*flags, "--obstacles", settings.obstacle_source] for name, flags in own.items()}
     if name not in own:
         raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov, composed)")
     return apfnav_argv(name, "--scenario", scenario, *own[name], *extra, *connection)

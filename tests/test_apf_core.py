@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from apfnav.common.field import period_from_stamps
 from apfnav.common.messages import Goal, Odometry
+from apfnav.common.obstacles import Obstacles
 from apfnav.services.apf.core import ApfConfig, ApfPlanner, StallDetector
 
 GOAL = Goal(x=4.0, y=4.5)
@@ -19,7 +20,7 @@ circles = st.lists(st.tuples(st.floats(0.0, 5.0), st.floats(0.0, 5.0), st.floats
 def planner_with(obstacles, config=None, goal=GOAL):
     planner = ApfPlanner(config or ApfConfig())
     xs, ys, rs = (np.array(v, dtype=float) for v in zip(*obstacles, strict=True)) if obstacles else (np.empty(0),) * 3
-    planner.set_obstacles(xs, ys, rs)
+    planner.set_obstacles(Obstacles.of_circles(xs, ys, rs, planner.config.robot_radius_m))
     planner.set_goal(goal)
     return planner
 
@@ -164,7 +165,7 @@ def test_hundred_thousand_obstacles_give_the_field_of_the_equations():
     n = 100_000
     xs, ys, rs = rng.uniform(0, 100, n), rng.uniform(0, 100, n), rng.uniform(0.05, 0.2, n)
     planner = ApfPlanner()
-    planner.set_obstacles(xs, ys, rs)
+    planner.set_obstacles(Obstacles.of_circles(xs, ys, rs, planner.config.robot_radius_m))
     goal = Goal(x=50.0, y=50.0)
     planner.set_goal(goal)
     x, y = 10.0, 10.0

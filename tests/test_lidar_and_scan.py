@@ -8,6 +8,7 @@ import pytest
 
 from apfnav.common.codec import Codec, InvalidMessageError, encode
 from apfnav.common.messages import LaserScan, Odometry, Workspace
+from apfnav.common.obstacles import Obstacles
 from apfnav.common.scan import ScanPlacer, place_scan, world_changed
 from apfnav.common.scenario import Circle, GoalSpec, Mover, Pose2D, Scenario, Wall, load_scenario
 from apfnav.services.apf.core import ApfConfig, ApfPlanner
@@ -175,7 +176,8 @@ def map_and_scan_forces(scenario, poses):
     for x, y, theta in poses:
         placed = place_scan(model.scan(0.0, x, y, theta), Odometry(stamp=0.0, x=x, y=y, theta=theta), 0.9)
         by_scan = ApfPlanner(config)
-        by_scan.set_obstacles(placed.rep_xs, placed.rep_ys, np.zeros(len(placed.rep_xs)))
+        circles = (placed.rep_xs, placed.rep_ys, np.zeros(len(placed.rep_xs)))
+        by_scan.set_obstacles(Obstacles.of_circles(*circles, config.robot_radius_m))
         by_scan.set_goal(scenario.goal_message())
         out.append((by_map.forces(x, y).repulsive, by_scan.forces(x, y).repulsive, len(placed.xs), len(placed.rep_xs)))
     return out

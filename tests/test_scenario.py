@@ -59,8 +59,8 @@ def test_the_repo_copy_of_the_suite_is_in_sync_with_shared_next_included():
 
 def test_the_suite_has_walls_and_movers_and_next_holds_what_cannot_run_yet():
     assert {"corridor_walls", "crossing_mover"} <= set(bundled_scenario_names())
-    assert load_scenario("crossing_mover").expected.modes == ("scan",)
-    assert load_scenario("corridor_walls").expected.modes == ("map", "scan")
+    assert load_scenario("crossing_mover").expected.modes == ("scan", "layered")  # layered has the scan's layer
+    assert load_scenario("corridor_walls").expected.modes == ("map", "scan", "layered")
     assert len(load_scenario("room_door").walls) == 5  # in the suite since routes (issue 13)
     assert {"fleet_swap2", "fleet_cross4", "fleet_circle8"} <= set(bundled_fleet_names())  # since issue 14
     assert not set(bundled_fleet_names()) & set(bundled_scenario_names())

@@ -13,6 +13,7 @@ from apfnav.common.scenario import load_scenario
 from apfnav.common.security import router_access_control
 from apfnav.common.service import ServiceShell
 from apfnav.common.transport import LoopbackBus, key_matches
+from apfnav.services.apf.core import Planning
 from apfnav.services.apf.service import ApfService
 from apfnav.services.graph import GraphSettings, build_controller, build_planner, run_in_process
 from apfnav.services.lyapunov.core import CommandMatcher, Controller
@@ -33,8 +34,9 @@ def graph_over_loopback(bus, scenario, settings=None):
     settings = settings or GraphSettings()
     apf_shell, lyap_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov")
     r, tol, goal = scenario.robot_radius, scenario.goal_tolerance_m, scenario.goal_message()
-    ApfService(apf_shell, build_planner(settings.planner, r, tol), goal, settings.obstacles, scenario.workspace)
-    LyapunovService(lyap_shell, build_controller(settings.controller, r), goal, "apf", settings.obstacles)
+    source = settings.obstacle_source
+    ApfService(apf_shell, Planning(build_planner(settings.planner, r, tol), source, scenario.workspace), goal)
+    LyapunovService(lyap_shell, build_controller(settings.controller, r), goal, "apf", source)
     apf_shell.start_status(period_s=3600)
     lyap_shell.start_status(period_s=3600)
     sim_shell = shell_on(bus, "sim")
@@ -43,7 +45,10 @@ def graph_over_loopback(bus, scenario, settings=None):
     return sim, [apf_shell, lyap_shell, sim_shell]
 
 
-@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("u_trap", "map"), ("crossing_mover", "scan")])
+@pytest.mark.parametrize(
+    ("name", "mode"),
+    [("paper_obstacle", "map"), ("u_trap", "map"), ("crossing_mover", "scan"), ("crossing_mover", "layered")],
+)
 def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exactly(name, mode):
     scenario = load_scenario(name)
     bus = LoopbackBus()
@@ -65,7 +70,9 @@ def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exac
         assert times is not None and 0.0 < times.p50 <= times.p99 <= times.max, shell.name
 
 
-@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan")])
+@pytest.mark.parametrize(
+    ("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan"), ("room_door", "layered")]
+)
 def test_the_composed_graph_runs_the_in_process_episode_and_puts_every_message_on_the_bus(name, mode):
     from apfnav.services.composed import ComposedGraph
 
@@ -148,7 +155,7 @@ def test_status_and_liveliness_go_out_on_the_bus_and_close_withdraws_the_token()
 def test_the_planner_shell_waits_for_map_and_goal_then_answers_each_odometry():
     bus = LoopbackBus()
     shell = shell_on(bus, "apf")
-    ApfService(shell, build_planner(GraphSettings().planner, 0.22, 0.05), goal=None)
+    ApfService(shell, Planning(build_planner(GraphSettings().planner, 0.22, 0.05), "layered"), goal=None)
     answers = []
     bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
     pub = bus.endpoint().publisher(KEYS.odom)
@@ -281,7 +288,7 @@ def test_summary_round_trips_through_its_json_into_the_struct():
     assert math.isfinite(summary.final_x)
 
 
-def test_in_scan_mode_the_planner_and_controller_never_read_the_map():
+def test_from_the_scan_the_planner_and_controller_never_read_the_map_and_the_monitor_always_reads_the_scan():
     scenario = load_scenario("crossing_mover")
     bus = LoopbackBus()
     sim, shells = graph_over_loopback(bus, scenario, GraphSettings(obstacles="scan"))
@@ -295,24 +302,29 @@ def test_in_scan_mode_the_planner_and_controller_never_read_the_map():
         assert KEYS.obstacles not in transport.subscribed and KEYS.obstacles not in transport.queried
         assert KEYS.scan in transport.subscribed
     assert summary.outcome == "reached"
-    # The control: in map mode the same shells do subscribe to and query the map.
-    _, map_shells = graph_over_loopback(LoopbackBus(), scenario, GraphSettings(obstacles="map"))
-    try:
-        assert KEYS.obstacles in map_shells[0].transport.subscribed
-        deadline = time.monotonic() + 10.0
-        while KEYS.obstacles not in map_shells[0].transport.queried and time.monotonic() < deadline:
-            time.sleep(0.01)  # the map query runs on its own thread
-        assert KEYS.obstacles in map_shells[0].transport.queried
-    finally:
-        for shell in map_shells:
-            shell.close()
+    # The control: from the map (alone or layered) the same shells do subscribe to and query the map.
+    for source in ("map", "layered"):
+        _, map_shells = graph_over_loopback(LoopbackBus(), scenario, GraphSettings(obstacles=source))
+        try:
+            for transport in (shell.transport for shell in map_shells[:2]):
+                assert KEYS.obstacles in transport.subscribed
+                deadline = time.monotonic() + 10.0
+                while KEYS.obstacles not in transport.queried and time.monotonic() < deadline:
+                    time.sleep(0.01)  # the map query runs on its own thread
+                assert KEYS.obstacles in transport.queried
+            # The planner reads the scan only when layered; the collision monitor always does (safety layer).
+            assert (KEYS.scan in map_shells[0].transport.subscribed) == (source == "layered")
+            assert KEYS.scan in map_shells[1].transport.subscribed
+        finally:
+            for shell in map_shells:
+                shell.close()
 
 
 def test_bad_scans_are_counted_and_dropped_and_the_planner_keeps_answering():
     bus = LoopbackBus()
     shell = shell_on(bus, "apf")
     scenario = load_scenario("corridor_walls")
-    ApfService(shell, build_planner(GraphSettings().planner, 0.22, 0.05), scenario.goal_message(), "scan")
+    ApfService(shell, Planning(build_planner(GraphSettings().planner, 0.22, 0.05), "scan"), scenario.goal_message())
     answers = []
     bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
     scan_pub, odom_pub = bus.endpoint().publisher(KEYS.scan), bus.endpoint().publisher(KEYS.odom)

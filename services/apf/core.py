@@ -15,6 +15,7 @@ All obstacles are evaluated in one pass of numpy over preallocated buffers.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import msgspec
@@ -34,10 +35,11 @@ from apfnav.common.field import (
     subgoal_pull,
     vortex_force,
 )
-from apfnav.common.geometry import circle_clearances, segment_clearances
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, RoutePlan, Workspace
-from apfnav.common.scan import PlacedScan, ScanFeed
-from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide
+from apfnav.common.geometry import circle_clearances
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, Workspace
+from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
+from apfnav.common.scan import PlacedScan
+from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide, window_around
 
 
 class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -87,6 +89,9 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         """The plain Khatib field (no Ge–Cui factor, no vortex)."""
         return msgspec.structs.replace(self, goal_factor=False, vortex_gain=0.0)
 
+
+#: A return this far outside another robot's body (where its last odometry puts it) is that robot's.
+ROBOT_RETURN_M = 0.08
 
 #: The smooth profile's pull far from the goal, N: (A2c) with ρ_c = 1 m.
 SMOOTH_CONIC_RADIUS_M = 1.0
@@ -172,8 +177,8 @@ class ApfPlanner:
     def __init__(self, config: ApfConfig | None = None) -> None:
         self.config = config or ApfConfig()
         self.goal: Goal | None = None
-        self.set_obstacles(np.empty(0), np.empty(0), np.empty(0))
-        self.set_walls(np.empty(0), np.empty(0), np.empty(0), np.empty(0))
+        self._static = Obstacles.none(self.config.robot_radius_m)
+        self.set_obstacles(self._static)
         self._stall = StallDetector(
             self.config.stall_window_s, self.config.stall_progress_m, self.config.goal_tolerance_m
         )
@@ -182,19 +187,15 @@ class ApfPlanner:
         self.route = RouteGuide(self.config.route, self.config.robot_radius_m) if self.config.routes else None
         self._route_version = -1  # the route the stall detector measures progress along
         self._published_version = -1  # the route last handed out by take_route_plan
-        self._route_map: ObstacleMap | None = None
         self._neighbours = np.empty((0, 5))
 
     # -- world ---------------------------------------------------------------
-    def set_obstacles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
-        """Replace the obstacle set; the buffers one evaluation needs are allocated here, once."""
-        n = len(xs)
-        self._cx = np.ascontiguousarray(xs, dtype=float)
-        self._cy = np.ascontiguousarray(ys, dtype=float)
-        # Radius grown by the body: the clearance is measured from the body's surface.
-        self._grown = np.ascontiguousarray(radii, dtype=float) + self.config.robot_radius_m
+    def set_obstacles(self, obstacles: Obstacles) -> None:
+        """The obstacles the field repels from (O2); the buffers one evaluation needs are allocated here."""
+        self.obstacles = obstacles
+        n = len(obstacles.cx)
         # An obstacle matters when its centre is within grown radius + q*: compared squared, no sqrt over N.
-        self._reach_sq = (self._grown + self.config.q_star_m) ** 2
+        self._reach_sq = (obstacles.grown + self.config.q_star_m) ** 2
         if getattr(self, "_mask", None) is None or len(self._mask) != n:  # same count (scan mode): reuse
             self._dx = np.empty(n)
             self._dy = np.empty(n)
@@ -206,42 +207,50 @@ class ApfPlanner:
         """The other robots of a fleet as (x, y, vx, vy, radius) rows, at the time of the next :meth:`step`."""
         self._neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 5)
 
-    def set_walls(self, x1: np.ndarray, y1: np.ndarray, x2: np.ndarray, y2: np.ndarray) -> None:
-        """Replace the wall set: each segment is one repulsive term from its nearest point (G2)."""
-        self._walls = tuple(np.ascontiguousarray(v, dtype=float) for v in (x1, y1, x2, y2))
+    def set_map(self, obstacle_map: ObstacleMap, learn_from_scans: bool = False) -> None:
+        """The static layer: the goal's overlap is judged on it, and routes are planned on its grid
+        (``learn_from_scans``, the layered source: the scans add what the map does not list)."""
+        self._static = Obstacles.of_map(obstacle_map, self.config.robot_radius_m)
+        if self.route is not None:
+            self.route.set_map(obstacle_map, learn_from_scans=learn_from_scans)
+            if self.goal is not None:
+                self.route.set_goal(self.goal.x, self.goal.y, self._static.overlap_at(self.goal.x, self.goal.y))
 
     def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
-        m = obstacle_map
-        self.set_obstacles(np.asarray(m.xs), np.asarray(m.ys), np.asarray(m.radii))
-        self.set_walls(np.asarray(m.wall_x1), np.asarray(m.wall_y1), np.asarray(m.wall_x2), np.asarray(m.wall_y2))
-        if self.route is not None and obstacle_map != self._route_map:  # the same map again changes nothing
-            self._route_map = obstacle_map
-            self.route.set_map(obstacle_map)
-            if self.goal is not None:
-                self.route.set_goal(self.goal.x, self.goal.y, self._overlap_at(self.goal.x, self.goal.y))
+        """The map alone: its static layer is all the field sees."""
+        self.set_map(obstacle_map)
+        self.set_obstacles(self._static)
 
-    def set_window(self, workspace: Workspace) -> None:
-        """Scan mode: the area the route's grid gathers the scans over."""
-        if self.route is not None:
+    def set_area(self, workspace: Workspace | None, odom: Odometry | None = None) -> None:
+        """The area routes are planned over until a map gives its own: ``workspace`` (the scenario's), or
+        without one the box round the robot at ``odom`` and the goal (the scan alone, nothing known)."""
+        if self.route is None or self.route.grid is not None:
+            return
+        if workspace is None and odom is not None and self.goal is not None:
+            workspace = window_around(odom.x, odom.y, self.goal.x, self.goal.y)
+        if workspace is not None:
             self.route.set_window(workspace)
 
-    def _overlap_at(self, x: float, y: float) -> float:
-        """How far the body at (x, y) would overlap the nearest circle or wall of the map (0: it fits)."""
-        clearance, _, _ = circle_clearances(x - self._cx, y - self._cy, self._grown)
-        if self._walls[0].size:
-            clearance = np.concatenate(
-                [clearance, segment_clearances(x, y, *self._walls, self.config.robot_radius_m)[0]]
-            )
-        return max(0.0, -float(np.min(clearance))) if clearance.size else 0.0
-
-    @property
-    def obstacle_count(self) -> int:
-        """Circles plus walls: the repulsive terms the field may have."""
-        return len(self._cx) + len(self._walls[0])
-
-    def note_world_change(self, stamp_s: float) -> None:
-        """(S5): the obstacles seen near the robot moved; a standstill now is waiting, not a local minimum."""
-        self._stall.restart_window(stamp_s)
+    def scan_circles(self, placed: PlacedScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The obstacle layer of one placed scan: its representatives (S4); the route's grid learns the scan,
+        and what the grid has not seen standing still (a mover) is kept ``moving_margin_m`` further off.
+        A scan that shows the world near the robot changed (S5) restarts the stall window. In a fleet, the
+        returns on another robot's body (its radius + ``ROBOT_RETURN_M``) are left out of both: the robots
+        see each other through their odometry ((F1)–(F3)), and a robot is no part of the map."""
+        xs, ys = placed.rep_xs, placed.rep_ys
+        robots = None
+        if self._neighbours.size:  # a fleet's other robots push by (F1)-(F3): their returns are theirs
+            robots = np.column_stack([self._neighbours[:, :2], self._neighbours[:, 4] + ROBOT_RETURN_M])
+            dx, dy = xs[:, None] - robots[None, :, 0], ys[:, None] - robots[None, :, 1]
+            keep = ~np.any(dx * dx + dy * dy < robots[None, :, 2] ** 2, axis=1)
+            xs, ys = xs[keep], ys[keep]
+        radii = np.zeros(len(xs))
+        if self.route is not None:
+            self.route.add_scan(placed.prepared.scan, placed.pose, robots)
+            radii[~self.route.static_at(xs, ys)] = self.config.moving_margin_m
+        if placed.changed:  # (S5): what is near moved; a standstill now is waiting, not a local minimum
+            self._stall.restart_window(placed.stamp)
+        return xs, ys, radii
 
     def set_goal(self, goal: Goal) -> None:
         if self.goal != goal:
@@ -249,7 +258,7 @@ class ApfPlanner:
             self._stall = StallDetector(self.config.stall_window_s, self.config.stall_progress_m, goal.tolerance_m)
             self._answers.clear()
             if self.route is not None:
-                self.route.set_goal(goal.x, goal.y, self._overlap_at(goal.x, goal.y))
+                self.route.set_goal(goal.x, goal.y, self._static.overlap_at(goal.x, goal.y))
 
     # -- field ---------------------------------------------------------------
     def _in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -258,17 +267,18 @@ class ApfPlanner:
         One pass of in-place numpy over all N circles (squared distances against
         precomputed squared reaches) selects the few in reach; (G1) is evaluated on those.
         """
+        obstacles = self.obstacles
         dx, dy, d2 = self._dx, self._dy, self._d2
-        np.subtract(x, self._cx, out=dx)
-        np.subtract(y, self._cy, out=dy)
+        np.subtract(x, obstacles.cx, out=dx)
+        np.subtract(y, obstacles.cy, out=dy)
         np.multiply(dx, dx, out=d2)
         np.multiply(dy, dy, out=self._tmp)
         np.add(d2, self._tmp, out=d2)
         np.less(d2, self._reach_sq, out=self._mask)
         idx = np.flatnonzero(self._mask)
-        clearance, nx, ny = circle_clearances(dx[idx], dy[idx], self._grown[idx], d2[idx])
-        if self._walls[0].size:
-            wall_clearance, wall_nx, wall_ny = segment_clearances(x, y, *self._walls, self.config.robot_radius_m)
+        clearance, nx, ny = circle_clearances(dx[idx], dy[idx], obstacles.grown[idx], d2[idx])
+        if obstacles.x1.size:
+            wall_clearance, wall_nx, wall_ny = obstacles.wall_clearances(x, y)
             clearance = np.concatenate([clearance, wall_clearance])
             nx, ny = np.concatenate([nx, wall_nx]), np.concatenate([ny, wall_ny])
         d = np.maximum(clearance, self.config.min_clearance_m)
@@ -460,23 +470,64 @@ class ApfPlanner:
         return fields
 
 
-def scan_feed(planner: ApfPlanner, scan_period_s: float = 0.2) -> ScanFeed:
-    """Scan mode: the planner's obstacles become the representatives (S4) of each placed scan.
+def scan_reach_m(config: ApfConfig, scan_period_s: float = 0.2) -> float:
+    """How far off a return can matter: farther from the body's centre than q* + r_b + 2 v_cap · scan period
+    it cannot exert a force before the next scan arrives, so it is not kept."""
+    return config.q_star_m + config.robot_radius_m + 2.0 * config.v_cap_mps * scan_period_s
 
-    Returns farther from the body's centre than q* + r_b + 2 v_cap · scan period cannot
-    exert a force before the next scan arrives, so they are not kept.
+
+def planner_feed(planner: ApfPlanner, source: ObstacleSource) -> ObstacleFeed:
+    """The planner's obstacles from ``source``: the field repels from the merged layers (O2); with the map,
+    routes are planned on its grid (layered: the scans add what the map does not list)."""
+    return ObstacleFeed(
+        source,
+        planner.config.robot_radius_m,
+        planner.set_obstacles,
+        scan_reach_m=scan_reach_m(planner.config),
+        scan_circles=planner.scan_circles,
+        on_map=planner.set_map,
+    )
+
+
+class Planning:
+    """Everything the planner does with its inputs, for the shell and the in-process loop alike.
+
+    The obstacle feed takes maps and scans; an odometry is answered (a desired pose, and the route
+    when it changed) once the feed has its world and a goal is known, else left unanswered (None).
+    ``neighbours``: a fleet's other robots at an odometry's time ((F1)–(F3)).
     """
-    cfg = planner.config
-    reach = cfg.q_star_m + cfg.robot_radius_m + 2.0 * cfg.v_cap_mps * scan_period_s
 
-    def apply(placed: PlacedScan) -> None:
-        radii = np.zeros(len(placed.rep_xs))
-        if planner.route is not None:
-            planner.route.add_scan(placed.prepared.scan, placed.pose)
-            # What the grid has not seen standing still (a mover) is kept a margin further off.
-            radii[~planner.route.static_at(placed.rep_xs, placed.rep_ys)] = cfg.moving_margin_m
-        planner.set_obstacles(placed.rep_xs, placed.rep_ys, radii)
-        if placed.changed:
-            planner.note_world_change(placed.stamp)
+    def __init__(
+        self,
+        planner: ApfPlanner,
+        source: ObstacleSource,
+        workspace: Workspace | None = None,
+        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+    ) -> None:
+        self.planner = planner
+        self.feed = planner_feed(planner, source)
+        self._neighbours = neighbours
+        planner.set_area(workspace)
 
-    return ScanFeed(reach, apply)
+    @property
+    def ready(self) -> bool:
+        return self.feed.ready and self.planner.goal is not None
+
+    def on_map(self, obstacle_map: ObstacleMap) -> None:
+        self.feed.on_map(obstacle_map)
+
+    def on_scan(self, scan: LaserScan) -> None:
+        self.feed.on_scan(scan)
+
+    def on_goal(self, goal: Goal) -> None:
+        self.planner.set_goal(goal)
+
+    def on_odom(self, odom: Odometry) -> tuple[DesiredPose, RoutePlan | None] | None:
+        if not self.ready:
+            return None
+        if self._neighbours is not None:  # before the scan is placed: the robots' returns are theirs
+            self.planner.set_neighbours(self._neighbours(odom))
+        self.planner.set_area(None, odom)
+        self.feed.on_odom(odom)
+        desired = self.planner.step(odom)
+        return desired, self.planner.take_route_plan(odom.stamp)

@@ -170,20 +170,45 @@ class Grid:
         return grid
 
 
+@dataclass
 class ScanGrid(Grid):
-    """(P1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it)."""
+    """(P1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it).
+
+    ``static``: the map's occupied cells (the layered source), occupied whatever the scans say.
+    """
+
+    static: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.log_odds = np.zeros(self.shape)
         super().__post_init__()
+        if self.static is not None:
+            self.occupied |= self.static
 
-    def add_scan(self, scan: LaserScan, pose: Odometry) -> None:
-        """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns."""
+    @classmethod
+    def over_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> ScanGrid:
+        """The map's grid as the static layer, to which the scans add what the map does not list."""
+        grid = Grid.from_map(obstacle_map, resolution_m)
+        return cls(grid.x0, grid.y0, resolution_m, grid.shape, static=grid.occupied.copy())
+
+    def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
+        """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns.
+
+        ``exclude``: (x, y, radius) rows of bodies known otherwise (a fleet's other robots): a beam whose
+        return lies on one tells nothing of the map, as if it had returned nothing in range (−inf).
+        """
         res = self.resolution_m
         ranges = np.asarray(scan.ranges_m, dtype=float)
         angles = pose.theta + scan.angle_min_rad + np.arange(ranges.size) * scan.angle_increment_rad
         ox = pose.x + scan.offset_x_m * math.cos(pose.theta)
         oy = pose.y + scan.offset_x_m * math.sin(pose.theta)
+        if exclude is not None and exclude.size:
+            finite = np.isfinite(ranges)
+            hx = ox + np.where(finite, ranges, 0.0) * np.cos(angles)
+            hy = oy + np.where(finite, ranges, 0.0) * np.sin(angles)
+            dx, dy = hx[:, None] - exclude[None, :, 0], hy[:, None] - exclude[None, :, 1]
+            on_body = finite & np.any(dx * dx + dy * dy < exclude[None, :, 2] ** 2, axis=1)
+            ranges = np.where(on_body, -np.inf, ranges)
         hit = np.isfinite(ranges)
         # A beam with no return saw free space out to the range limit; one too near saw nothing.
         free_to = np.where(ranges == np.inf, scan.range_max_m, np.where(hit, ranges, 0.0))
@@ -200,6 +225,8 @@ class ScanGrid(Grid):
         self.log_odds.flat[flat] += HIT
         np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
         self.occupied = self.log_odds >= STATIC_LOG_ODDS
+        if self.static is not None:
+            self.occupied |= self.static
         self.mark_border()
 
 
@@ -351,8 +378,10 @@ class RouteGuide:
         self._line_from: tuple[float, float, float] | None = None
 
     # -- inputs ------------------------------------------------------------------
-    def set_map(self, obstacle_map: ObstacleMap) -> None:
-        self.grid = Grid.from_map(obstacle_map, self.config.resolution_m)
+    def set_map(self, obstacle_map: ObstacleMap, *, learn_from_scans: bool = False) -> None:
+        """The map's grid; ``learn_from_scans`` (layered): the scans then add what the map does not list."""
+        res = self.config.resolution_m
+        self.grid = ScanGrid.over_map(obstacle_map, res) if learn_from_scans else Grid.from_map(obstacle_map, res)
         self._dirty = True
 
     def set_window(self, workspace: Workspace) -> None:
@@ -360,9 +389,10 @@ class RouteGuide:
         self.grid = ScanGrid.over(workspace, self.config.resolution_m)
         self._dirty = True
 
-    def add_scan(self, scan: LaserScan, pose: Odometry) -> None:
+    def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
+        """A scan for a grid that learns from scans (``exclude``: see :meth:`ScanGrid.add_scan`)."""
         if isinstance(self.grid, ScanGrid):
-            self.grid.add_scan(scan, pose)
+            self.grid.add_scan(scan, pose, exclude)
             self._dirty = True
 
     def static_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -390,7 +420,8 @@ class RouteGuide:
     def reset(self) -> None:
         """A new episode (sim time back to 0): the scans seen so far are of the old one."""
         if isinstance(self.grid, ScanGrid):
-            self.grid = ScanGrid(self.grid.x0, self.grid.y0, self.grid.resolution_m, self.grid.shape)
+            grid = self.grid
+            self.grid = ScanGrid(grid.x0, grid.y0, grid.resolution_m, grid.shape, static=grid.static)
         if self.goal is not None:
             self.set_goal(*self.goal, overlap_m=self.goal_overlap_m)
         self._dirty = True

@@ -17,100 +17,75 @@ from __future__ import annotations
 
 import argparse
 import threading
-from collections.abc import Callable
-
-import numpy as np
 
 from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.fleet import FleetTable
-from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry, Workspace
-from apfnav.common.scenario import ObstacleSource
+from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
 from apfnav.common.service import ServiceSetup, ServiceShell, run_service
-from apfnav.services.apf.core import ApfPlanner, scan_feed
-from apfnav.services.apf.route import window_around
+from apfnav.services.apf.core import Planning
 from apfnav.services.fleet import FleetDispatch, RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
-from apfnav.services.graph import PlannerSettings, add_member_arguments, build_planner, planner_from_args
+from apfnav.services.graph import PlannerSettings, add_member_arguments, build_planner, obstacles_of, planner_from_args
 
 SERVICE = "apf"
 
 
 class ApfService:
-    def __init__(
-        self,
-        shell: ServiceShell,
-        planner: ApfPlanner,
-        goal: Goal | None,
-        obstacles: ObstacleSource = "map",
-        workspace: Workspace | None = None,
-        neighbours: Callable[[Odometry], np.ndarray] | None = None,
-    ) -> None:
+    def __init__(self, shell: ServiceShell, planning: Planning, goal: Goal | None) -> None:
         self.shell = shell
-        self.planner = planner
-        self._neighbours = neighbours  # a fleet's other robots at an odometry's time ((F1)-(F3))
+        self.planning = planning
+        self.planner = planning.planner
         self._lock = threading.Lock()
-        self._scan_feed = scan_feed(planner) if obstacles == "scan" else None
-        self._have_map = obstacles == "scan"  # the scan is the world: nothing to wait for
         self._stalled = False
         self._unreachable = ""
-        if self._scan_feed is not None and workspace is not None:
-            planner.set_window(workspace)
-        keys = shell.keys
+        feed, keys = planning.feed, shell.keys
         self._desired = shell.publisher(keys.desired_pose)
-        self._route = shell.publisher(keys.route) if planner.route is not None else None
-        if self._scan_feed is None:
+        self._route = shell.publisher(keys.route) if self.planner.route is not None else None
+        if feed.wants_map:
             shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
-        else:
+        if feed.wants_scan:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
         if goal is not None:
             self.on_goal(goal)
         shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
         self._update_state()
-        if self._scan_feed is None:
+        if feed.wants_map:
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
 
     def on_scan(self, scan: LaserScan) -> None:
         with self._lock:
-            self._scan_feed.on_scan(scan)  # type: ignore[union-attr]
+            self.planning.on_scan(scan)
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
-            self.planner.set_obstacle_map(obstacle_map)
-            self._have_map = True
+            self.planning.on_map(obstacle_map)
         self._update_state()
 
     def on_goal(self, goal: Goal) -> None:
         with self._lock:
-            self.planner.set_goal(goal)
+            self.planning.on_goal(goal)
             self._stalled = False
         self._update_state()
 
     def _update_state(self) -> None:
+        feed = self.planning.feed
         if self._unreachable:
             self.shell.set_state("unreachable", self._unreachable)
         elif self._stalled:
             self.shell.set_state("stalled", "local minimum: no progress towards the goal")
-        elif self._have_map and self.planner.goal is not None:
-            source = "from the scan" if self._scan_feed is not None else f"{self.planner.obstacle_count} obstacles"
-            self.shell.set_state("running", source)
+        elif self.planning.ready:
+            layers = [f"{feed.static.count} obstacles on the map"] if feed.wants_map else []
+            self.shell.set_state("running", " + ".join([*layers, *(["the scan"] if feed.wants_scan else [])]))
         else:
-            missing = [what for what, ok in (("map", self._have_map), ("goal", self.planner.goal)) if not ok]
+            missing = [what for what, ok in (("map", feed.ready), ("goal", self.planner.goal)) if not ok]
             self.shell.set_state("waiting", "waiting for " + " and ".join(missing))
 
     def on_odom(self, odom: Odometry) -> None:
         with self._lock:
-            if not self._have_map or self.planner.goal is None:
-                return
-            route = self.planner.route
-            if self._scan_feed is not None:
-                if route is not None and route.grid is None:
-                    goal = self.planner.goal
-                    self.planner.set_window(window_around(odom.x, odom.y, goal.x, goal.y))
-                self._scan_feed.on_odom(odom)
-            if self._neighbours is not None:
-                self.planner.set_neighbours(self._neighbours(odom))
-            desired = self.planner.step(odom)
-            plan = self.planner.take_route_plan(odom.stamp)
+            answer = self.planning.on_odom(odom)
+        if answer is None:
+            return
+        desired, plan = answer
         self._desired.put(desired)
         self.shell.note_stamp(odom.stamp)
         if plan is not None and self._route is not None:
@@ -133,7 +108,7 @@ def main(args: argparse.Namespace) -> int:
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
         planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
-        return ApfService(shell, planner, setup.goal, args.obstacles, workspace)
+        return ApfService(shell, Planning(planner, obstacles_of(args), workspace), setup.goal)
 
     return run_service(SERVICE, args, build)
 
@@ -150,8 +125,7 @@ def run_fleet_planner(args: argparse.Namespace, settings: PlannerSettings) -> in
         table, name = tables[0], shell.name
         planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
-        others = lambda odom: table.neighbours_of(name, odom.stamp)  # noqa: E731 - bound per robot
-        return ApfService(shell, planner, setup.goal, args.obstacles, workspace, neighbours=others)  # type: ignore[arg-type]
+        return ApfService(shell, Planning(planner, obstacles_of(args), workspace, table.neighbours(name)), setup.goal)
 
     # Odometry newest-only: a planner behind in real time plans for where the robots are, not were.
     return run_fleet_member(SERVICE, args, build, newest_only=frozenset({"odom"}))

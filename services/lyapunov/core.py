@@ -32,9 +32,10 @@ import numpy as np
 
 from apfnav.common.episode import AnswerCache, StampOrder
 from apfnav.common.field import at_rest, check_goal, heading_error, period_from_stamps
-from apfnav.common.geometry import approaching_bounds, arc_step, circle_clearances, segment_clearances, wrap_angle
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState, Workspace
-from apfnav.common.scan import PlacedScan, ScanFeed
+from apfnav.common.geometry import approaching_bounds, arc_step, wrap_angle
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState
+from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
+from apfnav.common.scan import PlacedScan
 
 
 class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -186,6 +187,8 @@ def sampled_control_law(
 
 #: The collision monitor's default stop zone around the body, m.
 DEFAULT_STOP_DISTANCE_M = 0.05
+#: The scan's returns this far beyond the stop zone are watched too (the body moves between scans).
+SCAN_MARGIN_M = 0.3
 
 
 class CollisionMonitor:
@@ -200,37 +203,43 @@ class CollisionMonitor:
     def __init__(self, stop_distance_m: float = DEFAULT_STOP_DISTANCE_M, robot_radius_m: float = 0.22) -> None:
         self.stop_distance_m = stop_distance_m
         self.robot_radius_m = robot_radius_m
-        self._cx = self._cy = self._grown = np.empty(0)
-        self._walls: tuple[np.ndarray, ...] = (np.empty(0),) * 4
-        self._workspace: Workspace | None = None
+        self.obstacles = Obstacles.none(robot_radius_m)
+
+    def set_obstacles(self, obstacles: Obstacles) -> None:
+        """What to watch (O2): the map's circles, walls and workspace, the scan's returns as points, or both."""
+        self.obstacles = obstacles
 
     def set_obstacle_map(self, obstacle_map: ObstacleMap) -> None:
-        m = obstacle_map
-        self.set_circles(np.asarray(m.xs, dtype=float), np.asarray(m.ys, dtype=float), np.asarray(m.radii, dtype=float))
-        self._walls = tuple(np.asarray(v, dtype=float) for v in (m.wall_x1, m.wall_y1, m.wall_x2, m.wall_y2))
-        self._workspace = m.workspace
+        self.set_obstacles(Obstacles.of_map(obstacle_map, self.robot_radius_m))
 
-    def set_circles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> None:
-        """The circles to watch (scan mode: the returns as points of radius 0)."""
-        self._cx, self._cy, self._grown = xs, ys, radii + self.robot_radius_m
+    @property
+    def scan_reach_m(self) -> float:
+        """Returns farther than this from the body's centre cannot be in the stop zone before the next scan."""
+        return self.stop_distance_m + self.robot_radius_m + SCAN_MARGIN_M
 
     def blocks(self, x: float, y: float, theta: float, v: float) -> bool:
         """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone."""
         if v == 0.0 or self.stop_distance_m <= 0.0:
             return False
         ux, uy = math.copysign(1.0, v) * math.cos(theta), math.copysign(1.0, v) * math.sin(theta)
-        if self._cx.size:
-            clearance, nx, ny = circle_clearances(x - self._cx, y - self._cy, self._grown)
+        obstacles = self.obstacles
+        if obstacles.cx.size:
+            clearance, nx, ny = obstacles.circle_clearances(x, y)
             # n_i points from the obstacle to the robot: moving against it is moving towards the obstacle.
             if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True
-        if self._walls[0].size:
-            clearance, nx, ny = segment_clearances(x, y, *self._walls, self.robot_radius_m)
+        if obstacles.x1.size:
+            clearance, nx, ny = obstacles.wall_clearances(x, y)
             if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True
-        if self._workspace is None:
+        if obstacles.workspace is None:
             return False
-        return approaching_bounds(x, y, ux, uy, self._workspace, self.robot_radius_m, self.stop_distance_m)
+        return approaching_bounds(x, y, ux, uy, obstacles.workspace, self.robot_radius_m, self.stop_distance_m)
+
+
+def monitor_scan_circles(placed: PlacedScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The monitor's obstacle layer: every return near the body, as a point (radius 0)."""
+    return placed.xs, placed.ys, np.zeros(len(placed.xs))
 
 
 class Controller:
@@ -392,10 +401,15 @@ class CommandMatcher:
         return cached if cached is not None else self._answers.put(self.controller.command(odom, desired))
 
 
-def monitor_scan_feed(monitor: CollisionMonitor, margin_m: float = 0.3) -> ScanFeed:
-    """Scan mode: the collision monitor watches every return near the body as a point (radius 0)."""
-
-    def apply(placed: PlacedScan) -> None:
-        monitor.set_circles(placed.xs, placed.ys, np.zeros(len(placed.xs)))
-
-    return ScanFeed(monitor.stop_distance_m + monitor.robot_radius_m + margin_m, apply)
+def monitor_feed(monitor: CollisionMonitor, source: ObstacleSource) -> ObstacleFeed:
+    """The monitor's obstacles: the map's when the source has one, and the scan's returns whatever the
+    source (the safety layer: a map can be wrong, and it never lists what moves)."""
+    return ObstacleFeed(
+        source,
+        monitor.robot_radius_m,
+        monitor.set_obstacles,
+        scan_reach_m=monitor.scan_reach_m,
+        scan_circles=monitor_scan_circles,
+        explained_by_map_m=None,
+        safety=True,
+    )

@@ -5,8 +5,9 @@ odometry k (kept in a short buffer by stamp), so the result does not depend on
 which of the two messages arrived first, which keeps lockstep deterministic.
 While the planner is gone (its liveliness token vanished) every odometry is
 answered with a stop (state ``holding``), so the robot halts at once instead
-of waiting for the sim's command timeout. The collision monitor gets the map
-the same way the planner does.
+of waiting for the sim's command timeout. The collision monitor takes the map
+the way the planner does, and the scan whatever the obstacle source (the safety
+layer: a map can be wrong).
 """
 
 from __future__ import annotations
@@ -16,11 +17,11 @@ import threading
 
 from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
-from apfnav.common.scenario import ObstacleSource
+from apfnav.common.obstacles import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, run_service
 from apfnav.services.fleet import add_fleet_arguments, names_a_fleet, run_fleet_member
-from apfnav.services.graph import add_member_arguments, build_controller, controller_from_args
-from apfnav.services.lyapunov.core import CommandMatcher, Controller, monitor_scan_feed
+from apfnav.services.graph import add_member_arguments, build_controller, controller_from_args, obstacles_of
+from apfnav.services.lyapunov.core import CommandMatcher, Controller, monitor_feed
 
 SERVICE = "lyapunov"
 
@@ -32,13 +33,13 @@ class LyapunovService:
         controller: Controller,
         goal: Goal | None,
         planner: str,
-        obstacles: ObstacleSource = "map",
+        obstacles: ObstacleSource,
     ) -> None:
         self.shell = shell
         self.matcher = CommandMatcher(controller)
         self.planner = planner
         self._lock = threading.Lock()
-        self._scan_feed = monitor_scan_feed(controller.monitor) if obstacles == "scan" else None
+        self.feed = monitor_feed(controller.monitor, obstacles)
         keys = shell.keys
         self._cmd = shell.publisher(keys.cmd_vel)
         shell.subscribe(keys.goal, GOAL, self.on_goal)
@@ -46,10 +47,10 @@ class LyapunovService:
             self.on_goal(goal)
         else:
             shell.set_state("waiting", "waiting for a goal")
-        if self._scan_feed is None:
+        if self.feed.wants_map:
             shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
-        else:
+        if self.feed.wants_scan:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.watch_alive(self.on_alive)
         shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
@@ -62,7 +63,7 @@ class LyapunovService:
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
-            self.matcher.controller.monitor.set_obstacle_map(obstacle_map)
+            self.feed.on_map(obstacle_map)
 
     def on_alive(self, service: str, alive: bool) -> None:
         if service != self.planner:
@@ -76,12 +77,11 @@ class LyapunovService:
 
     def on_scan(self, scan: LaserScan) -> None:
         with self._lock:
-            self._scan_feed.on_scan(scan)  # type: ignore[union-attr]
+            self.feed.on_scan(scan)
 
     def on_odom(self, odom: Odometry) -> None:
         with self._lock:
-            if self._scan_feed is not None:
-                self._scan_feed.on_odom(odom)
+            self.feed.on_odom(odom)
             command = self.matcher.on_odom(odom)
         self._publish(command)
 
@@ -108,7 +108,7 @@ def main(args: argparse.Namespace) -> int:
 
     def build(shell: ServiceShell, setup: ServiceSetup, *_fleet: object) -> LyapunovService:
         controller = build_controller(settings, setup.robot_radius_m)
-        return LyapunovService(shell, controller, setup.goal, settings.planner, args.obstacles)
+        return LyapunovService(shell, controller, setup.goal, settings.planner, obstacles_of(args))
 
     if names_a_fleet(args):  # one controller per robot it serves, each following its robot's planner
         return run_fleet_member(SERVICE, args, build)  # type: ignore[arg-type]

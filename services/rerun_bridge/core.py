@@ -32,9 +32,10 @@ import rerun as rr
 
 from apfnav.common.episode import StampOrder
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, RunSummary, Twist
+from apfnav.common.obstacles import Obstacles
 from apfnav.common.scan import scan_points
 from apfnav.common.stats import stop_turning
-from apfnav.common.world import MoverPaths, StaticWorld
+from apfnav.common.world import MoverPaths
 
 TIMELINE = "sim_time"
 #: Arrow length per newton of force, m/N (F_att is tens of newtons far from the goal).
@@ -82,12 +83,12 @@ class BridgeCore:
         self._odom_count = 0
         self._last_stamp = 0.0
         self._stamps = StampOrder()
-        self._world: StaticWorld | None = None
+        self._world: Obstacles | None = None
         self._goal: Goal | None = None
         self._previous: Odometry | None = None
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> list[LogItem]:
-        self._world = StaticWorld.of_map(obstacle_map, self.robot_radius_m)
+        self._world = Obstacles.of_map(obstacle_map, self.robot_radius_m)
         ws = obstacle_map.workspace
         corners = [(ws.x_min, ws.y_min), (ws.x_max, ws.y_min), (ws.x_max, ws.y_max), (ws.x_min, ws.y_max)]
         return [

@@ -20,9 +20,10 @@ import numpy as np
 
 from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
 from apfnav.common.messages import LaserScan, Odometry, Outcome, RunSummary, Twist
+from apfnav.common.obstacles import Obstacles
 from apfnav.common.scenario import Scenario
 from apfnav.common.stats import percentiles_us, stop_turning
-from apfnav.common.world import MoverPaths, StaticWorld
+from apfnav.common.world import MoverPaths
 from apfnav.services.sim.lidar import LidarModel
 
 
@@ -122,7 +123,7 @@ class WaffleSim:
         s = scenario.start
         self.state = RobotState(s.x, s.y, s.theta)
         self.step_index = 0
-        self.world = StaticWorld.of(scenario)
+        self.world = Obstacles.of_map(scenario.obstacle_map(), scenario.robot_radius)
         self.movers = MoverPaths.of(scenario)
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf

@@ -33,6 +33,7 @@ from apfnav.common.messages import (
     Workspace,
     summary_from_json,
 )
+from apfnav.common.obstacles import Obstacles
 from apfnav.common.processes import ProcessGroup, apfnav_argv
 from apfnav.common.scenario import Fleet, ScenarioError, bundled_scenario_dir, load_scenario, load_world
 from apfnav.common.service import LOG_LEVEL_ENV
@@ -249,7 +250,8 @@ class Bench:
         for n in APF_SIZES:
             side = max(10.0, float(np.sqrt(n)) * 2.0)  # constant density: a few circles within q*
             planner = ApfPlanner()
-            planner.set_obstacles(rng.uniform(0, side, n), rng.uniform(0, side, n), rng.uniform(0.05, 0.3, n))
+            circles = (rng.uniform(0, side, n), rng.uniform(0, side, n), rng.uniform(0.05, 0.3, n))
+            planner.set_obstacles(Obstacles.of_circles(*circles, planner.config.robot_radius_m))
             planner.set_goal(Goal(x=side * 0.9, y=side * 0.9))
             x, y = side / 2, side / 2
             us = median_call_us(lambda p=planner, x=x, y=y: p.forces(x, y), min_time_s=0.1 if self.quick else 0.5)

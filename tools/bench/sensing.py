@@ -12,9 +12,10 @@ import math
 import numpy as np
 
 from apfnav.common.messages import Odometry, Workspace
+from apfnav.common.obstacles import Obstacles
 from apfnav.common.scan import place_prepared, prepare_scan, world_changed
 from apfnav.common.scenario import Circle, GoalSpec, Pose2D, Scenario, Wall, load_scenario
-from apfnav.services.apf.core import scan_feed
+from apfnav.services.apf.core import scan_reach_m
 from apfnav.services.graph import PlannerSettings, build_planner
 from apfnav.services.sim.core import WaffleSim
 from apfnav.services.sim.lidar import LidarModel
@@ -73,8 +74,7 @@ def planner_rows(min_time_s: float) -> list[dict]:
     pose = Odometry(stamp=0.0, x=3.5, y=1.5, theta=0.0)
     planner = build_planner(PlannerSettings(), scenario.robot_radius, scenario.goal_tolerance_m)
     planner.set_goal(scenario.goal_message())
-    feed = scan_feed(planner)
-    reach = feed.placer.reach_m
+    reach = scan_reach_m(planner.config)
     prepared = prepare_scan(scan, reach)
     placed = place_prepared(prepared, pose)
     stamps = iter(range(1, 1 << 30))
@@ -85,7 +85,7 @@ def planner_rows(min_time_s: float) -> list[dict]:
     def place_and_step() -> object:
         # What the odometry handler does on the step after a scan: rotate it into the world, step.
         fresh = place_prepared(prepared, pose)
-        planner.set_obstacles(fresh.rep_xs, fresh.rep_ys, np.zeros(len(fresh.rep_xs)))
+        planner.set_obstacles(Obstacles.of_circles(*planner.scan_circles(fresh), planner.config.robot_radius_m))
         return planner.step(odometry())
 
     arrival_us = median_call_us(lambda: prepare_scan(scan, reach), min_time_s=min_time_s)

@@ -1,0 +1,213 @@
+"""The one obstacle model: circles (radii grown by the body once) and walls, fed by layers.
+
+Planner, collision monitor, sim and Rerun bridge all measure clearances to an
+:class:`Obstacles` ((G1), (G2) of :mod:`apfnav.common.geometry`), so none of them
+keeps arrays of its own. Where a core's obstacles come from is chosen once, at
+wiring, as an :class:`ObstacleFeed`:
+
+- ``map``: the static layer alone (``<ns>/obstacles``: the circles and walls the map lists);
+- ``scan``: the obstacle layer alone (``<ns>/scan``: every return, movers too, nothing else);
+- ``layered``: both, as Nav2's costmap layers its static map and its sensors:
+
+(O1) the obstacle layer of a layered feed keeps only the returns the map does not explain: a return
+     q is the map's when its distance to a mapped surface, min(|‖q − c_i‖ − r_i|, dist(q, wall_j)),
+     is below ε (5 σ of the LDS-01's range noise), so a mapped obstacle repels once, not twice;
+(O2) the obstacles a core sees are the static layer's circles and walls plus the obstacle layer's
+     circles, each grown by the body radius r_b once, when the layer is set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .geometry import circle_clearances, segment_clearances
+from .messages import LaserScan, ObstacleMap, Odometry, Workspace
+from .scan import PlacedScan, ScanPlacer
+
+#: Where a core takes its obstacles from (see the module docstring).
+ObstacleSource = Literal["map", "scan", "layered"]
+OBSTACLE_SOURCES: tuple[ObstacleSource, ...] = ("map", "scan", "layered")
+
+#: (O1)'s ε: a return this close to a mapped surface is that surface (LDS-01: σ = 0.01 m).
+EXPLAINED_BY_MAP_M = 0.05
+
+_EMPTY = np.empty(0)
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Circles (centres, radii grown by the body) and wall segments, as arrays (G1, G2)."""
+
+    cx: np.ndarray
+    cy: np.ndarray
+    grown: np.ndarray
+    x1: np.ndarray
+    y1: np.ndarray
+    x2: np.ndarray
+    y2: np.ndarray
+    body_radius_m: float
+    #: The map's workspace, when the obstacles come from one.
+    workspace: Workspace | None = None
+
+    @classmethod
+    def none(cls, body_radius_m: float) -> Obstacles:
+        return cls(_EMPTY, _EMPTY, _EMPTY, _EMPTY, _EMPTY, _EMPTY, _EMPTY, body_radius_m)
+
+    @classmethod
+    def of_map(cls, obstacle_map: ObstacleMap, body_radius_m: float) -> Obstacles:
+        m = obstacle_map
+        return cls(
+            cx=np.asarray(m.xs, dtype=float),
+            cy=np.asarray(m.ys, dtype=float),
+            grown=np.asarray(m.radii, dtype=float) + body_radius_m,
+            x1=np.asarray(m.wall_x1, dtype=float),
+            y1=np.asarray(m.wall_y1, dtype=float),
+            x2=np.asarray(m.wall_x2, dtype=float),
+            y2=np.asarray(m.wall_y2, dtype=float),
+            body_radius_m=body_radius_m,
+            workspace=m.workspace,
+        )
+
+    @classmethod
+    def of_circles(cls, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray, body_radius_m: float) -> Obstacles:
+        none = cls.none(body_radius_m)
+        return none.with_circles(xs, ys, radii)
+
+    def with_circles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> Obstacles:
+        """(O2): these obstacles plus circles of ``radii`` at (xs, ys) (the obstacle layer's)."""
+        grown = np.asarray(radii, dtype=float) + self.body_radius_m
+        if not self.cx.size:  # the common case (scan alone): no copy of the map's circles to make
+            cx, cy = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
+        else:
+            cx, cy = np.concatenate([self.cx, xs]), np.concatenate([self.cy, ys])
+            grown = np.concatenate([self.grown, grown])
+        return Obstacles(cx, cy, grown, self.x1, self.y1, self.x2, self.y2, self.body_radius_m, self.workspace)
+
+    @property
+    def count(self) -> int:
+        """Circles plus walls: the repulsive terms a field over them may have."""
+        return len(self.cx) + len(self.x1)
+
+    @property
+    def walls(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.x1, self.y1, self.x2, self.y2
+
+    def circle_clearances(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(G1) to every circle: (clearance, n_x, n_y)."""
+        return circle_clearances(x - self.cx, y - self.cy, self.grown)
+
+    def wall_clearances(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(G2) to every wall: (clearance, n_x, n_y)."""
+        return segment_clearances(x, y, *self.walls, self.body_radius_m)
+
+    def circle_clearance(self, x: float, y: float) -> float:
+        """Smallest (G1) clearance to a circle (inf: none)."""
+        return float(np.min(self.circle_clearances(x, y)[0])) if self.cx.size else float("inf")
+
+    def wall_clearance(self, x: float, y: float) -> float:
+        """Smallest (G2) clearance to a wall (inf: none)."""
+        return float(np.min(self.wall_clearances(x, y)[0])) if self.x1.size else float("inf")
+
+    def overlap_at(self, x: float, y: float) -> float:
+        """How far the body at (x, y) would overlap the nearest circle or wall (0: it fits)."""
+        return max(0.0, -min(self.circle_clearance(x, y), self.wall_clearance(x, y)))
+
+    def explains(self, xs: np.ndarray, ys: np.ndarray, within_m: float = EXPLAINED_BY_MAP_M) -> np.ndarray:
+        """(O1): per point, does it lie within ``within_m`` of a surface of these obstacles?"""
+        xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+        near = np.zeros(xs.shape, dtype=bool)
+        if not xs.size:
+            return near
+        if self.cx.size:
+            dist = np.hypot(xs[:, None] - self.cx[None, :], ys[:, None] - self.cy[None, :])
+            radii = self.grown - self.body_radius_m
+            near |= np.any(np.abs(dist - radii[None, :]) < within_m, axis=1)
+        for j in range(len(self.x1)):  # walls are few; each is one vectorised pass over the points
+            d, _, _ = segment_clearances(xs, ys, self.x1[j], self.y1[j], self.x2[j], self.y2[j], 0.0)  # type: ignore[arg-type]
+            near |= d < within_m
+        return near
+
+
+#: What a core makes of a placed scan: the obstacle layer's circles (xs, ys, radii).
+ScanCircles = Callable[[PlacedScan], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+class ObstacleFeed:
+    """One core's obstacles from its source: the only place map, scan and layered are told apart.
+
+    A shell (or the in-process loop) hands it every obstacle map, scan and odometry it has; the feed
+    says which of them it wants (:attr:`wants_map`, :attr:`wants_scan`), keeps the layers, and gives
+    the core the merged :class:`Obstacles` (O2) through ``apply`` whenever a layer changes.
+    ``on_map`` also sees each new map, and whether scans join it (the planner's routes grid it);
+    ``scan_circles`` turns a placed scan into the obstacle layer's circles (the planner's
+    representatives, the monitor's points).
+    ``safety`` (the collision monitor): the scan is watched whatever the source, since a map can be wrong;
+    ``explained_by_map_m`` None: no return is dropped as the map's (O1), a stop zone may double up.
+    """
+
+    def __init__(
+        self,
+        source: ObstacleSource,
+        body_radius_m: float,
+        apply: Callable[[Obstacles], None],
+        *,
+        scan_reach_m: float = 0.0,
+        scan_circles: ScanCircles | None = None,
+        on_map: Callable[[ObstacleMap, bool], None] | None = None,
+        explained_by_map_m: float | None = EXPLAINED_BY_MAP_M,
+        safety: bool = False,
+    ) -> None:
+        if source not in OBSTACLE_SOURCES:
+            raise ValueError(f"obstacle source {source!r} is not one of {', '.join(OBSTACLE_SOURCES)}")
+        self.source = source
+        self.wants_map = source != "scan"
+        self.wants_scan = (source != "map" or safety) and scan_circles is not None
+        self.body_radius_m = body_radius_m
+        self.static = Obstacles.none(body_radius_m)
+        self.obstacles = self.static
+        #: Until the map has come, a feed that wants one has no world to plan in.
+        self.ready = not self.wants_map
+        self.map: ObstacleMap | None = None
+        self._apply = apply
+        self._on_map = on_map
+        self._scan_circles = scan_circles
+        self._explained_m = explained_by_map_m if source == "layered" else None
+        self._placer = ScanPlacer(scan_reach_m) if self.wants_scan else None
+        self._layer: tuple[np.ndarray, np.ndarray, np.ndarray] = (_EMPTY, _EMPTY, _EMPTY)
+
+    def on_map(self, obstacle_map: ObstacleMap) -> None:
+        if not self.wants_map:
+            return
+        if obstacle_map != self.map:  # the same map again changes nothing
+            self.map = obstacle_map
+            self.static = Obstacles.of_map(obstacle_map, self.body_radius_m)
+            if self._on_map is not None:
+                self._on_map(obstacle_map, self.wants_scan)
+        self.ready = True
+        self._merge()
+
+    def on_scan(self, scan: LaserScan) -> None:
+        if self._placer is not None:
+            self._placer.on_scan(scan)
+
+    def on_odom(self, odom: Odometry) -> PlacedScan | None:
+        """Remember the pose; with a scan newly placed by it, the obstacle layer is that scan's."""
+        if self._placer is None:
+            return None
+        placed = self._placer.on_odom(odom)
+        if placed is not None:
+            xs, ys, radii = self._scan_circles(placed)  # type: ignore[misc]
+            if self._explained_m is not None and self.static.count and len(xs):
+                keep = ~self.static.explains(xs, ys, self._explained_m)
+                xs, ys, radii = xs[keep], ys[keep], radii[keep]
+            self._layer = (xs, ys, radii)
+            self._merge()
+        return placed
+
+    def _merge(self) -> None:
+        self.obstacles = self.static.with_circles(*self._layer)
+        self._apply(self.obstacles)
