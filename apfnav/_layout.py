@@ -1,7 +1,7 @@
 """How the repository's folders become ``apfnav.*`` packages, each module loaded once.
 
 In a source checkout ``common/``, ``services/`` and ``tools/`` are top-level
-folders (design.md's layout), while every import in apfnav names them
+folders (docs/contract/layout.md), while every import in apfnav names them
 ``apfnav.common``, ``apfnav.services`` and ``apfnav.tools`` (the installed
 wheel's layout). Two import hooks make both work without loading any file twice:
 

@@ -1,6 +1,6 @@
 """The potential field's equations and the goal checker, as named pure functions.
 
-design.md's corrected forms (not the source paper's). With p = (x, y), goal g,
+the corrected forms of docs/contract/equations.md (not the source paper's). With p = (x, y), goal g,
 e = p − g, ρ = ‖e‖, and the clearance d_i and normal n_i of (G1)/(G2) in
 :mod:`apfnav.common.geometry`:
 

@@ -1,4 +1,4 @@
-"""Fleets (design.md "Fleets"): robot keys, shards, and what each robot knows of the others.
+"""Fleets (docs/contract/scenarios.md, "Fleets"): robot keys, shards, and what each robot knows of the others.
 
 Every robot's keys are the single-robot contract under ``<fleet ns>/<name>``; a fleet member process
 subscribes once per topic with a wildcard (``fleet/*/odom``) and tells the robots apart by the

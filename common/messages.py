@@ -165,7 +165,7 @@ class RoutePlan(msgspec.Struct, tag=True, frozen=True):
 
 
 class LaserScan(msgspec.Struct, tag=True, frozen=True):
-    """One lidar sweep (design.md's ``robot/scan``), taken from the pose of the odometry at ``stamp``.
+    """One lidar sweep (``robot/scan``, docs/contract/keys-and-messages.md), taken at the pose of ``stamp``.
 
     ``ranges_m[k]`` is the range of the beam at angle_min + k·increment (sensor frame,
     counter-clockwise from the heading), from the sensor ``offset_x_m`` ahead of the body's
@@ -232,7 +232,7 @@ Outcome = Literal["reached", "stalled", "unreachable", "collision", "timeout", "
 
 
 class RunSummary(msgspec.Struct, tag=True, frozen=True):
-    """The end-of-run record of design.md, published by the sim on ``<ns>/run/summary``."""
+    """The end-of-run record of docs/contract/summary.md, published by the sim on ``<ns>/run/summary``."""
 
     scenario: str
     outcome: Outcome
@@ -265,7 +265,7 @@ class RunSummary(msgspec.Struct, tag=True, frozen=True):
     mean_abs_angular_accel_rad_s2: float = 0.0
     #: Path length / straight line from start to goal (None when the run did not reach the goal).
     path_ratio: float | None = None
-    #: A fleet's run (design.md "Fleets"): each robot's own summary, by name (None: one robot) ...
+    #: A fleet's run (docs/contract/scenarios.md, "Fleets"): each robot's own summary, by name (None: one robot) ...
     robots: dict[str, RunSummary] | None = None
     #: ... and the body-to-body contacts between its robots, each touching pair once.
     robot_collisions: int | None = None
@@ -279,7 +279,7 @@ def summary_to_builtins(summary: RunSummary) -> dict:
 
 
 def summary_to_json(summary: RunSummary, indent: int | None = None) -> str:
-    """design.md's summary JSON object (no wire tag)."""
+    """docs/contract/summary.md's JSON object (no wire tag)."""
     return json.dumps(summary_to_builtins(summary), indent=indent)
 
 

@@ -1,6 +1,6 @@
 """Scenario files (TOML, or JSON with the same fields) and their validation.
 
-The schema is design.md's. A bad file raises :class:`ScenarioError` naming the
+The schema is docs/contract/scenarios.md. A bad file raises :class:`ScenarioError` naming the
 file and the field (msgspec reports the path, e.g. ``$.obstacles[2].radius``),
 and unknown fields are refused so a typo does not silently fall back to a default.
 """
@@ -174,7 +174,7 @@ RobotName = Annotated[str, msgspec.Meta(pattern="^[a-z0-9_]+$", min_length=1, ma
 
 
 class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One robot of a fleet (design.md "Fleets"): its name (its key namespace under the fleet's), start and goal."""
+    """One robot of a fleet (docs/contract/scenarios.md, "Fleets"): its name (its key namespace), start and goal."""
 
     name: RobotName
     start: Pose2D

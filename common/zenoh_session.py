@@ -3,7 +3,7 @@
 Modelled on zenoh-python's examples' ``common.py``: ``--mode``, ``--connect``,
 ``--listen``, ``--config FILE``, ``--cfg KEY:JSON5`` and ``--scouting``.
 
-Topology (design.md): one router per deployment is the rendezvous point.
+Topology (docs/contract/keys-and-messages.md): one router per deployment is the rendezvous point.
 Services are ``peer`` sessions with gossip scouting, so after meeting through
 the router they link to each other directly; ``--mode client`` routes all
 traffic through the router. Multicast scouting is off unless ``--scouting``

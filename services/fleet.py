@@ -1,4 +1,4 @@
-"""One planner or controller process for many robots of a fleet (design.md "Fleets").
+"""One planner or controller process for many robots of a fleet (docs/contract/scenarios.md, "Fleets").
 
 A fleet member process opens one session and, per topic, one wildcard subscription
 (``fleet/*/odom``, ``fleet/*/desired_pose``, …) whose samples are told apart by the robot chunk of

@@ -45,7 +45,7 @@ StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
 
 
 #: ``smooth`` (the default): conic pull, repulsion scaled to it, routes and sub-goals, no spinning on the
-#: spot; ``paper``: the source paper's field and controller exactly (design.md's corrected equations).
+#: spot; ``paper``: the source paper's field and controller exactly (docs/contract/equations.md, corrected).
 Profile = Literal["smooth", "paper"]
 PROFILES: tuple[Profile, ...] = ("smooth", "paper")
 DEFAULT_PROFILE: Profile = "smooth"

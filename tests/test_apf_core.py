@@ -1,4 +1,4 @@
-"""The APF core: the field is −∇U, the remedies do what design.md says, the step is eqs. 21–27."""
+"""The APF core: the field is −∇U, the remedies do what docs/contract/equations.md says, the step is eqs. 21–27."""
 
 import math
 
@@ -49,7 +49,7 @@ def test_force_is_minus_gradient_of_the_potential(obstacles, x, y, goal_factor):
 
 
 def loop_reference_forces(obstacles, x, y, config, goal=GOAL):
-    """design.md's equations one obstacle at a time: an independent check of the numpy code."""
+    """docs/contract/equations.md's equations one obstacle at a time: an independent check of the numpy code."""
     ex, ey = x - goal.x, y - goal.y
     rho = math.hypot(ex, ey)
     f, f_prime = 1.0, 0.0

@@ -1,5 +1,5 @@
 """Fleets without a network: the scenario format, the shared world, what each planner sees of the others,
-mutual avoidance and the fleet summary (design.md "Fleets")."""
+mutual avoidance and the fleet summary (docs/contract/scenarios.md, "Fleets")."""
 
 import math
 from pathlib import Path

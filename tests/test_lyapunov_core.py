@@ -19,7 +19,7 @@ from apfnav.services.lyapunov.core import (
     scheduled_k1,
 )
 
-# Gains that satisfy design.md's conditions for driving to a fixed pose at rate 1/τ:
+# Gains that satisfy the conditions of docs/contract/equations.md for driving to a fixed pose at rate 1/τ:
 # k1·τ < 1, k2/k1 > 0.2172, k1²·q2·τ < k2.
 FIXED_POSE_CASES = [
     (LyapunovConfig(), 0.001),  # production gains, fine step: 1600·0.001 = 1.6 < 10

@@ -1,4 +1,4 @@
-"""ROS 2 over Zenoh, byte for byte against the examples of ../shared/ros2-wire.md (rmw_zenoh_cpp, Jazzy)."""
+"""ROS 2 over Zenoh, byte for byte against the examples of docs/ros2-wire.md (rmw_zenoh_cpp, Jazzy)."""
 
 import math
 

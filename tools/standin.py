@@ -1,6 +1,6 @@
 """``apfnav standin SCENARIO``: a TurtleBot3 stand-in that talks like rmw_zenoh, for tests and demos.
 
-Written from ../shared/ros2-wire.md and the TurtleBot3 facts: node ``turtlebot3_node`` publishes
+Written from docs/ros2-wire.md and the TurtleBot3 facts: node ``turtlebot3_node`` publishes
 ``odom`` (nav_msgs/Odometry at ``--rate-hz``, 30 by default as in simulation, stamped with the
 wall clock since the epoch like a real robot) and ``scan`` (LDS-01, 5 Hz, SensorDataQoS), and
 subscribes ``cmd_vel`` (TwistStamped, as Jazzy's bringup does), with the tokens and attachments

@@ -43,7 +43,7 @@ from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide, window
 
 
 class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """APF gains (design.md's, tuned for 50 Hz, τ = 0.02 s) and the remedies' switches."""
+    """APF gains (docs/contract/equations.md, tuned for 50 Hz, τ = 0.02 s) and the remedies' switches."""
 
     k_att: float = 20.0
     k_rep: float = 0.2
@@ -131,7 +131,7 @@ def smooth_apf_config() -> ApfConfig:
 
 @dataclass(frozen=True)
 class Forces:
-    """The field at one point, newtons (unit mass-free gains as in design.md)."""
+    """The field at one point, newtons (unit mass-free gains as in docs/contract/equations.md)."""
 
     attractive: tuple[float, float]
     repulsive: tuple[float, float]  # A3 + A4 + A5 together

@@ -1,6 +1,6 @@
 """Desired pose → velocity command: the Lyapunov controller's pure core (no I/O, no clock).
 
-Aicardi et al. (1995) with design.md's corrected signs. With Δ = p_des − p:
+Aicardi et al. (1995) with the corrected signs of docs/contract/equations.md. With Δ = p_des − p:
 
 (L1) d = ‖Δ‖, β = atan2(Δ_y, Δ_x), α = wrap(β − φ), ψ = wrap(β − φ_des)
 (L2) error kinematics ḋ = −v cos α, α̇ = −ω + (v/d) sin α, ψ̇ = (v/d) sin α
@@ -39,7 +39,7 @@ from apfnav.common.scan import PlacedScan
 
 
 class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Controller gains (design.md) and the goal checker's thresholds."""
+    """Controller gains (docs/contract/equations.md) and the goal checker's thresholds."""
 
     k1: float = 40.0
     k2: float = 10.0

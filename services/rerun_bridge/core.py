@@ -167,7 +167,7 @@ class BridgeCore:
         return items + (self._scan_items(scan, odom) if scan is not None else [])
 
     def _quality_items(self, odom: Odometry) -> list[LogItem]:
-        """The run summary's quality metrics as they evolve (design.md's summary fields, step by step)."""
+        """The run summary's quality metrics as they evolve (docs/contract/summary.md, step by step)."""
         previous, self._previous = self._previous, odom
         values: dict[str, float] = {}
         if previous is not None and odom.stamp > previous.stamp:

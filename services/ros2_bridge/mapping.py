@@ -1,4 +1,4 @@
-"""apfnav's messages ⇄ ROS 2 messages (design.md, "ROS 2 interoperation"): pure functions over rosbags types.
+"""apfnav's messages ⇄ ROS 2 messages (docs/contract/ros2-mapping.md): pure functions over rosbags types.
 
 | apfnav | ROS 2 | frames |
 | --- | --- | --- |

@@ -1,6 +1,6 @@
 """ROS 2 (Jazzy) over Zenoh as rmw_zenoh_cpp writes it: keys, tokens, GIDs, the attachment, CDR.
 
-Everything here is ../shared/ros2-wire.md turned into pure functions, checked
+Everything here is docs/ros2-wire.md turned into pure functions, checked
 byte for byte against its examples (tests/test_ros2_wire.py):
 
 - data key ``<domain>/<topic>/<pkg>::msg::dds_::<Type>_/<RIHS01 hash>``;

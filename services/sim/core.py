@@ -237,7 +237,7 @@ class WaffleSim:
 
 @dataclass
 class RunRecorder:
-    """Accumulates the run summary of design.md from the sim's ground truth, step by step."""
+    """Accumulates the run summary of docs/contract/summary.md from the sim's ground truth, step by step."""
 
     scenario: Scenario
     goal_tolerance_m: float

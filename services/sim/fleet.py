@@ -244,9 +244,9 @@ class FleetSim:
         overruns: int = 0,
         pacing_lateness_s: list[float] | None = None,
     ) -> RunSummary:
-        """design.md's fleet summary: ``robots``, ``robot_collisions``, and the single-robot fields over the
-        fleet: the last arrival, sums of lengths and counts, the smallest clearance, the final pose of the
-        robot left farthest from its goal, latency percentiles over every robot's commands."""
+        """The fleet summary (docs/contract/summary.md): ``robots``, ``robot_collisions``, and the single-robot
+        fields over the fleet: the last arrival, sums of lengths and counts, the smallest clearance, the final
+        pose of the robot left farthest from its goal, latency percentiles over every robot's commands."""
         latencies_s = latencies_s or {}
         steps_per_s = self.step_index / wall_time_s if wall_time_s > 0 else 0.0
         robots = self.robot_summaries(

@@ -1,6 +1,6 @@
 """The sim's Zenoh shell: owns sim time, publishes odometry and the map, applies cmd_vel.
 
-Clock modes (design.md):
+Clock modes (docs/contract/time.md):
 
 - real time: one step per ``period / speed`` on absolute monotonic deadlines;
   the newest valid cmd_vel is applied at each step (the firmware's behaviour).

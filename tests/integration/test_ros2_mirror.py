@@ -1,4 +1,4 @@
-"""``apfnav ros2 --role mirror`` seen by a ROS 2 subscriber written from ../shared/ros2-wire.md alone.
+"""``apfnav ros2 --role mirror`` seen by a ROS 2 subscriber written from docs/ros2-wire.md alone.
 
 The subscriber below uses none of the bridge's code: its keys are the document's strings,
 its attachment and CDR decoding are done by hand with ``struct``, and the GIDs are
