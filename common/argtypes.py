@@ -7,7 +7,8 @@ import math
 from collections.abc import Callable
 
 
-def _number(text: str) -> float:
+def finite_float(text: str) -> float:
+    """A finite number."""
     try:
         value = float(text)
     except ValueError:
@@ -19,7 +20,7 @@ def _number(text: str) -> float:
 
 def positive_float(text: str) -> float:
     """A finite number > 0."""
-    value = _number(text)
+    value = finite_float(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
     return value
@@ -29,7 +30,7 @@ def float_in(low: float, high: float) -> Callable[[str], float]:
     """A number in [low, high)."""
 
     def parse(text: str) -> float:
-        value = _number(text)
+        value = finite_float(text)
         if not low <= value < high:
             raise argparse.ArgumentTypeError(f"{text!r} must be in [{low:g}, {high:g})")
         return value

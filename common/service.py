@@ -28,9 +28,10 @@ from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
 from .messages import Goal, LatencyPercentiles, ServiceState, Status
 from .scenario import WAFFLE_PI_RADIUS_M, Scenario, ScenarioError, load_scenario
+from .settings import add_obstacle_arguments, add_profile_argument, add_struct_arguments
 from .stats import percentiles_us
 from .transport import Publisher, Transport, ZenohTransport
-from .zenoh_session import ConfigError, ConnectionOptions, open_session, options_from_args
+from .zenoh_session import ConfigError, ConnectionOptions, add_connection_args, open_session, options_from_args
 
 T = TypeVar("T")
 
@@ -382,10 +383,28 @@ class ServiceSetup:
         return self.scenario.goal_message() if self.scenario else None
 
 
+def add_scenario_argument(parser: argparse.ArgumentParser, default: str | None = None, what: str = "") -> None:
+    """The scenario, one spelling for every command: ``apfnav NAME SCENARIO``, ``--scenario SCENARIO`` too."""
+    # The positional's SUPPRESS keeps an absent positional from overwriting a given --scenario.
+    text = f"scenario file or shipped name{what}" + (f" (default {default})" if default else "")
+    parser.add_argument("scenario", nargs="?", default=argparse.SUPPRESS, metavar="SCENARIO", help=text)
+    parser.add_argument("--scenario", dest="scenario", default=default, metavar="SCENARIO", help="the same, as a flag")
+
+
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--scenario`` (goal, tolerance and body radius from a scenario) and ``--robot-radius``."""
-    parser.add_argument("--scenario", help="take the goal and robot radius from this scenario (file or name)")
+    """A planning member's scenario (goal, tolerance and body radius from it) and ``--robot-radius``."""
+    add_scenario_argument(parser, what=": the goal, tolerance and robot radius come from it")
     parser.add_argument("--robot-radius", type=float, help="body radius, m (default: the scenario's, or 0.22)")
+
+
+def add_member_arguments(parser: argparse.ArgumentParser, settings: type[msgspec.Struct]) -> None:
+    """A planning/control member's flags: scenario, profile, its own settings (generated from the Struct),
+    the obstacle source, the connection."""
+    add_scenario_arguments(parser)
+    add_profile_argument(parser)
+    add_struct_arguments(parser, settings, skip=("profile",))
+    add_obstacle_arguments(parser)
+    add_connection_args(parser)
 
 
 def run_service(

@@ -21,7 +21,7 @@ from pathlib import Path
 from apfnav.common.keys import Keys
 from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RunSummary, Twist, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
-from apfnav.common.service import AliveServices, ServiceShell
+from apfnav.common.service import AliveServices, ServiceShell, add_scenario_argument
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.graph import GraphSettings, add_settings_arguments, run_in_process, settings_from_args
 
@@ -82,7 +82,7 @@ class ComposedGraph:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="scenario file or shipped name")
+    add_scenario_argument(parser, default=DEFAULT_SCENARIO)
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     parser.add_argument(
         "--wait-for", action="append", default=[], metavar="SERVICE", help="start once this subscriber is alive"

@@ -15,7 +15,7 @@ from apfnav.common.service import ServiceShell
 from apfnav.common.transport import LoopbackBus, key_matches
 from apfnav.services.apf.core import Planning
 from apfnav.services.apf.service import ApfService
-from apfnav.services.graph import GraphSettings, build_controller, build_planner, run_in_process
+from apfnav.services.graph import GraphSettings, run_in_process
 from apfnav.services.lyapunov.core import CommandMatcher, Controller
 from apfnav.services.lyapunov.service import LyapunovService
 from apfnav.services.sim.lidar import LidarModel
@@ -35,8 +35,8 @@ def graph_over_loopback(bus, scenario, settings=None):
     apf_shell, lyap_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov")
     r, tol, goal = scenario.robot_radius, scenario.goal_tolerance_m, scenario.goal_message()
     source = settings.obstacle_source
-    ApfService(apf_shell, Planning(build_planner(settings.planner, r, tol), source, scenario.workspace), goal)
-    LyapunovService(lyap_shell, build_controller(settings.controller, r), goal, "apf", source)
+    ApfService(apf_shell, Planning(settings.planner.planner(r, tol), source, scenario.workspace), goal)
+    LyapunovService(lyap_shell, settings.controller.controller(r), goal, "apf", source)
     apf_shell.start_status(period_s=3600)
     lyap_shell.start_status(period_s=3600)
     sim_shell = shell_on(bus, "sim")
@@ -155,7 +155,7 @@ def test_status_and_liveliness_go_out_on_the_bus_and_close_withdraws_the_token()
 def test_the_planner_shell_waits_for_map_and_goal_then_answers_each_odometry():
     bus = LoopbackBus()
     shell = shell_on(bus, "apf")
-    ApfService(shell, Planning(build_planner(GraphSettings().planner, 0.22, 0.05), "layered"), goal=None)
+    ApfService(shell, Planning(GraphSettings().planner.planner(0.22, 0.05), "layered"), goal=None)
     answers = []
     bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
     pub = bus.endpoint().publisher(KEYS.odom)
@@ -324,7 +324,7 @@ def test_bad_scans_are_counted_and_dropped_and_the_planner_keeps_answering():
     bus = LoopbackBus()
     shell = shell_on(bus, "apf")
     scenario = load_scenario("corridor_walls")
-    ApfService(shell, Planning(build_planner(GraphSettings().planner, 0.22, 0.05), "scan"), scenario.goal_message())
+    ApfService(shell, Planning(GraphSettings().planner.planner(0.22, 0.05), "scan"), scenario.goal_message())
     answers = []
     bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
     scan_pub, odom_pub = bus.endpoint().publisher(KEYS.scan), bus.endpoint().publisher(KEYS.odom)

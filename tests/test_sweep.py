@@ -22,7 +22,9 @@ def test_a_set_names_a_settings_field_and_converts_each_value_to_its_type():
         ("planner.k_rep=0.1", "section 'planner' is not one of apf, lyapunov, sim"),
         ("apf.k_repulsion=0.1", "apf has no field 'k_repulsion'"),
         ("apf.k_rep=abc", "Expected `float | null`, got `str`"),
-        ("apf.k_rep=-0.1", "must be a finite number >= 0"),
+        ("apf.k_rep=-0.1", "Expected `float` > 0.0"),  # the bound PlannerSettings declares
+        ("lyapunov.stop_distance_m=-1", "Expected `float` >= 0.0"),
+        ("sim.rate_hz=0", "Expected `float` > 0.0"),
         ("apf.k_rep=1e999", "Expected `float | null`, got `str`"),  # JSON has no infinity: not a number
         ("apf.vortex=maybe", "Expected `bool`"),
     ],

@@ -42,7 +42,8 @@ from apfnav.common.zenoh_session import (
     open_session,
     options_from_args,
 )
-from apfnav.services.graph import add_settings_arguments, settings_from_args, start_graph, start_router
+from apfnav.services.graph import add_settings_arguments, settings_from_args
+from apfnav.tools.launch import start_graph, start_router
 from apfnav.tools.progress import ProgressBar
 
 EXIT_IDENTICAL, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2

@@ -33,6 +33,7 @@ from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summ
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
 from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
+from apfnav.common.settings import add_obstacle_arguments, add_profile_argument
 from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import (
     ConfigError,
@@ -44,14 +45,8 @@ from apfnav.common.zenoh_session import (
     options_from_args,
 )
 from apfnav.services.fleet import fleet_namespace
-from apfnav.services.graph import (
-    GraphSettings,
-    add_obstacle_arguments,
-    add_profile_argument,
-    member_argv,
-    start_graph,
-    start_router,
-)
+from apfnav.services.graph import GraphSettings
+from apfnav.tools.launch import member_argv, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
 

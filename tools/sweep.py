@@ -30,13 +30,9 @@ import msgspec
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary
 from apfnav.common.scenario import Scenario, ScenarioError, bundled_scenario_names, load_scenario
-from apfnav.services.graph import (
-    GraphSettings,
-    add_obstacle_arguments,
-    build_controller,
-    build_planner,
-    build_sim,
-)
+from apfnav.common.settings import add_obstacle_arguments
+from apfnav.services.graph import GraphSettings
+from apfnav.services.sim.core import build_sim
 from apfnav.tools.progress import ProgressBar
 from apfnav.tools.run import error_summary
 
@@ -122,8 +118,8 @@ def run_cell(scenario: str, settings_json: bytes, namespace: str) -> bytes:
 def check_buildable(scenario: Scenario, settings: GraphSettings) -> None:
     """Build the three cores of a cell (raises what a core raises for settings it refuses)."""
     build_sim(scenario, settings.sim)
-    build_planner(settings.planner, scenario.robot_radius, scenario.goal_tolerance_m)
-    build_controller(settings.controller, scenario.robot_radius)
+    settings.planner.planner(scenario.robot_radius, scenario.goal_tolerance_m)
+    settings.controller.controller(scenario.robot_radius)
 
 
 def path_ratio(scenario: str, summary: RunSummary) -> float | None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 
 import msgspec
 import numpy as np
@@ -39,6 +40,7 @@ from apfnav.common.geometry import circle_clearances
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, Workspace
 from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
+from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
 from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide, window_around
 
 
@@ -531,3 +533,39 @@ class Planning:
         self.feed.on_odom(odom)
         desired = self.planner.step(odom)
         return desired, self.planner.take_route_plan(odom.stamp)
+
+
+class PlannerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The planner's flags (:mod:`apfnav.common.settings`): its profile, the remedies' switches and the main
+    gains (None: the profile's); the rest of :class:`ApfConfig` is the profile's."""
+
+    profile: Annotated[Profile, msgspec.Meta(description="smooth or paper")] = DEFAULT_PROFILE
+    goal_factor: Annotated[bool, msgspec.Meta(description="turn the Ge-Cui goal-distance factor (A4) off")] = True
+    vortex: Annotated[bool, msgspec.Meta(description="turn the goal-side vortex (A5) off")] = True
+    stall_detection: Annotated[bool, msgspec.Meta(description="never report a stall")] = True
+    k_att: Annotated[Positive | None, msgspec.Meta(description="attraction gain (smooth 20, paper 20)")] = None
+    k_rep: Annotated[Positive | None, msgspec.Meta(description="repulsion gain (smooth 0.3, paper 0.2)")] = None
+    q_star_m: Annotated[
+        Positive | None,
+        msgspec.Meta(
+            description="influence distance of the obstacles, m (smooth 0.6, paper 0.5)",
+            extra={"aliases": ["--q-star"]},
+        ),
+    ] = None
+
+    def apf_config(self, robot_radius_m: float, goal_tolerance_m: float) -> ApfConfig:
+        base = smooth_apf_config() if self.profile == "smooth" else ApfConfig()
+        return msgspec.structs.replace(
+            base,
+            k_att=base.k_att if self.k_att is None else self.k_att,
+            k_rep=base.k_rep if self.k_rep is None else self.k_rep,
+            q_star_m=base.q_star_m if self.q_star_m is None else self.q_star_m,
+            robot_radius_m=robot_radius_m,
+            goal_tolerance_m=goal_tolerance_m,
+            goal_factor=self.goal_factor,
+            vortex_gain=base.vortex_gain if self.vortex else 0.0,
+            stall_detection=self.stall_detection,
+        )
+
+    def planner(self, robot_radius_m: float, goal_tolerance_m: float) -> ApfPlanner:
+        return ApfPlanner(self.apf_config(robot_radius_m, goal_tolerance_m))

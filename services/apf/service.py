@@ -21,10 +21,10 @@ import threading
 from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.fleet import FleetTable
 from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
-from apfnav.common.service import ServiceSetup, ServiceShell, run_service
-from apfnav.services.apf.core import Planning
+from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service
+from apfnav.common.settings import obstacles_of, struct_from_args
+from apfnav.services.apf.core import PlannerSettings, Planning
 from apfnav.services.fleet import FleetDispatch, RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
-from apfnav.services.graph import PlannerSettings, add_member_arguments, build_planner, obstacles_of, planner_from_args
 
 SERVICE = "apf"
 
@@ -96,17 +96,17 @@ class ApfService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_member_arguments(parser, SERVICE)
+    add_member_arguments(parser, PlannerSettings)
     add_fleet_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
-    settings = planner_from_args(args)
+    settings = struct_from_args(PlannerSettings, args, profile=args.profile)
     if names_a_fleet(args):
         return run_fleet_planner(args, settings)
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
-        planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
+        planner = settings.planner(setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
         return ApfService(shell, Planning(planner, obstacles_of(args), workspace), setup.goal)
 
@@ -123,7 +123,7 @@ def run_fleet_planner(args: argparse.Namespace, settings: PlannerSettings) -> in
             tables.append(FleetTable(setup.robot_radius_m))
             dispatch.observe("odom", ODOMETRY, tables[0].update)
         table, name = tables[0], shell.name
-        planner = build_planner(settings, setup.robot_radius_m, setup.goal_tolerance_m)
+        planner = settings.planner(setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
         return ApfService(shell, Planning(planner, obstacles_of(args), workspace, table.neighbours(name)), setup.goal)
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Annotated
 
 import msgspec
 import numpy as np
@@ -36,6 +37,7 @@ from apfnav.common.geometry import approaching_bounds, arc_step, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState
 from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
+from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
 
 
 class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -413,3 +415,31 @@ def monitor_feed(monitor: CollisionMonitor, source: ObstacleSource) -> ObstacleF
         explained_by_map_m=None,
         safety=True,
     )
+
+
+class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The controller's flags (:mod:`apfnav.common.settings`): its profile, main gains (None: the profile's),
+    the collision monitor's stop zone and whose liveliness it follows."""
+
+    profile: Annotated[Profile, msgspec.Meta(description="smooth or paper")] = DEFAULT_PROFILE
+    stop_distance_m: Annotated[
+        float,
+        msgspec.Meta(
+            ge=0.0,
+            lt=10.0,
+            description="collision monitor: refuse to drive towards anything closer than this, m",
+            extra={"aliases": ["--stop-distance"]},
+        ),
+    ] = DEFAULT_STOP_DISTANCE_M
+    planner: Annotated[str, msgspec.Meta(description="service whose liveliness the controller follows")] = "apf"
+    k1: Annotated[Positive | None, msgspec.Meta(description="distance gain k1 (40 in both profiles)")] = None
+    k2: Annotated[Positive | None, msgspec.Meta(description="heading gain k2 (10 in both profiles)")] = None
+
+    def lyapunov_config(self) -> LyapunovConfig:
+        base = smooth_lyapunov_config() if self.profile == "smooth" else LyapunovConfig()
+        k1 = base.k1 if self.k1 is None else self.k1
+        return msgspec.structs.replace(base, k1=k1, k2=base.k2 if self.k2 is None else self.k2)
+
+    def controller(self, robot_radius_m: float) -> Controller:
+        monitor = CollisionMonitor(stop_distance_m=self.stop_distance_m, robot_radius_m=robot_radius_m)
+        return Controller(self.lyapunov_config(), monitor)

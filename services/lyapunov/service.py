@@ -18,10 +18,10 @@ import threading
 from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
 from apfnav.common.obstacles import ObstacleSource
-from apfnav.common.service import ServiceSetup, ServiceShell, run_service
+from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service
+from apfnav.common.settings import obstacles_of, struct_from_args
 from apfnav.services.fleet import add_fleet_arguments, names_a_fleet, run_fleet_member
-from apfnav.services.graph import add_member_arguments, build_controller, controller_from_args, obstacles_of
-from apfnav.services.lyapunov.core import CommandMatcher, Controller, monitor_feed
+from apfnav.services.lyapunov.core import CommandMatcher, Controller, ControllerSettings, monitor_feed
 
 SERVICE = "lyapunov"
 
@@ -99,15 +99,15 @@ class LyapunovService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_member_arguments(parser, SERVICE)
+    add_member_arguments(parser, ControllerSettings)
     add_fleet_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
-    settings = controller_from_args(args)
+    settings = struct_from_args(ControllerSettings, args, profile=args.profile)
 
     def build(shell: ServiceShell, setup: ServiceSetup, *_fleet: object) -> LyapunovService:
-        controller = build_controller(settings, setup.robot_radius_m)
+        controller = settings.controller(setup.robot_radius_m)
         return LyapunovService(shell, controller, setup.goal, settings.planner, obstacles_of(args))
 
     if names_a_fleet(args):  # one controller per robot it serves, each following its robot's planner

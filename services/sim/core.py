@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Annotated
 
 import msgspec
 import numpy as np
@@ -22,23 +23,32 @@ from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
 from apfnav.common.messages import LaserScan, Odometry, Outcome, RunSummary, Twist
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.scenario import Scenario
+from apfnav.common.settings import Positive
 from apfnav.common.stats import percentiles_us, stop_turning
 from apfnav.common.world import MoverPaths
 from apfnav.services.sim.lidar import LidarModel
 
 
 class SimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Sim parameters; defaults are the TurtleBot3 Waffle Pi's."""
+    """Sim parameters, and the sim's flags (:mod:`apfnav.common.settings`); defaults are the TurtleBot3
+    Waffle Pi's."""
 
-    rate_hz: float = 50.0
-    v_max_mps: float = 0.26
-    omega_max_rad_s: float = 1.82
-    #: Linear acceleration limit (None: unlimited).
-    linear_accel_max_mps2: float | None = 1.0
-    #: Angular acceleration limit (None: unlimited).
-    angular_accel_max_rad_s2: float | None = None
-    #: Sim seconds without a valid cmd_vel before the robot is stopped.
-    cmd_timeout_s: float = 0.5
+    rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=10_000.0, description="odometry/step rate, Hz")] = 50.0
+    v_max_mps: Annotated[float, msgspec.Meta(gt=0.0, description="linear speed limit, m/s")] = 0.26
+    omega_max_rad_s: Annotated[float, msgspec.Meta(gt=0.0, description="angular speed limit, rad/s")] = 1.82
+    linear_accel_max_mps2: Annotated[
+        Positive | None, msgspec.Meta(description="linear acceleration limit, m/s² (none: unlimited)")
+    ] = 1.0
+    angular_accel_max_rad_s2: Annotated[
+        Positive | None,
+        msgspec.Meta(
+            description="angular acceleration limit, rad/s² (none: unlimited)",
+            extra={"aliases": ["--angular-accel-limit"]},
+        ),
+    ] = None
+    cmd_timeout_s: Annotated[
+        float, msgspec.Meta(gt=0.0, description="sim seconds without a valid cmd_vel before the robot stops")
+    ] = 0.5
 
     @property
     def period_s(self) -> float:
@@ -341,6 +351,12 @@ class RunRecorder:
     def _path_ratio(self) -> float | None:
         straight = self.scenario.straight_line_m
         return self.path_length_m / straight if self.outcome == "reached" and straight > 0 else None
+
+
+def build_sim(scenario: Scenario, config: SimConfig) -> tuple[WaffleSim, RunRecorder]:
+    """The sim of ``scenario`` and the recorder of its run summary."""
+    sim = WaffleSim(scenario, config)
+    return sim, RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
 
 
 def step_episode(sim: WaffleSim, recorder: RunRecorder, command: Twist | None) -> None:

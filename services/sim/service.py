@@ -31,11 +31,11 @@ from apfnav.common.codec import TWIST, InvalidMessageError
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
-from apfnav.common.service import ServiceShell
+from apfnav.common.service import ServiceShell, add_scenario_argument
+from apfnav.common.settings import add_struct_arguments, struct_from_args
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.fleet import fleet_namespace
-from apfnav.services.graph import add_sim_arguments, build_sim, sim_config_from_args
-from apfnav.services.sim.core import SimConfig, step_episode
+from apfnav.services.sim.core import SimConfig, build_sim, step_episode
 
 SERVICE = "sim"
 #: Command states that mean the graph is not whole yet (no planner, no goal).
@@ -277,11 +277,11 @@ class SimService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="scenario file or shipped name")
+    add_scenario_argument(parser, default=DEFAULT_SCENARIO)
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
     clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
-    add_sim_arguments(parser)
+    add_struct_arguments(parser, SimConfig)
     parser.add_argument(
         "--lockstep-timeout-s",
         type=positive_float,
@@ -329,7 +329,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     with ServiceShell.connect(SERVICE, options, keys) as shell:
         shell.install_signal_handlers()
-        config, episode = sim_config_from_args(args), EpisodeSettings.from_args(args)
+        config, episode = struct_from_args(SimConfig, args), EpisodeSettings.from_args(args)
         if isinstance(scenario, Fleet):
             from apfnav.services.sim.fleet_service import FleetSimService  # imports this module
 

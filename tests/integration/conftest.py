@@ -22,7 +22,7 @@ from apfnav.common.messages import Odometry, RunSummary, Status, summary_from_js
 from apfnav.common.processes import ProcessGroup
 from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.services.graph import Router, start_router
+from apfnav.tools.launch import Router, start_router
 
 MARKER_ENV = "APFNAV_TEST_MARKER"
 REPO = Path(__file__).resolve().parents[2]

@@ -13,7 +13,7 @@ import pytest
 
 from apfnav.common.codec import ODOMETRY
 from apfnav.common.processes import ProcessGroup, apfnav_argv
-from apfnav.services.graph import start_router
+from apfnav.tools.launch import start_router
 from tests.integration.conftest import GraphWatcher, run_launcher
 
 pytestmark = pytest.mark.integration

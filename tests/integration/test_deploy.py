@@ -12,7 +12,8 @@ import yaml
 from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
 from apfnav.common.scenario import load_world
-from apfnav.services.graph import GraphSettings, member_argv, run_fleet_in_process
+from apfnav.services.graph import GraphSettings, run_fleet_in_process
+from apfnav.tools.launch import member_argv
 from tests.integration.conftest import REPO
 
 pytestmark = pytest.mark.integration

@@ -14,7 +14,7 @@ from apfnav.common.codec import encode
 from apfnav.common.keys import Keys
 from apfnav.common.messages import DesiredPose, Status, Twist, summary_from_json
 from apfnav.common.scenario import load_scenario
-from apfnav.services.graph import start_graph
+from apfnav.tools.launch import start_graph
 from tests.envelope import envelope_violations
 from tests.integration.conftest import GraphWatcher
 

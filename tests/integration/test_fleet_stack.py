@@ -11,7 +11,8 @@ from apfnav.common.processes import apfnav_argv
 from apfnav.common.scenario import load_world
 from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.services.graph import run_fleet_in_process, start_graph
+from apfnav.services.graph import run_fleet_in_process
+from apfnav.tools.launch import start_graph
 from tests.integration.conftest import GraphWatcher, run_launcher
 
 pytestmark = pytest.mark.integration

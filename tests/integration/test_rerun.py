@@ -10,7 +10,7 @@ import pytest
 
 from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
-from apfnav.services.graph import start_graph
+from apfnav.tools.launch import start_graph
 from apfnav.tools.report import read_recording
 from tests.integration.conftest import GraphWatcher, run_launcher
 

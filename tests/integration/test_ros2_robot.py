@@ -11,7 +11,8 @@ import zenoh
 from apfnav.common.codec import ODOMETRY, TWIST, InvalidMessageError
 from apfnav.common.processes import apfnav_argv
 from apfnav.common.scenario import load_scenario
-from apfnav.services.graph import GraphSettings, start_graph
+from apfnav.services.graph import GraphSettings
+from apfnav.tools.launch import start_graph
 from tests.integration.conftest import REPO, GraphWatcher
 
 pytestmark = pytest.mark.integration

@@ -13,7 +13,8 @@ from apfnav.common.messages import Odometry, Twist, summary_from_json
 from apfnav.common.scenario import load_scenario
 from apfnav.common.security import IDENTITIES, make_certificates
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.services.graph import run_in_process, start_graph, start_router
+from apfnav.services.graph import run_in_process
+from apfnav.tools.launch import start_graph, start_router
 from tests.envelope import motion_of
 
 pytestmark = [

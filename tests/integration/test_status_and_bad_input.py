@@ -9,7 +9,7 @@ from apfnav.common.codec import encode
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Twist
 from apfnav.common.processes import apfnav_argv
-from apfnav.services.graph import start_graph
+from apfnav.tools.launch import start_graph
 from tests.integration.conftest import GraphWatcher
 
 pytestmark = pytest.mark.integration

@@ -37,9 +37,10 @@ from apfnav.common.obstacles import Obstacles
 from apfnav.common.processes import ProcessGroup, apfnav_argv
 from apfnav.common.scenario import Fleet, ScenarioError, bundled_scenario_dir, load_scenario, load_world
 from apfnav.common.service import LOG_LEVEL_ENV
+from apfnav.common.settings import PROFILES
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
 from apfnav.services.apf.core import ApfPlanner
-from apfnav.services.graph import PROFILES, GraphSettings, member_argv, run_in_process, start_graph, start_router
+from apfnav.services.graph import GraphSettings, run_in_process
 from apfnav.tools.bench.core import (
     latency_block,
     median_call_us,
@@ -51,6 +52,7 @@ from apfnav.tools.bench.core import (
 from apfnav.tools.bench.fleet_bench import fleets
 from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
+from apfnav.tools.launch import member_argv, start_graph, start_router
 
 SECTIONS = (
     "transport", "control_loop", "lockstep", "sweep", "apf", "sensing", "routes", "codec", "navigation", "fleets"

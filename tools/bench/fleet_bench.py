@@ -24,9 +24,9 @@ from pathlib import Path
 from apfnav.common.messages import RunSummary, summary_from_json
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
 from apfnav.common.scenario import Fleet, bundled_fleet_names, bundled_scenario_dir, load_world
-from apfnav.services.graph import start_router
 from apfnav.tools.bench.fleets import fleet_toml, random_fleet, scale_fleet
 from apfnav.tools.bench.orca import MISSING_PYRVO, solve_with_orca
+from apfnav.tools.launch import start_router
 
 SCALE_ROBOTS = (1, 10, 50, 100, 200)
 SHARDED_FROM = 100

@@ -15,8 +15,7 @@ from apfnav.common.messages import Odometry, Workspace
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.scan import place_prepared, prepare_scan, world_changed
 from apfnav.common.scenario import Circle, GoalSpec, Pose2D, Scenario, Wall, load_scenario
-from apfnav.services.apf.core import scan_reach_m
-from apfnav.services.graph import PlannerSettings, build_planner
+from apfnav.services.apf.core import PlannerSettings, scan_reach_m
 from apfnav.services.sim.core import WaffleSim
 from apfnav.services.sim.lidar import LidarModel
 from apfnav.tools.bench.core import median_call_us
@@ -72,7 +71,7 @@ def planner_rows(min_time_s: float) -> list[dict]:
     sim.state.x, sim.state.y = 3.5, 1.5
     scan = sim.scan()
     pose = Odometry(stamp=0.0, x=3.5, y=1.5, theta=0.0)
-    planner = build_planner(PlannerSettings(), scenario.robot_radius, scenario.goal_tolerance_m)
+    planner = PlannerSettings().planner(scenario.robot_radius, scenario.goal_tolerance_m)
     planner.set_goal(scenario.goal_message())
     reach = scan_reach_m(planner.config)
     prepared = prepare_scan(scan, reach)
@@ -94,7 +93,7 @@ def planner_rows(min_time_s: float) -> list[dict]:
     )
     both_us = median_call_us(place_and_step, min_time_s=min_time_s)
     step_us = median_call_us(lambda: planner.step(odometry()), min_time_s=min_time_s)
-    by_map = build_planner(PlannerSettings(), scenario.robot_radius, scenario.goal_tolerance_m)
+    by_map = PlannerSettings().planner(scenario.robot_radius, scenario.goal_tolerance_m)
     by_map.set_goal(scenario.goal_message())
     by_map.set_obstacle_map(scenario.obstacle_map())
     map_us = median_call_us(lambda: by_map.step(odometry()), min_time_s=min_time_s)

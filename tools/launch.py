@@ -1,0 +1,70 @@
+"""Launching the graph as processes: a router on a free loopback port, and the members with the flags
+their settings give (:func:`~apfnav.common.settings.struct_argv`), for the launcher, the bench and the tests."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv, free_loopback_port, wait_for_port
+from apfnav.common.settings import struct_argv
+from apfnav.services.graph import GraphSettings
+
+
+@dataclass(frozen=True)
+class Router:
+    """A router process on a loopback port: where to connect, and how to start it again."""
+
+    endpoint: str
+    port: int
+    argv: tuple[str, ...]
+
+    def start(self, group: ProcessGroup, timeout_s: float = 15.0) -> ManagedProcess:
+        process = group.start("router", self.argv)
+        if not wait_for_port("127.0.0.1", self.port, timeout_s):
+            raise RuntimeError(f"the router did not start listening on {self.endpoint}")
+        return process
+
+
+def start_router(group: ProcessGroup, secure_dir: str | None = None) -> Router:
+    """Start ``apfnav router`` on a free loopback port (TLS with ``secure_dir``) and wait until it listens."""
+    port = free_loopback_port()
+    endpoint = f"{'tls' if secure_dir else 'tcp'}/127.0.0.1:{port}"
+    secure = ["--secure", str(secure_dir)] if secure_dir else []
+    router = Router(endpoint, port, tuple(apfnav_argv("router", "--listen", endpoint, *secure)))
+    router.start(group)
+    return router
+
+
+def member_argv(name: str, scenario: str, connection: Sequence[str], settings: GraphSettings, *extra: str) -> list[str]:
+    """argv of one graph member (``sim``, ``apf``, ``lyapunov``) for ``settings``, plus ``extra`` flags."""
+    if name == "sim":
+        return apfnav_argv("sim", scenario, *struct_argv(settings.sim), *extra, *connection)
+    source = ["--obstacles", settings.obstacle_source]
+    if name == "composed":  # all three in one process (services/composed.py), one profile for both
+        if settings.planner.profile != settings.controller.profile:
+            raise ValueError("a composed graph runs one profile: the planner's and the controller's differ")
+        controller = struct_argv(settings.controller, skip=("profile",))  # the planner's --profile is both's
+        own = [*struct_argv(settings.sim), *struct_argv(settings.planner), *controller]
+        return apfnav_argv("composed", scenario, *own, *source, *extra, *connection)
+    own = {"apf": struct_argv(settings.planner), "lyapunov": struct_argv(settings.controller)}
+    if name not in own:
+        raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov, composed)")
+    return apfnav_argv(name, scenario, *own[name], *source, *extra, *connection)
+
+
+def start_graph(
+    group: ProcessGroup,
+    scenario: str,
+    connection: Sequence[str],
+    settings: GraphSettings | None = None,
+    *,
+    sim_args: Sequence[str] = (),
+    members: Sequence[str] = ("apf", "lyapunov", "sim"),
+) -> dict[str, ManagedProcess]:
+    """Start the members (planner and controller before the sim, which primes the graph) as processes."""
+    settings = settings or GraphSettings()
+    return {
+        name: group.start(name, member_argv(name, scenario, connection, settings, *(sim_args if name == "sim" else ())))
+        for name in members
+    }
