@@ -24,20 +24,23 @@ _ROBOT = re.compile(r"^[a-z0-9_]+$")
 
 @dataclass(frozen=True)
 class FleetKeys:
-    """The keys of a fleet under one namespace: each robot's :class:`Keys`, and the wildcards over them."""
+    """The keys of a world's robots under one namespace: each robot's :class:`Keys`, and the wildcards over
+    them. ``solo``: a world of one, whose unnamed robot has the namespace's own keys (``robot/odom``)."""
 
     namespace: str = DEFAULT_FLEET_NAMESPACE
+    solo: bool = False
     _split: dict[str, tuple[str | None, str]] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         Keys(self.namespace)  # validates the namespace
 
     def robot(self, name: str) -> Keys:
-        return Keys(f"{self.namespace}/{name}")
+        return Keys(self.namespace if self.solo else f"{self.namespace}/{name}")
 
     def every(self, topic: str) -> str:
-        """``<ns>/*/<topic>``: that topic of every robot (``topic`` may have several chunks: ``alive/apf``)."""
-        return f"{self.namespace}/*/{topic}"
+        """``<ns>/*/<topic>``: that topic of every robot (``topic`` may have several chunks: ``alive/apf``);
+        a world of one: ``<ns>/<topic>``."""
+        return f"{self.namespace}/{topic}" if self.solo else f"{self.namespace}/*/{topic}"
 
     def robot_of(self, key: str) -> str | None:
         """The robot a concrete key belongs to, or None when the key is not a robot's."""
@@ -49,8 +52,11 @@ class FleetKeys:
         known = self._split.get(key)
         if known is None:
             rest = key.removeprefix(self.namespace + "/")
-            name, _, topic = rest.partition("/")
-            known = (name, topic) if rest != key and _ROBOT.match(name) else (None, "")
+            if self.solo:
+                known = ("", rest) if rest != key else (None, "")
+            else:
+                name, _, topic = rest.partition("/")
+                known = (name, topic) if rest != key and _ROBOT.match(name) else (None, "")
             if len(self._split) < 100_000:  # bounded: garbage keys cannot grow it for ever
                 self._split[key] = known
         return known

@@ -150,11 +150,22 @@ class World(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         )
 
 
+#: The name of a one-robot scenario's robot: none (its keys are the namespace's own, ``robot/odom``).
+SOLO = ""
+
+
 class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """One robot in a world: its start and goal."""
+    """One robot in a world: its start and goal. A world of one: :meth:`members` is itself, unnamed."""
 
     start: Pose2D
     goal: GoalSpec
+
+    @property
+    def names(self) -> list[str]:
+        return [SOLO]
+
+    def members(self) -> dict[str, Scenario]:
+        return {SOLO: self}
 
     @property
     def goal_tolerance_m(self) -> float:

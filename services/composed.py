@@ -5,8 +5,9 @@ turn by the lockstep loop of the one graph factory (:func:`~apfnav.services.grap
 so the results are those of the separate processes, bit for bit), and every message still goes
 on the bus: scans, odometry, desired poses, commands, the map (served to late joiners), the
 final odometry at rest and the run summary. The Rerun bridge, a bag recorder or a ROS 2 mirror
-sees the same keys as from a graph of separate processes. The liveliness tokens of ``sim``,
-``apf`` and ``lyapunov`` are declared, so health checks and watchers find them. Lockstep only.
+sees the same keys as from a graph of separate processes, for one robot or a fleet (each robot
+under ``<ns>/<name>/``, ns ``fleet`` by default). The liveliness tokens of ``sim``, ``apf`` and
+``lyapunov`` are declared for every robot, so health checks and watchers find them. Lockstep only.
 ``apfnav run --composed`` starts it; ``apfnav sweep`` runs many in parallel.
 """
 
@@ -18,64 +19,73 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
+from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RunSummary, Twist, write_summary
-from apfnav.common.scenario import DEFAULT_SCENARIO, Scenario, ScenarioError, load_scenario
-from apfnav.common.service import AliveServices, ServiceShell, add_scenario_argument
+from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist, write_summary
+from apfnav.common.scenario import DEFAULT_SCENARIO, SOLO, Fleet, Scenario, ScenarioError, load_world
+from apfnav.common.service import AliveServices, CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
+from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import GraphSettings, add_settings_arguments, run_in_process, settings_from_args
 
 SERVICE = "composed"
 MEMBERS = ("sim", "apf", "lyapunov")
+#: What the loop puts on each robot's keys.
+ROBOT_TOPICS = ("odom", "scan", "desired_pose", "cmd_vel", "route")
 
 
 class ComposedGraph:
-    """The three members on one shell: the loop in process, every message put on the shell's transport."""
+    """The three members on one shell: the loop in process, every robot's messages put on the shell's
+    transport under its keys (a world of one: the namespace's own; a fleet's robots: ``<ns>/<name>/…``)."""
 
-    def __init__(self, shell: ServiceShell, scenario: Scenario, settings: GraphSettings) -> None:
+    def __init__(self, shell: ServiceShell, world: Scenario | Fleet, settings: GraphSettings) -> None:
         self.shell = shell
-        self.scenario = scenario
+        self.world = world
         self.settings = settings
-        keys = shell.keys
+        names = world.names
+        self.keys = FleetKeys(shell.keys.namespace, solo=names == [SOLO])
         # Blocking, not dropping: nothing paces this loop but its own compute, so a recorder or a viewer
         # slower than it would lose samples from a full link; waiting for them keeps every step on the bus
         # (without subscribers a put never waits). The separate processes are paced by their round trips.
         publisher = functools.partial(shell.publisher, block_when_congested=True)
-        self._odom = publisher(keys.odom)
-        self._scan = publisher(keys.scan)
-        self._desired = publisher(keys.desired_pose)
-        self._cmd = publisher(keys.cmd_vel)
-        self._route = publisher(keys.route)
-        self._summary = shell.publisher(keys.run_summary, express=False)
-        shell.serve(keys.obstacles, scenario.obstacle_map())
-        self._alive = AliveServices(shell.transport, keys)
+        self._out: dict[str, dict[str, CountingPublisher]] = {}
+        obstacle_map = world.obstacle_map()
+        for name in names:
+            keys = self.keys.robot(name)
+            self._out[name] = {topic: publisher(getattr(keys, topic)) for topic in ROBOT_TOPICS}
+            if not self.keys.solo:  # a world of one's summary is its robot's
+                self._out[name]["run_summary"] = shell.publisher(keys.run_summary, express=False)
+            shell.serve(keys.obstacles, obstacle_map)
+        self._summary = shell.publisher(shell.keys.run_summary, express=False)
+        self._alive = AliveServices(shell.transport, shell.keys)
 
     def wait_for(self, services: Iterable[str], timeout_s: float = 60.0) -> bool:
         """Until every named subscriber is alive (so it sees step 0), False after ``timeout_s`` or a stop."""
         return self._alive.wait_for(services, timeout_s, self.shell.stop_event)
 
-    def _on_step(self, odom: Odometry, desired: DesiredPose, command: Twist) -> None:
-        self._odom.put(odom)
-        self._desired.put(desired)
-        self._cmd.put(command)
-
-    def _on_scan(self, scan: LaserScan) -> None:
-        self._scan.put(scan)
+    def _on_step(self, name: str, odom: Odometry, desired: DesiredPose, command: Twist) -> None:
+        out = self._out[name]
+        out["odom"].put(odom)
+        out["desired_pose"].put(desired)
+        out["cmd_vel"].put(command)
 
     def run(self) -> RunSummary:
-        """One episode; then the robot at rest on ``odom`` and the summary on ``run/summary``."""
-        for member in MEMBERS:
-            self.shell.transport.declare_token(self.shell.keys.alive(member))
+        """One episode; then every robot at rest on its ``odom`` and the summaries on ``run/summary``."""
+        for name in self.world.names:
+            for member in MEMBERS:
+                self.shell.transport.declare_token(self.keys.robot(name).alive(member))
         self.shell.set_state("running", "lockstep, composed")
         summary = run_in_process(
-            self.scenario,
+            self.world,
             self.settings,
             observer=self._on_step,
-            scan_observer=self._on_scan,
-            route_observer=self._route.put,
+            scan_observer=lambda name, scan: self._out[name]["scan"].put(scan),
+            route_observer=lambda name, plan: self._out[name]["route"].put(plan),
         )
-        at_rest = Odometry(summary.sim_time_s, summary.final_x, summary.final_y, summary.final_heading_rad)
-        self._odom.put(at_rest)
+        for name, own in (summary.robots or {SOLO: summary}).items():
+            self._out[name]["odom"].put(Odometry(own.sim_time_s, own.final_x, own.final_y, own.final_heading_rad))
+            if "run_summary" in self._out[name]:
+                self._out[name]["run_summary"].put(own)
         self._summary.put(summary)
         self.shell.set_state("finished", f"outcome {summary.outcome}")
         return summary
@@ -93,8 +103,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_world(args.scenario)
         settings = settings_from_args(args, sim=True)
+        args.ns = world_namespace(scenario, args.ns)
         options = options_from_args(args, identity=SERVICE)
         keys = Keys(args.ns)
     except (ScenarioError, ConfigError, ValueError) as exc:

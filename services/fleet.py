@@ -29,7 +29,7 @@ from apfnav.common.codec import Codec
 from apfnav.common.fleet import DEFAULT_FLEET_NAMESPACE, FleetKeys, choose_robots, parse_shard
 from apfnav.common.keys import DEFAULT_NAMESPACE, Keys
 from apfnav.common.messages import ServiceState
-from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, ScenarioError, load_world
+from apfnav.common.scenario import SOLO, WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceSetup, ServiceShell
 from apfnav.common.zenoh_session import ConfigError, options_from_args
 
@@ -60,6 +60,12 @@ def names_a_fleet(args: argparse.Namespace) -> bool:
 def fleet_namespace(namespace: str) -> str:
     """A fleet's namespace: the one given, but ``fleet`` where only the one-robot default was left."""
     return DEFAULT_FLEET_NAMESPACE if namespace == DEFAULT_NAMESPACE else namespace
+
+
+def world_namespace(world: Scenario | Fleet, namespace: str) -> str:
+    """The namespace a world's keys go under: a world of one keeps the one given, a fleet
+    :func:`fleet_namespace`."""
+    return namespace if world.names == [SOLO] else fleet_namespace(namespace)
 
 
 class FleetDispatch:

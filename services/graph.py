@@ -32,10 +32,11 @@ from apfnav.common.settings import (
 )
 from apfnav.services.apf.core import ApfPlanner, PlannerSettings, Planning
 from apfnav.services.lyapunov.core import CommandMatcher, ControllerSettings, monitor_feed
-from apfnav.services.sim.core import SimConfig, build_sim, step_episode
-from apfnav.services.sim.fleet import FleetSim
+from apfnav.services.sim.core import SimConfig
+from apfnav.services.sim.world import WorldSim
 
-StepObserver = Callable[[Odometry, DesiredPose, Twist], None]
+#: Sees each robot's step: its name, odometry, desired pose and command.
+StepObserver = Callable[[str, Odometry, DesiredPose, Twist], None]
 
 
 class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -131,65 +132,44 @@ class RobotLoop:
 
 
 def run_in_process(
-    scenario: Scenario,
+    world: Scenario | Fleet,
     settings: GraphSettings | None = None,
     observer: StepObserver | None = None,
-    scan_observer: Callable[[LaserScan], None] | None = None,
-    route_observer: Callable[[RoutePlan], None] | None = None,
+    scan_observer: Callable[[str, LaserScan], None] | None = None,
+    route_observer: Callable[[str, RoutePlan], None] | None = None,
 ) -> RunSummary:
-    """The whole loop in one process with lockstep semantics and no transport, to the episode's end.
+    """A world's whole loop in one process, with the lockstep graph's semantics and no transport.
 
-    Step k: (the scan of step k, when the lidar fires) → odometry k → APF desired pose →
-    Lyapunov command → the sim applies it for one period, exactly what a lockstep run over
-    Zenoh does, in either obstacle mode. ``scan_observer`` sees every scan the lidar takes (in map
-    mode too, as the sim service publishes them), before the step's odometry.
+    Step k: each running robot's scan (when its lidar fires) and odometry k → its planner's desired
+    pose → its controller's command, by the shells' own objects (:class:`RobotLoop`); a fleet's robots
+    see the others through a :class:`FleetTable` as the planner processes do (their odometry of step
+    k − 1, carried forward); then the world steps together. The observers see every robot's messages
+    by name (a one-robot scenario's robot is unnamed, ``""``), scans before the step's odometry.
     """
     settings = settings or GraphSettings()
-    sim, recorder = build_sim(scenario, settings.sim)
-    loop = RobotLoop.of(scenario, settings)
-    started = time.perf_counter()
-    while recorder.outcome is None:
-        odom = sim.odometry()
-        scan = sim.scan() if loop.wants_scan or scan_observer is not None else None
-        if scan is not None and scan_observer is not None:
-            scan_observer(scan)
-        desired, command, plan = loop.answer(odom, scan)
-        if observer is not None:
-            observer(odom, desired, command)
-        if plan is not None and route_observer is not None:
-            route_observer(plan)
-        step_episode(sim, recorder, command)
-    wall = time.perf_counter() - started
-    return recorder.summary(
-        sim, wall_time_s=wall, steps_per_s=sim.step_index / wall if wall else 0.0, clock="lockstep", speed=0.0
-    )
-
-
-FleetObserver = Callable[[str, Odometry, DesiredPose, Twist], None]
-
-
-def run_fleet_in_process(
-    fleet: Fleet, settings: GraphSettings | None = None, observer: FleetObserver | None = None
-) -> RunSummary:
-    """A fleet's whole loop in one process, with the lockstep graph's semantics: at step k every running
-    robot answers its odometry k, seeing the others through a :class:`FleetTable` as the planner
-    processes do (their odometry of step k − 1, carried forward), then the fleet steps together."""
-    settings = settings or GraphSettings()
-    sim = FleetSim(fleet, settings.sim)
-    table = FleetTable(fleet.robot_radius)
-    loops = {name: RobotLoop.of(scenario, settings, table.neighbours(name)) for name, scenario in sim.members.items()}
+    sim = WorldSim(world, settings.sim)
+    table = None if sim.solo else FleetTable(world.robot_radius)
+    loops = {
+        name: RobotLoop.of(member, settings, None if table is None else table.neighbours(name))
+        for name, member in sim.members.items()
+    }
     started = time.perf_counter()
     while sim.outcome is None:
         odoms = sim.odometry()
         scans = sim.scans()
-        for name, odom in odoms.items():
-            table.update(name, odom)
+        if table is not None:
+            for name, odom in odoms.items():
+                table.update(name, odom)
         commands: dict[str, Twist | None] = {}
         for name in sim.running:
-            odom = odoms[name]
-            desired, command, _ = loops[name].answer(odom, scans.get(name))
+            odom, scan = odoms[name], scans.get(name)
+            if scan is not None and scan_observer is not None:
+                scan_observer(name, scan)
+            desired, command, plan = loops[name].answer(odom, scan)
             if observer is not None:
                 observer(name, odom, desired, command)
+            if plan is not None and route_observer is not None:
+                route_observer(name, plan)
             commands[name] = command
         sim.step(commands)
     return sim.summary(wall_time_s=time.perf_counter() - started, clock="lockstep", speed=0.0)

@@ -11,8 +11,8 @@ from apfnav.common.field import neighbour_forces
 from apfnav.common.fleet import FleetKeys, FleetTable, choose_robots, parse_shard, shard_robots
 from apfnav.common.messages import Odometry, Twist
 from apfnav.common.scenario import Fleet, ScenarioError, load_world, parse_world
-from apfnav.services.graph import run_fleet_in_process
-from apfnav.services.sim.fleet import FleetSim
+from apfnav.services.graph import run_in_process
+from apfnav.services.sim.world import WorldSim
 
 HERE = Path(__file__).parent
 
@@ -109,7 +109,7 @@ def test_keep_right_pushes_a_robot_to_its_right_past_one_ahead_and_not_past_one_
 
 
 def test_robots_driven_into_each_other_touch_once_and_stop_and_each_lidar_sees_the_other():
-    sim = FleetSim(swap(SWAP.replace("x = 5.0, y = 1.5, theta", "x = 3.0, y = 1.5, theta")))
+    sim = WorldSim(swap(SWAP.replace("x = 5.0, y = 1.5, theta", "x = 3.0, y = 1.5, theta")))
     a_scan = sim.scans()["a"]  # a looks along +x from 0.064 m behind its centre: b's near side is 2 - 0.22 m off
     assert a_scan.ranges_m[0] == pytest.approx(2.0 - 0.22 + 0.064, abs=0.05)
     while sim.outcome is None:
@@ -128,7 +128,7 @@ FLEET_SUITE = ["fleet_swap2", "fleet_cross4", "fleet_circle8", str(HERE / "scena
 @pytest.mark.parametrize("name", FLEET_SUITE)
 def test_the_fleet_suite_is_reached_without_a_robot_touching_another(name, capsys):
     fleet = load_world(name)
-    summary = run_fleet_in_process(fleet)
+    summary = run_in_process(fleet)
     assert summary.outcome == "reached", summary.detail
     assert summary.robot_collisions == 0 and summary.collisions == 0
     assert set(summary.robots) == set(fleet.names) and all(r.outcome == "reached" for r in summary.robots.values())
@@ -143,6 +143,6 @@ def test_the_fleet_suite_is_reached_without_a_robot_touching_another(name, capsy
 
 def test_two_robots_that_cannot_pass_in_a_corridor_end_as_a_fleet_deadlock():
     corridor = SWAP.replace("y_max = 3.0", "y_max = 0.6").replace("y = 1.5", "y = 0.3")
-    summary = run_fleet_in_process(swap(corridor))
+    summary = run_in_process(swap(corridor))
     assert summary.outcome == "stalled" and summary.detail.startswith("fleet deadlock")
     assert summary.robot_collisions == 0

@@ -32,7 +32,7 @@ from apfnav.common.messages import RunSummary
 from apfnav.common.scenario import Scenario, ScenarioError, bundled_scenario_names, load_scenario
 from apfnav.common.settings import add_obstacle_arguments
 from apfnav.services.graph import GraphSettings
-from apfnav.services.sim.core import build_sim
+from apfnav.services.sim.world import WorldSim
 from apfnav.tools.progress import ProgressBar
 from apfnav.tools.run import error_summary
 
@@ -117,7 +117,7 @@ def run_cell(scenario: str, settings_json: bytes, namespace: str) -> bytes:
 
 def check_buildable(scenario: Scenario, settings: GraphSettings) -> None:
     """Build the three cores of a cell (raises what a core raises for settings it refuses)."""
-    build_sim(scenario, settings.sim)
+    WorldSim(scenario, settings.sim)
     settings.planner.planner(scenario.robot_radius, scenario.goal_tolerance_m)
     settings.controller.controller(scenario.robot_radius)
 

@@ -13,7 +13,7 @@ the firmware's 500 ms motor timeout.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Annotated
 
 import msgspec
@@ -351,28 +351,3 @@ class RunRecorder:
     def _path_ratio(self) -> float | None:
         straight = self.scenario.straight_line_m
         return self.path_length_m / straight if self.outcome == "reached" and straight > 0 else None
-
-
-def build_sim(scenario: Scenario, config: SimConfig) -> tuple[WaffleSim, RunRecorder]:
-    """The sim of ``scenario`` and the recorder of its run summary."""
-    sim = WaffleSim(scenario, config)
-    return sim, RunRecorder(scenario, scenario.goal_tolerance_m, period_s=config.period_s)
-
-
-def step_episode(sim: WaffleSim, recorder: RunRecorder, command: Twist | None) -> None:
-    """One step of an episode, the same in the sim service and the in-process reference loop.
-
-    The command may end the run (reached, stalled); otherwise it is applied for one
-    period, the step is recorded, and the scenario's time limit is checked.
-    """
-    if command is not None:
-        recorder.record_command(command)
-        if recorder.outcome is not None:
-            return
-        sim.accept_command(command)
-    before = replace(sim.state)
-    result = sim.step()
-    recorder.record_step(before, sim.state, result, sim.stamp)
-    limit = sim.scenario.time_limit_s
-    if recorder.outcome is None and sim.stamp >= limit - 1e-9:
-        recorder.finish("timeout", f"time limit of {limit} s of sim time")

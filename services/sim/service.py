@@ -7,11 +7,22 @@ Clock modes (docs/contract/time.md):
 - lockstep: publish odom k, wait for the cmd_vel answering k (re-sending odom k
   after ``--lockstep-timeout-s`` of wall time), apply it, step. Deterministic.
 
-Before the clock starts the sim primes the graph: it re-sends odom 0 until a
-cmd_vel answers it, so sim time is not spent while the other processes start.
-The episode ends on reached/stalled (from the controller's command state), a
-collision, or the scenario's time limit; the summary is put on
-``<ns>/run/summary`` and written to ``--summary``. Exit status 0 if reached.
+One service for a world of one and for a fleet: a one-robot scenario's robot has the
+namespace's own keys (``robot/odom``), a fleet's robots ``<ns>/<name>/…`` (default ns
+``fleet``), each exactly the one-robot contract, so a one-robot tool pointed at
+``--ns fleet/r1`` works unchanged. Per robot the sim publishes ``odom`` and ``scan``, serves
+``obstacles`` and takes ``cmd_vel`` (a fleet's with one wildcard subscription); a robot moves
+only while its own controller's token (``<robot ns>/alive/<controller>``) is up. Real time
+steps every robot at once with its newest command; lockstep publishes every robot's odometry
+k, waits until every robot still running has answered k (re-sending the odometry of those
+that have not), then steps the world.
+
+Before the clock starts the sim primes the graph: it re-sends odom 0 until every robot's
+cmd_vel answers it, so sim time is not spent while the other processes start. The episode
+ends when every robot's run is over (reached or stalled, from its controller's command state;
+a collision), on a fleet deadlock, or at the time limit; the summary is put on
+``<ns>/run/summary`` (a fleet's robots' own on ``<ns>/<name>/run/summary``) and written to
+``--summary``. Exit status 0 if reached.
 """
 
 from __future__ import annotations
@@ -28,14 +39,16 @@ import msgspec
 from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import TWIST, InvalidMessageError
+from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
-from apfnav.common.service import ServiceShell, add_scenario_argument
+from apfnav.common.service import CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.settings import add_struct_arguments, struct_from_args
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
-from apfnav.services.fleet import fleet_namespace
-from apfnav.services.sim.core import SimConfig, build_sim, step_episode
+from apfnav.services.fleet import world_namespace
+from apfnav.services.sim.core import SimConfig
+from apfnav.services.sim.world import WorldSim
 
 SERVICE = "sim"
 #: Command states that mean the graph is not whole yet (no planner, no goal).
@@ -136,143 +149,178 @@ class EpisodeSettings:
 
 
 class SimService:
-    """Runs one episode of a scenario over a service shell."""
+    """Runs one episode of a world, one robot or many, over a service shell (whose keys are the world's
+    namespace: a world of one's robot has them as its own, a fleet's robots ``<ns>/<name>/…``)."""
 
-    def __init__(self, shell: ServiceShell, scenario: Scenario, config: SimConfig, episode: EpisodeSettings) -> None:
+    def __init__(
+        self, shell: ServiceShell, world: Scenario | Fleet, config: SimConfig, episode: EpisodeSettings
+    ) -> None:
         self.shell = shell
         if episode.time_limit_s is not None:
-            scenario = msgspec.structs.replace(scenario, time_limit_s=episode.time_limit_s)
-        self.sim, self.recorder = build_sim(scenario, config)
-        self.lockstep = episode.lockstep
-        self.speed = episode.speed
-        self.lockstep_timeout_s = episode.lockstep_timeout_s
-        self.settle_s = episode.settle_s
-        self.inbox = CommandInbox()
+            world = msgspec.structs.replace(world, time_limit_s=episode.time_limit_s)
+        self.sim = WorldSim(world, config)
+        self.episode = episode
+        self.keys = FleetKeys(shell.keys.namespace, solo=self.sim.solo)
+        self.names = self.sim.names
+        self.inboxes = {name: CommandInbox() for name in self.names}
         self.lockstep_timeouts = 0
-        keys = shell.keys
-        self._odom = shell.publisher(keys.odom)
-        self._scan = shell.publisher(keys.scan)
-        shell.serve(keys.obstacles, scenario.obstacle_map())
-        self._summary_pub = shell.publisher(keys.run_summary, express=False)
-        shell.subscribe(keys.cmd_vel, TWIST, self.inbox.offer)
-        self.controller = episode.controller
-        self._controller_alive = threading.Event()
-        self.wait_for = set(episode.wait_for)
+        self._odom: dict[str, CountingPublisher] = {}
+        self._scan: dict[str, CountingPublisher] = {}
+        self._summary: dict[str, CountingPublisher] = {}
+        obstacle_map = world.obstacle_map()
+        # A fleet's odometry is batched, not express: a step's odometry of every robot leaves in a few
+        # batches, not one syscall per robot (a third less CPU per put; under a millisecond more latency).
+        express = self.sim.solo
+        for name in self.names:
+            keys = self.keys.robot(name)
+            self._odom[name] = shell.publisher(keys.odom, express=express)
+            self._scan[name] = shell.publisher(keys.scan, express=express)
+            if not self.sim.solo:  # a world of one's summary is its robot's
+                self._summary[name] = shell.publisher(keys.run_summary, express=False)
+            shell.serve(keys.obstacles, obstacle_map)
+        self._world_summary = shell.publisher(shell.keys.run_summary, express=False)
+        shell.subscribe(self.keys.every("cmd_vel"), TWIST, self._on_command, keyed=True)
+        self._controllers: set[str] = set()
         self._alive: set[str] = set()
         self._alive_lock = threading.Lock()
+        shell.transport.watch_tokens(self.keys.every(f"alive/{episode.controller}"), self._on_controller)
         shell.watch_alive(self._on_alive)
+
+    # -- inputs --------------------------------------------------------------
+    def _on_command(self, key: str, command: Twist) -> None:
+        name, topic = self.keys.split(key)
+        inbox = self.inboxes.get(name) if name is not None and topic == "cmd_vel" else None
+        if inbox is not None:
+            inbox.offer(command)
+
+    def _on_controller(self, key: str, alive: bool) -> None:
+        name = self.keys.robot_of(key)
+        if name not in self.inboxes:
+            return
+        with self._alive_lock:
+            (self._controllers.add if alive else self._controllers.discard)(name)  # type: ignore[arg-type]
+        if not alive:
+            self.shell.log.warning("the controller of %s is gone: stopping it", name)
 
     def _on_alive(self, service: str, alive: bool) -> None:
         with self._alive_lock:
             (self._alive.add if alive else self._alive.discard)(service)
-        if service != self.controller:
-            return
-        if alive:
-            self._controller_alive.set()
-        else:
-            self._controller_alive.clear()
-            self.shell.log.warning("controller %s is gone: stopping the robot", service)
 
-    def _publish_odom(self) -> None:
-        """The scan of this step first, when the lidar fires on it (a re-send re-sends the same scan)."""
-        scan = self.sim.scan()
-        if scan is not None:
-            self._scan.put(scan)
-        odom = self.sim.odometry()
-        self.inbox.odom_published(odom.stamp, time.perf_counter())
-        self._odom.put(odom)
-        self.shell.note_stamp(odom.stamp)
+    # -- outputs -------------------------------------------------------------
+    def _publish(self, names: list[str] | None = None) -> None:
+        """Each robot's scan (when its lidar fires) then odometry at the current step; ``names``: only those."""
+        scans = self.sim.scans()
+        now = time.perf_counter()
+        for name, odom in self.sim.odometry().items():
+            if names is not None and name not in names:
+                continue
+            if name in scans:
+                self._scan[name].put(scans[name])
+            self.inboxes[name].odom_published(odom.stamp, now)
+            self._odom[name].put(odom)
+        self.shell.note_stamp(self.sim.stamp)
 
-    def _step(self, command: Twist | None) -> None:
-        if not self._controller_alive.is_set():
-            # Whatever was last commanded came from a controller that no longer exists.
-            self.sim.drop_command()
-            command = None
-        step_episode(self.sim, self.recorder, command)
+    def _commands(self, take: dict[str, Twist | None]) -> dict[str, Twist | None]:
+        """Commands of robots whose controller is alive; the others lose theirs (they decelerate to a stop)."""
+        with self._alive_lock:
+            alive = set(self._controllers)
+        for name in self.names:
+            if name not in alive:
+                self.sim.robots[name].drop_command()
+                take[name] = None
+        return take
 
-    def prime(self) -> Twist | None:
-        """Re-send odom 0 until the graph answers it; the answer, or None if stopped first.
+    # -- the episode -----------------------------------------------------------
+    def _await(self, stamp: float, names: list[str], timeout_s: float) -> dict[str, Twist | None]:
+        """Lockstep: each named robot's command answering ``stamp`` (None for those not in within the timeout)."""
+        deadline = time.perf_counter() + timeout_s
+        return {n: self.inboxes[n].wait_for(stamp, max(0.0, deadline - time.perf_counter())) for n in names}
 
-        First a short settle: a new session's declarations and the direct peer links
-        gossip sets up take a moment. A pure subscriber that must see the very first
-        step (the Rerun bridge when recording) is named with ``--wait-for``.
-        """
-        self.shell.set_state("waiting", "waiting for a cmd_vel answering odom 0")
-        if self.shell.stop_event.wait(self.settle_s):
-            return None
-        # A service's token is declared after its subscriptions and travels the same way, so once
-        # this session sees the token it also knows the subscriptions: nothing sent from now is missed.
+    def _lockstep_answers(self) -> dict[str, Twist | None]:
+        """Every running robot's answer to the current odometry, re-sending the odometry of the late."""
+        stamp, running = self.sim.stamp, self.sim.running
+        answers = self._await(stamp, running, self.episode.lockstep_timeout_s)
         while not self.shell.stop_event.is_set():
+            late = [n for n, a in answers.items() if a is None]
+            if not late:
+                break
+            self.lockstep_timeouts += 1
+            self.shell.log.warning("no cmd_vel of %s for odom %.2f: re-sending", ", ".join(late[:5]), stamp)
+            self._publish(late)
+            answers.update(self._await(stamp, late, self.episode.lockstep_timeout_s))
+        return answers
+
+    def prime(self) -> dict[str, Twist | None] | None:
+        """Settle, wait for ``--wait-for`` services, re-send odometry 0 until every robot is answered."""
+        shell, episode = self.shell, self.episode
+        shell.set_state("waiting", f"waiting for cmd_vel answering odom 0 of {len(self.names)} robots")
+        if shell.stop_event.wait(episode.settle_s):
+            return None
+        while not shell.stop_event.is_set():
             with self._alive_lock:
-                missing = self.wait_for - self._alive
+                missing = set(episode.wait_for) - self._alive
             if not missing:
                 break
-            self.shell.set_state("waiting", "waiting for " + ", ".join(sorted(missing)))
-            self.shell.stop_event.wait(0.05)
-        while not self.shell.stop_event.is_set():
-            self._publish_odom()
-            command = self.inbox.wait_for(self.sim.stamp, 0.2)
-            if command is not None:
-                return command
+            shell.set_state("waiting", "waiting for " + ", ".join(sorted(missing)))
+            shell.stop_event.wait(0.05)
+        answers: dict[str, Twist | None] = {name: None for name in self.names}
+        while not shell.stop_event.is_set():
+            late = [n for n, a in answers.items() if a is None]
+            if not late:
+                return answers
+            self._publish(late)
+            answers.update(self._await(0.0, late, 0.2))
         return None
 
     def run(self) -> RunSummary:
-        shell = self.shell
-        # The answer to odom 0 arrives while priming; lockstep applies it exactly like any other.
-        command = self.prime()
-        if command is None:
-            self.recorder.finish("error", "stopped before the graph answered")
-            return self._summary(0.0, None)
-        shell.set_state("running", "lockstep" if self.lockstep else f"real time x{self.speed:g}")
+        shell, sim = self.shell, self.sim
+        commands = self.prime()
+        pacer = None
         started = time.perf_counter()
-        self.inbox.latencies_s.clear()  # priming round trips include start-up
-        pacer = None if self.lockstep else RealTimePacer(self.sim.config.period_s, self.speed)
-        while not shell.stop_event.is_set():
-            self._step(command)
-            if self.recorder.outcome is not None:
-                break
-            self._publish_odom()
-            if pacer is None and command is not None:  # lockstep: the answer's arrival → the next odometry
-                self.shell.board.handler_times.record(time.perf_counter() - self.inbox.latest_arrival_s)
-            if pacer is not None:
-                pacer.wait_next()
-                command = self.inbox.take_latest()
-            else:
-                command = self.inbox.wait_for(self.sim.stamp, self.lockstep_timeout_s)
-                while command is None and not shell.stop_event.is_set():
-                    self.lockstep_timeouts += 1
-                    shell.log.warning(
-                        "no cmd_vel for odom %.2f within %.2fs: re-sending", self.sim.stamp, self.lockstep_timeout_s
-                    )
-                    self._publish_odom()
-                    command = self.inbox.wait_for(self.sim.stamp, self.lockstep_timeout_s)
-        if self.recorder.outcome is None:
-            self.recorder.finish("error", "stopped by signal")
-        wall = time.perf_counter() - started
-        return self._summary(wall, pacer)
-
-    def _summary(self, wall_s: float, pacer: RealTimePacer | None) -> RunSummary:
-        self.recorder.latencies_s = list(self.inbox.latencies_s)
-        return self.recorder.summary(
-            self.sim,
-            wall_time_s=wall_s,
-            steps_per_s=self.sim.step_index / wall_s if wall_s > 0 else 0.0,
-            clock="lockstep" if self.lockstep else "realtime",
-            speed=0.0 if self.lockstep else self.speed,
+        if commands is None:
+            sim.end_all("error", "stopped before the graph answered")
+        else:
+            shell.set_state("running", "lockstep" if self.episode.lockstep else f"real time x{self.episode.speed:g}")
+            for inbox in self.inboxes.values():
+                inbox.latencies_s.clear()  # priming round trips include start-up
+            started = time.perf_counter()
+            pacer = None if self.episode.lockstep else RealTimePacer(sim.config.period_s, self.episode.speed)
+            while not shell.stop_event.is_set():
+                sim.step(self._commands(commands))
+                if sim.outcome is not None:
+                    break
+                self._publish()
+                if pacer is None and commands:  # lockstep: the last answer's arrival → the next odometry
+                    arrived = max(inbox.latest_arrival_s for inbox in self.inboxes.values())
+                    self.shell.board.handler_times.record(time.perf_counter() - arrived)
+                if pacer is not None:
+                    pacer.wait_next()
+                    commands = {name: inbox.take_latest() for name, inbox in self.inboxes.items()}
+                else:
+                    commands = self._lockstep_answers()
+            if sim.outcome is None:
+                sim.end_all("error", "stopped by signal")
+        return sim.summary(
+            wall_time_s=time.perf_counter() - started,
+            clock="lockstep" if self.episode.lockstep else "realtime",
+            speed=0.0 if self.episode.lockstep else self.episode.speed,
+            latencies_s={name: list(inbox.latencies_s) for name, inbox in self.inboxes.items()},
             lockstep_timeouts=self.lockstep_timeouts,
             overruns=pacer.overruns if pacer is not None else 0,
             pacing_lateness_s=pacer.lateness_s if pacer is not None else None,
         )
 
     def run_episode(self) -> RunSummary:
-        """:meth:`run`, then stop the robot in the published state and put the summary on the bus."""
+        """:meth:`run`, then every robot at rest in the published state and the summaries on the bus."""
         summary = self.run()
-        st = self.sim.state
-        st.v = st.omega = 0.0
-        self._publish_odom()
-        self._summary_pub.put(summary)
+        for sim in self.sim.robots.values():
+            sim.state.v = sim.state.omega = 0.0
+        self._publish()
+        for name, own in (summary.robots or {}).items():
+            self._summary[name].put(own)
+        self._world_summary.put(summary)
         self.shell.set_state("finished", f"outcome {summary.outcome}")
-        self.shell.log.info("episode over: %s", summary_to_json(summary))
+        self.shell.log.info("episode over: %s", summary_to_json(msgspec.structs.replace(summary, robots=None)))
         return summary
 
 
@@ -320,8 +368,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     try:
         scenario = load_world(args.scenario)
-        if isinstance(scenario, Fleet):  # the fleet's keys: <ns>/<robot>/..., ns "fleet" unless given
-            args.ns = fleet_namespace(args.ns)
+        args.ns = world_namespace(scenario, args.ns)  # a fleet's keys: <ns>/<robot>/..., ns "fleet" unless given
         options = options_from_args(args, identity=SERVICE)
         keys = Keys(args.ns)
     except (ScenarioError, ConfigError, ValueError) as exc:
@@ -330,12 +377,7 @@ def main(args: argparse.Namespace) -> int:
     with ServiceShell.connect(SERVICE, options, keys) as shell:
         shell.install_signal_handlers()
         config, episode = struct_from_args(SimConfig, args), EpisodeSettings.from_args(args)
-        if isinstance(scenario, Fleet):
-            from apfnav.services.sim.fleet_service import FleetSimService  # imports this module
-
-            service: SimService | FleetSimService = FleetSimService(shell, scenario, config, episode)
-        else:
-            service = SimService(shell, scenario, config, episode)
+        service = SimService(shell, scenario, config, episode)
         shell.start_status()
         summary = service.run_episode()
         if args.summary is not None:

@@ -12,7 +12,7 @@ import yaml
 from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
 from apfnav.common.scenario import load_world
-from apfnav.services.graph import GraphSettings, run_fleet_in_process
+from apfnav.services.graph import GraphSettings, run_in_process
 from apfnav.tools.launch import member_argv
 from tests.integration.conftest import REPO
 
@@ -182,7 +182,7 @@ def test_a_fleet_with_its_planner_split_over_two_hosts_and_the_sim_on_a_third(fl
     assert sim.popen.wait(timeout=180) == 0
     summary = summary_from_json(summary_path.read_bytes())
     assert summary.outcome == "reached" and summary.robot_collisions == 0 and summary.lockstep_timeouts == 0
-    in_process = run_fleet_in_process(load_world("fleet_cross4"))
+    in_process = run_in_process(load_world("fleet_cross4"))
     timing = ("wall_time_s", "steps_per_s", "loop_latency_us", "robots")
     # Across hosts, the very run the in-process fleet loop computes (all but the timings).
     assert summary == msgspec.structs.replace(in_process, **{f: getattr(summary, f) for f in timing})

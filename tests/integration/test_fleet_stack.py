@@ -11,7 +11,7 @@ from apfnav.common.processes import apfnav_argv
 from apfnav.common.scenario import load_world
 from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.services.graph import run_fleet_in_process
+from apfnav.services.graph import run_in_process
 from apfnav.tools.launch import start_graph
 from tests.integration.conftest import GraphWatcher, run_launcher
 
@@ -24,7 +24,7 @@ def test_a_lockstep_fleet_over_zenoh_is_the_in_process_fleet_loop_step_for_step(
     graph = start_graph(processes, "fleet_swap2", ["--connect", router], sim_args=sim_args)
     assert graph["sim"].popen.wait(timeout=120) == 0
     over_zenoh = summary_from_json(path.read_bytes())
-    in_process = run_fleet_in_process(load_world("fleet_swap2"))
+    in_process = run_in_process(load_world("fleet_swap2"))
     assert over_zenoh.outcome == in_process.outcome == "reached"
     assert over_zenoh.steps == in_process.steps and over_zenoh.robot_collisions == 0
     for name, robot in in_process.robots.items():

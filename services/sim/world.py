@@ -1,7 +1,9 @@
-"""Many robots in one world: the fleet's sim core (no I/O, no clock).
+"""The one world stepper: every robot of a world, one or many, stepped together (no I/O, no clock).
 
-Each robot is a :class:`~apfnav.services.sim.core.WaffleSim` of its own single-robot scenario with a
-:class:`~apfnav.services.sim.core.RunRecorder`; :class:`FleetSim` steps them together. One step:
+A one-robot scenario is a world of one (its member is unnamed, its keys stay ``<ns>/…``); a fleet's
+robots are named. Each robot is a :class:`~apfnav.services.sim.core.WaffleSim` of its own one-robot
+scenario with a :class:`~apfnav.services.sim.core.RunRecorder`; :class:`WorldSim` steps them together.
+One step:
 
 1. each robot's command (if any) is offered to its recorder (which may end that robot's run:
    reached, stalled, unreachable) and taken as the command in force;
@@ -10,8 +12,9 @@ Each robot is a :class:`~apfnav.services.sim.core.WaffleSim` of its own single-r
 3. proposals are checked against each other (body to body, simultaneously: nobody moves first) and
    against the world; a robot in contact stops at its last free pose (its run ends in a collision),
    and the others' proposals are checked again against where it stayed;
-4. the steps are committed and recorded; the episode ends when every robot's run is over, on a
-   fleet deadlock (no running robot got 2 cm nearer its goal for ``deadlock_window_s``), or at the
+4. the steps are committed and recorded; the episode ends when every robot's run is over (a step
+   whose commands ended every run is not taken: nothing is left to move), on a fleet deadlock (two
+   robots or more, none of which got 2 cm nearer its goal for ``deadlock_window_s``), or at the
    time limit. Robots whose planners reported stalls within reach of each other are a fleet
    deadlock too, and the summary's detail says so.
 
@@ -28,7 +31,7 @@ import msgspec
 import numpy as np
 
 from apfnav.common.messages import LaserScan, Odometry, RunSummary, Twist
-from apfnav.common.scenario import Fleet
+from apfnav.common.scenario import SOLO, Fleet, Scenario
 from apfnav.common.stats import percentiles_us
 from apfnav.services.sim.core import Proposal, RunRecorder, SimConfig, WaffleSim
 
@@ -58,13 +61,15 @@ class DeadlockWatch:
         return bool(distances) and stamp_s - self._progress_at_s >= self.window_s
 
 
-class FleetSim:
-    """Every robot of a fleet in one world, stepped together."""
+class WorldSim:
+    """Every robot of a world in it, stepped together."""
 
-    def __init__(self, fleet: Fleet, config: SimConfig | None = None, deadlock_window_s: float = 15.0) -> None:
-        self.fleet = fleet
+    def __init__(
+        self, world: Scenario | Fleet, config: SimConfig | None = None, deadlock_window_s: float = 15.0
+    ) -> None:
+        self.world = world
         self.config = config or SimConfig()
-        self.members = fleet.members()
+        self.members = world.members()
         self.names = list(self.members)
         self.robots: dict[str, WaffleSim] = {}
         self.recorders: dict[str, RunRecorder] = {}
@@ -73,7 +78,9 @@ class FleetSim:
             sim.scan_phase = i % sim.scan_every_steps
             self.robots[name] = sim
             self.recorders[name] = RunRecorder(scenario, scenario.goal_tolerance_m, period_s=self.config.period_s)
-        self.radius_m = fleet.robot_radius
+        #: A world of one (an unnamed member): its summary is that robot's own.
+        self.solo = self.names == [SOLO]
+        self.radius_m = world.robot_radius
         #: Body-to-body contacts: each pair of robots that touched counts once.
         self.robot_collisions = 0
         self._touched_pairs: set[tuple[str, str]] = set()
@@ -137,6 +144,9 @@ class FleetSim:
                 if recorder.outcome is None:
                     self.robots[name].accept_command(command)
         running = self.running
+        if not running:  # the commands ended every run: nothing is left to step
+            self._name_deadlock()
+            return
         # Body to body is judged below, against where the others go.
         proposals: dict[str, Proposal] = {name: self.robots[name].propose() for name in running}
         collided = {name for name, p in proposals.items() if p.clearances.touched() is not None}
@@ -194,14 +204,14 @@ class FleetSim:
         for name in running:
             state = self.robots[name].state
             distances[name] = self.recorders[name].goal_distance(state.x, state.y)
-        if self.deadlock.update(self.stamp, distances):
+        if len(self.names) > 1 and self.deadlock.update(self.stamp, distances):
             detail = (
                 f"fleet deadlock: no robot got {self.deadlock.progress_m * 100:.0f} cm nearer its goal for "
                 f"{self.deadlock.window_s:g} s ({', '.join(running)} still out)"
             )
             self.end_all("stalled", detail)
-        elif self.stamp >= self.fleet.time_limit_s - 1e-9:
-            self.end_all("timeout", f"time limit of {self.fleet.time_limit_s} s of sim time")
+        elif self.stamp >= self.world.time_limit_s - 1e-9:
+            self.end_all("timeout", f"time limit of {self.world.time_limit_s} s of sim time")
 
     def _name_deadlock(self) -> None:
         """Robots whose planners each reported a stall with another stalled robot within reach were
@@ -220,17 +230,32 @@ class FleetSim:
 
     # -- summary -------------------------------------------------------------
     def robot_summaries(
-        self, *, wall_time_s: float, steps_per_s: float, clock: str, speed: float, latencies_s: dict[str, list[float]]
+        self,
+        *,
+        wall_time_s: float,
+        clock: str,
+        speed: float,
+        latencies_s: dict[str, list[float]],
+        lockstep_timeouts: int = 0,
+        overruns: int = 0,
+        pacing_lateness_s: list[float] | None = None,
     ) -> dict[str, RunSummary]:
-        """Each robot's own single-robot summary (its latencies those of its own commands)."""
+        """Each robot's own one-robot summary (its latencies those of its own commands)."""
+        steps_per_s = self.step_index / wall_time_s if wall_time_s > 0 else 0.0
         robots: dict[str, RunSummary] = {}
         for name in self.names:
-            summary = self.recorders[name].summary(
-                self.robots[name], wall_time_s=wall_time_s, steps_per_s=steps_per_s, clock=clock, speed=speed
+            recorder = self.recorders[name]
+            recorder.latencies_s = list(latencies_s.get(name, ()))
+            robots[name] = recorder.summary(
+                self.robots[name],
+                wall_time_s=wall_time_s,
+                steps_per_s=steps_per_s,
+                clock=clock,
+                speed=speed,
+                lockstep_timeouts=lockstep_timeouts,
+                overruns=overruns,
+                pacing_lateness_s=pacing_lateness_s,
             )
-            if latencies_s.get(name):
-                summary = msgspec.structs.replace(summary, loop_latency_us=percentiles_us(latencies_s[name]))
-            robots[name] = summary
         return robots
 
     def summary(
@@ -244,45 +269,42 @@ class FleetSim:
         overruns: int = 0,
         pacing_lateness_s: list[float] | None = None,
     ) -> RunSummary:
-        """The fleet summary (docs/contract/summary.md): ``robots``, ``robot_collisions``, and the single-robot
+        """The world's summary (docs/contract/summary.md): a world of one, that robot's; a fleet's, with
+        ``robots``, ``robot_collisions``, and the single-robot
         fields over the fleet: the last arrival, sums of lengths and counts, the smallest clearance, the final
         pose of the robot left farthest from its goal, latency percentiles over every robot's commands."""
         latencies_s = latencies_s or {}
-        steps_per_s = self.step_index / wall_time_s if wall_time_s > 0 else 0.0
+        timing = {"lockstep_timeouts": lockstep_timeouts, "overruns": overruns, "pacing_lateness_s": pacing_lateness_s}
         robots = self.robot_summaries(
-            wall_time_s=wall_time_s, steps_per_s=steps_per_s, clock=clock, speed=speed, latencies_s=latencies_s
+            wall_time_s=wall_time_s, clock=clock, speed=speed, latencies_s=latencies_s, **timing  # type: ignore[arg-type]
         )
+        if self.solo:
+            return robots[SOLO]
+        return self._fleet_summary(robots, latencies_s)
+
+    def _fleet_summary(self, robots: dict[str, RunSummary], latencies_s: dict[str, list[float]]) -> RunSummary:
         each = list(robots.values())
+        # The final pose is the robot's left farthest from its goal; the clock's fields are the same in each.
         worst = max(each, key=lambda s: s.final_position_error_m)
         arrivals = [s.time_to_goal_s for s in each]
         clearances = [s.min_clearance_m for s in each if s.min_clearance_m is not None]
         outcome = self.outcome or "error"
         details = [f"{n}: {s.outcome}" for n, s in robots.items() if s.outcome != "reached"]
         detail = self.outcome_detail or ("every robot reached its goal" if outcome == "reached" else "; ".join(details))
-        return RunSummary(
-            scenario=self.fleet.name,
-            outcome=outcome,  # type: ignore[arg-type]
+        return msgspec.structs.replace(
+            worst,
+            scenario=self.world.name,
+            outcome=outcome,
             time_to_goal_s=max(arrivals) if all(a is not None for a in arrivals) else None,  # type: ignore[type-var]
             sim_time_s=round(self.stamp, 6),
             path_length_m=sum(s.path_length_m for s in each),
             min_clearance_m=min(clearances) if clearances else None,
-            final_position_error_m=worst.final_position_error_m,
-            final_heading_rad=worst.final_heading_rad,
-            final_x=worst.final_x,
-            final_y=worst.final_y,
             collisions=sum(s.collisions for s in each),
             stalls=sum(s.stalls for s in each),
             steps=self.step_index,
-            wall_time_s=round(wall_time_s, 3),
-            steps_per_s=round(steps_per_s, 1),
             loop_latency_us=percentiles_us([v for values in latencies_s.values() for v in values]),
-            clock=clock,  # type: ignore[arg-type]
-            speed=speed,
-            lockstep_timeouts=lockstep_timeouts,
-            overruns=overruns,
             dwell_time_s=round(sum(s.dwell_time_s for s in each), 6),
             mean_abs_accel_mps2=sum(s.mean_abs_accel_mps2 for s in each) / len(each),
-            pacing_lateness_us=percentiles_us(pacing_lateness_s or []),
             detail=detail[:1000],
             stop_turn_events=sum(s.stop_turn_events for s in each),
             mean_abs_angular_accel_rad_s2=sum(s.mean_abs_angular_accel_rad_s2 for s in each) / len(each),
