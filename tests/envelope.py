@@ -11,7 +11,13 @@ def motion_of(summary: RunSummary) -> dict:
     """The summary without its timing fields: what must be identical between equivalent runs."""
     from apfnav.common.messages import summary_to_builtins
 
-    return {k: v for k, v in summary_to_builtins(summary).items() if k not in TIMING_FIELDS}
+    def motion(fields: dict) -> dict:
+        out = {k: v for k, v in fields.items() if k not in TIMING_FIELDS}
+        if out.get("robots"):  # a fleet's: each robot's own summary without its timing too
+            out["robots"] = {name: motion(robot) for name, robot in out["robots"].items()}
+        return out
+
+    return motion(summary_to_builtins(summary))
 
 
 def expected_outcome(scenario: Scenario, profile: str = "smooth") -> str:

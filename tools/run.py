@@ -31,7 +31,7 @@ from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summary_to_json, write_summary
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
-from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
+from apfnav.common.scenario import DEFAULT_SCENARIO, SOLO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
 from apfnav.common.settings import add_obstacle_arguments, add_profile_argument
 from apfnav.common.transport import ZenohTransport
@@ -44,7 +44,7 @@ from apfnav.common.zenoh_session import (
     open_session,
     options_from_args,
 )
-from apfnav.services.fleet import fleet_namespace
+from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import GraphSettings
 from apfnav.tools.launch import member_argv, start_graph, start_router
 
@@ -120,22 +120,20 @@ class Observer:
         self.transport = transport
         self.alive = AliveServices(transport, keys)
         self.scenario = scenario
-        if isinstance(scenario, Fleet):
-            fleet = FleetKeys(keys.namespace)
-            self.robots = {name: LatestOdometry(transport, fleet.robot(name)) for name in scenario.names}
-            self._members = scenario.members()  # each robot's goal and tolerance, for the progress line
-        else:
-            self.robots = {"": LatestOdometry(transport, keys)}
+        self.solo = scenario.names == [SOLO]
+        robots = FleetKeys(keys.namespace, solo=self.solo)
+        self.robots = {name: LatestOdometry(transport, robots.robot(name)) for name in scenario.names}
+        self._members = scenario.members()  # each robot's goal and tolerance, for the progress line
 
     @property
     def latest(self) -> Odometry | None:
         """The newest valid odometry seen of a one-robot run (polled now)."""
-        return self.robots[""].get() if "" in self.robots else None
+        return self.robots[SOLO].get() if self.solo else None
 
     def progress_line(self) -> str | None:
         scenario = self.scenario
-        if isinstance(scenario, Fleet):
-            return self._fleet_line(scenario)
+        if not self.solo:
+            return self._fleet_line(scenario)  # type: ignore[arg-type]
         odom = self.latest
         if odom is None:
             return None
@@ -354,9 +352,7 @@ class Launch:
 
 
 def fleet_flags(args: argparse.Namespace) -> None:
-    """ValueError for what a fleet run does not do: one process for all, a bag of the whole fleet."""
-    if args.composed:
-        raise ValueError("--composed runs one robot; a fleet runs as sim, apf and lyapunov processes")
+    """ValueError for what a fleet run does not do yet: a bag of the whole fleet."""
     if args.bag:
         raise ValueError("--bag records one robot; record a robot of a fleet with apfnav record --ns fleet/<name>")
 
@@ -372,8 +368,8 @@ def missing_extra(args: argparse.Namespace) -> None:
 def main(args: argparse.Namespace) -> int:
     try:
         scenario = load_world(args.scenario)
-        if isinstance(scenario, Fleet):
-            args.ns = fleet_namespace(args.ns)  # the fleet's robots under <ns>/<name>/, "fleet" by default
+        args.ns = world_namespace(scenario, args.ns)  # a fleet's robots under <ns>/<name>/, "fleet" by default
+        if scenario.names != [SOLO]:
             fleet_flags(args)
         options = options_from_args(args)
         if options.mode == "router":

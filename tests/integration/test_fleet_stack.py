@@ -13,6 +13,7 @@ from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
 from apfnav.services.graph import run_in_process
 from apfnav.tools.launch import start_graph
+from tests.envelope import motion_of
 from tests.integration.conftest import GraphWatcher, run_launcher
 
 pytestmark = pytest.mark.integration
@@ -42,9 +43,16 @@ def test_apfnav_run_drives_a_fleet_and_prints_the_fleet_summary(env):
     assert summary.time_to_goal_s == max(r.time_to_goal_s for r in summary.robots.values())
 
 
-def test_a_fleet_flag_apfnav_run_cannot_honour_is_refused_in_one_line(env):
+def test_a_composed_fleet_run_is_the_in_process_fleet_loop(env):
     rc, summary, stderr = run_launcher(env, "fleet_swap2", "--lockstep", "--composed")
-    assert rc == 2 and summary is None and stderr.strip().count("\n") == 0 and "--composed runs one robot" in stderr
+    assert rc == 0, stderr[-2000:]
+    assert motion_of(summary) == motion_of(run_in_process(load_world("fleet_swap2")))
+    assert set(summary.robots) == {"r1", "r2"}
+
+
+def test_a_fleet_flag_apfnav_run_cannot_honour_is_refused_in_one_line(env, tmp_path):
+    rc, summary, stderr = run_launcher(env, "fleet_swap2", "--lockstep", "--bag", str(tmp_path / "f.mcap"))
+    assert rc == 2 and summary is None and stderr.strip().count("\n") == 0 and "--bag records one robot" in stderr
 
 
 def _stopped_at(watcher: GraphWatcher, after_stamp: float) -> float | None:
