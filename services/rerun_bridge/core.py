@@ -80,6 +80,7 @@ class BridgeCore:
         self._path: list[tuple[float, float]] = []
         self._last_pose: tuple[float, float, float] | None = None
         self._last_command_stamp = -1.0
+        self._last_scan_stamp = -1.0  # the last scan logged (a re-sent one is not logged twice)
         self._odom_count = 0
         self._last_stamp = 0.0
         self._stamps = StampOrder()
@@ -135,6 +136,7 @@ class BridgeCore:
         if self._stamps.observe(odom.stamp):
             self._path.clear()  # a new episode
             self._last_command_stamp = -1.0
+            self._last_scan_stamp = -1.0
             self._previous = None
         self._last_stamp = odom.stamp
         self._last_pose = (odom.x, odom.y, odom.theta)
@@ -213,6 +215,9 @@ class BridgeCore:
         return self._scan_items(scan, pose)
 
     def _scan_items(self, scan: LaserScan, pose: Odometry) -> list[LogItem]:
+        if scan.stamp == self._last_scan_stamp:  # the same scan re-sent with its odometry (lockstep, priming)
+            return []
+        self._last_scan_stamp = scan.stamp
         xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta)
         ranges = np.maximum(np.asarray(scan.ranges_m)[beam], scan.range_min_m)
         points = rr.Points2D(np.stack([xs, ys], axis=1), radii=[0.015], colors=range_colors(ranges, scan.range_max_m))

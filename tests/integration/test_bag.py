@@ -128,6 +128,7 @@ def test_regression_replay_is_identical_and_a_changed_gain_names_the_first_diffe
         print(f"\n[replay --lockstep] {verdict}\n[replay --lockstep --k-rep 0.4] {line[:160]}...")
 
 
+@pytest.mark.slow
 def test_report_and_the_rerun_bridge_read_a_bag(lockstep_bag, tmp_path):
     pytest.importorskip("rerun", reason="the viewer extra (pip install 'apfnav[viewer]')")
     from apfnav.tools.report import read_recording
@@ -149,6 +150,7 @@ def test_report_and_the_rerun_bridge_read_a_bag(lockstep_bag, tmp_path):
     assert positions[-1] == pytest.approx([odoms[-1].x, odoms[-1].y])
 
 
+@pytest.mark.slow
 def test_after_kill_9_the_bag_is_refused_clearly_and_recovered_up_to_its_last_chunk(realtime_bags, tmp_path, capsys):
     finished, killed, summary = realtime_bags
     with pytest.raises(bag.BagError, match="ends before its footer"):
@@ -165,6 +167,7 @@ def test_after_kill_9_the_bag_is_refused_clearly_and_recovered_up_to_its_last_ch
         print(f"\n[kill -9] {recovered.stderr.strip()}; {len(stamps)} odometry samples, the last at {stamps[-1]} s")
 
 
+@pytest.mark.slow
 def test_replay_at_rate_2_keeps_the_recorded_timing(realtime_bags, tmp_path, capsys):
     finished, _, _ = realtime_bags
     replayed_path = tmp_path / "replayed.mcap"
@@ -213,6 +216,7 @@ def test_bad_files_are_one_line_errors(tmp_path):
         assert "not an MCAP file" in done.stderr or "ends before its footer" in done.stderr, (args, done.stderr)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (a device that is always full)")
 def test_a_full_disk_stops_the_recorder_with_one_clear_error_and_the_run_goes_on(env, router):
     recorder = subprocess.Popen(
@@ -234,6 +238,7 @@ def test_a_full_disk_stops_the_recorder_with_one_clear_error_and_the_run_goes_on
     assert last.startswith("apfnav record: recording stopped after ") and "No space left on device" in last, errors
 
 
+@pytest.mark.slow
 def test_rerun_s_own_mcap_import_decodes_the_ros2_channels(lockstep_bag, tmp_path):
     pytest.importorskip("rerun", reason="the viewer extra (pip install 'apfnav[viewer]')")
     import rerun as rr

@@ -13,7 +13,9 @@ from tests.integration.conftest import run_launcher
 pytestmark = pytest.mark.integration
 
 
-@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan")])
+@pytest.mark.parametrize(
+    ("name", "mode"), [("paper_obstacle", "map"), pytest.param("crossing_mover", "scan", marks=pytest.mark.slow)]
+)
 def test_composed_and_separate_processes_give_bit_identical_summaries(env, name, mode, capsys):
     rc_sep, separate, err_sep = run_launcher(env, name, "--lockstep", "--obstacles", mode)
     rc_com, composed, err_com = run_launcher(env, name, "--lockstep", "--obstacles", mode, "--composed")
@@ -31,6 +33,7 @@ def test_composed_and_separate_processes_give_bit_identical_summaries(env, name,
         )
 
 
+@pytest.mark.slow
 def test_sweep_runs_the_grid_in_parallel_and_writes_its_csv(env, tmp_path):
     argv = [sys.executable, "-m", "apfnav", "sweep", "paper_obstacle", "narrow_gap", "--set", "apf.k_rep=0.1,0.4"]
     done = subprocess.run(
@@ -55,6 +58,7 @@ def test_sweep_runs_the_grid_in_parallel_and_writes_its_csv(env, tmp_path):
     assert bad.returncode == 2 and bad.stderr.strip().startswith("apfnav sweep: --set 'apf.k_rep=fast'")
 
 
+@pytest.mark.slow
 def test_a_composed_run_recorded_with_bag_has_every_step(env, tmp_path):
     bag = pytest.importorskip("apfnav.common.bag", reason="the bag extra (pip install 'apfnav[bag]')")
     path = tmp_path / "composed.mcap"

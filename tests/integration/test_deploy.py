@@ -118,6 +118,7 @@ def fleet_hosts():
     yield from made_namespaces(["router", "sim", "shard1", "shard2"])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not can_make_namespaces(), reason="network namespaces need root and iproute2")
 def test_paper_scenario_across_four_hosts_through_one_router(hosts, processes, tmp_path, capsys):
     router = f"tcp/{hosts.address['router']}:7447"
@@ -162,6 +163,7 @@ def test_health_check_says_alive_not_alive_and_gives_up_on_a_missing_router(rout
     assert unreachable.returncode == 1 and "cannot open" in unreachable.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not can_make_namespaces(), reason="network namespaces need root and iproute2")
 def test_a_fleet_with_its_planner_split_over_two_hosts_and_the_sim_on_a_third(fleet_hosts, processes, tmp_path, capsys):
     """fleet_cross4 in lockstep: planner shard 1/2 (r1, r3) and 2/2 (r2, r4) each on a host of its own,

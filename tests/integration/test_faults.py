@@ -52,6 +52,7 @@ def report(capsys, line):
         print(f"\n{line}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("victim", ["apf", "lyapunov"])
 def test_killed_service_stops_the_robot_within_half_a_second_and_the_run_recovers_after_restart(
     victim, router, processes, tmp_path, capsys
@@ -82,6 +83,7 @@ def test_killed_service_stops_the_robot_within_half_a_second_and_the_run_recover
     )
 
 
+@pytest.mark.slow
 def test_router_restart_is_survived_with_client_sessions(router_process, processes, tmp_path, capsys):
     endpoint = router_process.endpoint
     connection = start_graph_without_sim(processes, endpoint, mode="client")
@@ -163,6 +165,7 @@ class GarbageFlood(threading.Thread):
                     self.sent += 1
 
 
+@pytest.mark.slow
 def test_a_garbage_flood_during_a_whole_run_changes_nothing(router, processes, tmp_path, capsys):
     connection = start_graph_without_sim(processes, router)
     with GraphWatcher.open(router) as watcher:

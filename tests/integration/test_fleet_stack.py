@@ -35,6 +35,7 @@ def test_a_lockstep_fleet_over_zenoh_is_the_in_process_fleet_loop_step_for_step(
         assert other.path_length_m == robot.path_length_m and other.min_clearance_m == robot.min_clearance_m
 
 
+@pytest.mark.slow
 def test_apfnav_run_drives_a_fleet_and_prints_the_fleet_summary(env):
     rc, summary, stderr = run_launcher(env, "fleet_cross4", "--lockstep")
     assert rc == 0, stderr[-2000:]
@@ -60,6 +61,7 @@ def _stopped_at(watcher: GraphWatcher, after_stamp: float) -> float | None:
     return next((stamp for stamp, v in watcher.samples if stamp > after_stamp and v == 0.0), None)
 
 
+@pytest.mark.slow
 def test_killing_one_of_two_planner_shards_stops_only_its_robots_and_a_restart_brings_all_home(
     env, router, processes, tmp_path, capsys
 ):
@@ -105,6 +107,7 @@ def test_killing_one_of_two_planner_shards_stops_only_its_robots_and_a_restart_b
 
 
 
+@pytest.mark.slow
 def test_a_recorded_fleet_shows_every_robot_with_its_path_under_its_own_name(env, tmp_path):
     from apfnav.tools.report import read_recording
 

@@ -14,7 +14,7 @@ import pytest
 from apfnav.common.processes import apfnav_argv
 from tests.integration.conftest import GraphWatcher, run_launcher
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 xxhash = pytest.importorskip("xxhash", reason="the ros2 extra (pip install 'apfnav[ros2]')")
 
 KEYS = {

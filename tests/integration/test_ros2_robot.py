@@ -15,7 +15,7 @@ from apfnav.services.graph import GraphSettings
 from apfnav.tools.launch import start_graph
 from tests.integration.conftest import REPO, GraphWatcher
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 pytest.importorskip("rosbags", reason="the ros2 extra (pip install 'apfnav[ros2]')")
 
 SCENARIO = REPO / "tests" / "scenarios" / "ros2_pillar.toml"

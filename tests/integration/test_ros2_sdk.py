@@ -14,7 +14,7 @@ import pytest
 from apfnav.common.processes import apfnav_argv
 from tests.integration.conftest import GraphWatcher, run_launcher
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 sdk = pytest.importorskip("zenoh_ros2_sdk", reason="zenoh-ros2-sdk is a test dependency (pip install -e '.[test]')")
 
 TYPES = ["nav_msgs/msg/Odometry", "geometry_msgs/msg/TwistStamped"]

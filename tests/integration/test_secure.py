@@ -59,6 +59,7 @@ def run_graph(processes, endpoint, tmp_path, extra):
     return summary_from_json(summary_path.read_bytes())
 
 
+@pytest.mark.slow
 def test_without_a_certificate_nobody_gets_in(certs, processes):
     router = start_router(processes, str(certs))
     for endpoint, tls in ((router.endpoint, True), (router.endpoint.replace("tls/", "tcp/"), False)):
@@ -86,6 +87,7 @@ def test_a_valid_certificate_without_the_controller_identity_cannot_drive_the_ro
     assert motion_of(summary) == motion_of(reference)
 
 
+@pytest.mark.slow
 def test_the_same_attack_without_the_secure_profile_does_take_over(router, processes, tmp_path):
     """The control experiment: proves the attack above is real, so its failure there means something."""
     with open_session(ConnectionOptions(mode="peer", connect=(router,))) as session:
@@ -96,6 +98,7 @@ def test_the_same_attack_without_the_secure_profile_does_take_over(router, proce
     assert motion_of(summary) != motion_of(reference)
 
 
+@pytest.mark.slow
 def test_the_launcher_runs_the_whole_graph_in_the_secure_profile(certs, env):
     from tests.integration.conftest import run_launcher
 

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from apfnav.common.messages import summary_from_json
-from apfnav.common.scenario import bundled_scenario_names, load_scenario
+from apfnav.common.scenario import load_scenario
 from apfnav.services.graph import GraphSettings, run_in_process
 from tests.envelope import envelope_violations, motion_of
 from tests.integration.conftest import REPO, GraphWatcher, pids_with_marker, run_launcher
@@ -18,23 +18,25 @@ NO_REMEDY_NEEDED = ["paper_no_obstacle", "paper_obstacle", "narrow_gap"]
 ORIGINAL_FIVE = ["paper_no_obstacle", "paper_obstacle", "goal_near_obstacle", "narrow_gap", "u_trap"]
 
 
-SUITE_MODES = [(name, mode) for name in bundled_scenario_names() for mode in load_scenario(name).expected.modes]
-#: Real time is about pacing, which neither the obstacle source nor the obstacles change: the five original
-#: scenarios (a route engaged in u_trap) in map mode, and crossing_mover from the scan (lockstep covers the rest).
-REALTIME = [(name, "map") for name in ORIGINAL_FIVE] + [("crossing_mover", "scan")]
-CASES = [(*case, "lockstep") for case in SUITE_MODES] + [(*case, "realtime-x4") for case in REALTIME]
-CLOCKS = {"lockstep": ["--lockstep"], "realtime-x4": ["--speed", "4"]}
+#: Lockstep envelopes are the in-process loop's to check (tests/test_reference_loop.py, every scenario in
+#: every mode); the processes are checked equal to it on one scenario per obstacle source (below). Real
+#: time is about pacing, which neither the source nor the obstacles change: the five original scenarios
+#: from the map (a route engaged in u_trap) and crossing_mover layered, the default; one runs by default.
+REALTIME = [
+    pytest.param(name, "map", marks=pytest.mark.slow) for name in ORIGINAL_FIVE
+] + [pytest.param("crossing_mover", "scan", marks=pytest.mark.slow), ("crossing_mover", "layered")]
 
 
-@pytest.mark.parametrize(("name", "mode", "clock"), CASES)
-def test_every_scenario_meets_its_envelope_in_every_mode_it_supports(env, name, mode, clock):
+@pytest.mark.parametrize(("name", "mode"), REALTIME)
+def test_a_real_time_run_meets_the_scenario_s_envelope(env, name, mode):
     scenario = load_scenario(name)
-    rc, summary, stderr = run_launcher(env, name, "--obstacles", mode, *CLOCKS[clock])
+    rc, summary, stderr = run_launcher(env, name, "--obstacles", mode, "--speed", "4")
     assert envelope_violations(summary, scenario) == [], stderr[-2000:]
     assert rc == (0 if scenario.expected.outcome_for("smooth") == "reached" else 1)
     assert summary.loop_latency_us.p50 > 0 and summary.loop_latency_us.p99 >= summary.loop_latency_us.p50
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)
 def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name):
     rc, summary, stderr = run_launcher(env, name, "--lockstep", "--no-remedies", "--profile", "paper")
@@ -42,9 +44,12 @@ def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name)
     assert rc == 0
 
 
-@pytest.mark.parametrize(("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan")])
+@pytest.mark.parametrize(
+    ("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan"), ("room_door", "layered")]
+)
 def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path, name, mode):
-    """In scan mode with the lidar's noise on, too."""
+    """One scenario per obstacle source (from the scan with the lidar's noise on, too): the processes over
+    Zenoh give the in-process loop's summary, so its envelopes (every scenario, every mode) are theirs."""
     _, first, _ = run_launcher(env, name, "--lockstep", "--obstacles", mode, "--summary", str(tmp_path / "a.json"))
     _, second, _ = run_launcher(env, name, "--lockstep", "--obstacles", mode)
     reference = run_in_process(load_scenario(name), GraphSettings(obstacles=mode))
@@ -115,6 +120,7 @@ def test_a_child_that_dies_ends_the_run_with_an_error_and_no_orphans(env, marker
     assert summary.outcome == "error" and "apf exited" in summary.detail
 
 
+@pytest.mark.slow
 def test_launcher_takes_the_router_from_the_environment_and_connect_more_than_once(env, router):
     rc, summary, stderr = run_launcher(env | {"APFNAV_ROUTER": router}, "paper_no_obstacle", "--lockstep")
     assert (rc, summary.outcome) == (0, "reached"), stderr[-2000:]
@@ -124,6 +130,7 @@ def test_launcher_takes_the_router_from_the_environment_and_connect_more_than_on
     assert (rc, summary.outcome) == (0, "reached"), stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_launcher_with_only_a_dead_router_named_starts_none_of_its_own(env):
     rc, summary, _ = run_launcher(
         env | {"APFNAV_ROUTER": "tcp/127.0.0.1:9"}, "paper_no_obstacle", "--lockstep", "--wall-timeout-s", "5"
@@ -131,6 +138,7 @@ def test_launcher_with_only_a_dead_router_named_starts_none_of_its_own(env):
     assert rc == 1 and summary.outcome == "error" and "wall seconds" in summary.detail
 
 
+@pytest.mark.slow
 def test_launcher_uses_an_existing_router_with_client_sessions(env, router):
     rc, summary, stderr = run_launcher(env, "paper_no_obstacle", "--lockstep", "--connect", router, "--mode", "client")
     assert (rc, summary.outcome) == (0, "reached"), stderr[-2000:]

@@ -56,6 +56,7 @@ def test_every_package_folder_of_the_checkout_ships_in_the_wheel(installed_wheel
                 assert (inside.parent / module.name).as_posix() in names, f"{module} is missing from the wheel"
 
 
+@pytest.mark.slow
 def test_installed_wheel_runs_a_scenario_from_another_directory(installed_wheel, env, tmp_path):
     _, target = installed_wheel
     run_env = env | {"PYTHONPATH": str(target)}
