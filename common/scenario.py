@@ -164,6 +164,11 @@ class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
     def names(self) -> list[str]:
         return [SOLO]
 
+    @property
+    def solo(self) -> bool:
+        """A world of one robot, unnamed (its keys are the namespace's own)."""
+        return True
+
     def members(self) -> dict[str, Scenario]:
         return {SOLO: self}
 
@@ -205,6 +210,11 @@ class Fleet(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
     @property
     def names(self) -> list[str]:
         return [robot.name for robot in self.robots]
+
+    @property
+    def solo(self) -> bool:
+        """A fleet's robots are named, however many (their keys are ``<ns>/<name>/…``)."""
+        return False
 
     def member(self, name: str) -> Scenario:
         """The single-robot scenario of robot ``name`` (the same world, that robot's start and goal)."""

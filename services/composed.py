@@ -43,7 +43,7 @@ class ComposedGraph:
         self.world = world
         self.settings = settings
         names = world.names
-        self.keys = FleetKeys(shell.keys.namespace, solo=names == [SOLO])
+        self.keys = FleetKeys(shell.keys.namespace, solo=world.solo)
         # Blocking, not dropping: nothing paces this loop but its own compute, so a recorder or a viewer
         # slower than it would lose samples from a full link; waiting for them keeps every step on the bus
         # (without subscribers a put never waits). The separate processes are paced by their round trips.

@@ -29,7 +29,7 @@ from apfnav.common.codec import Codec
 from apfnav.common.fleet import DEFAULT_FLEET_NAMESPACE, FleetKeys, choose_robots, parse_shard
 from apfnav.common.keys import DEFAULT_NAMESPACE, Keys
 from apfnav.common.messages import ServiceState
-from apfnav.common.scenario import SOLO, WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world
+from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceSetup, ServiceShell
 from apfnav.common.zenoh_session import ConfigError, options_from_args
 
@@ -65,7 +65,7 @@ def fleet_namespace(namespace: str) -> str:
 def world_namespace(world: Scenario | Fleet, namespace: str) -> str:
     """The namespace a world's keys go under: a world of one keeps the one given, a fleet
     :func:`fleet_namespace`."""
-    return namespace if world.names == [SOLO] else fleet_namespace(namespace)
+    return namespace if world.solo else fleet_namespace(namespace)
 
 
 class FleetDispatch:
@@ -256,7 +256,7 @@ class FleetMembers:
 def resolve_members(service: str, args: argparse.Namespace) -> FleetMembers:
     """The robots and their setups from the flags; ValueError/ScenarioError/ConfigError on bad input."""
     world = load_world(args.scenario) if args.scenario else None
-    if world is not None and not isinstance(world, Fleet):
+    if world is not None and world.solo:
         raise ValueError(f"--robots/--shard need a fleet scenario; {args.scenario} has one robot")
     if world is None and not args.robots:
         raise ValueError("without a fleet scenario, name the robots with --robots")

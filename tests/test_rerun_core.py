@@ -4,10 +4,10 @@ import pytest
 
 pytest.importorskip("rerun", reason="the viewer extra (rerun-sdk) draws the scans")
 
-from apfnav.common.messages import Odometry  # noqa: E402
-from apfnav.common.scenario import load_scenario  # noqa: E402
-from apfnav.services.rerun_bridge.core import BridgeCore  # noqa: E402
-from apfnav.services.sim.lidar import LidarModel  # noqa: E402
+from apfnav.common.messages import Odometry
+from apfnav.common.scenario import load_scenario
+from apfnav.services.rerun_bridge.core import BridgeCore
+from apfnav.services.sim.lidar import LidarModel
 
 
 def scan_rows(items):

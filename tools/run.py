@@ -120,7 +120,7 @@ class Observer:
         self.transport = transport
         self.alive = AliveServices(transport, keys)
         self.scenario = scenario
-        self.solo = scenario.names == [SOLO]
+        self.solo = scenario.solo
         robots = FleetKeys(keys.namespace, solo=self.solo)
         self.robots = {name: LatestOdometry(transport, robots.robot(name)) for name in scenario.names}
         self._members = scenario.members()  # each robot's goal and tolerance, for the progress line
@@ -162,7 +162,7 @@ class Observer:
 def error_summary(scenario: Scenario | Fleet, detail: str, wall_s: float, last: Odometry | None) -> RunSummary:
     """The summary of a run that ended without the sim's: the last odometry seen (or the start) as its end
     (a fleet's: its first robot's start, with no per-robot summaries)."""
-    if isinstance(scenario, Fleet):
+    if not scenario.solo:
         first = scenario.member(scenario.names[0])
         return msgspec.structs.replace(error_summary(first, detail, wall_s, None), scenario=scenario.name)
     x, y, theta = (last.x, last.y, last.theta) if last else (scenario.start.x, scenario.start.y, scenario.start.theta)
@@ -369,7 +369,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         scenario = load_world(args.scenario)
         args.ns = world_namespace(scenario, args.ns)  # a fleet's robots under <ns>/<name>/, "fleet" by default
-        if scenario.names != [SOLO]:
+        if not scenario.solo:
             fleet_flags(args)
         options = options_from_args(args)
         if options.mode == "router":

@@ -79,7 +79,7 @@ class WorldSim:
             self.robots[name] = sim
             self.recorders[name] = RunRecorder(scenario, scenario.goal_tolerance_m, period_s=self.config.period_s)
         #: A world of one (an unnamed member): its summary is that robot's own.
-        self.solo = self.names == [SOLO]
+        self.solo = world.solo
         self.radius_m = world.robot_radius
         #: Body-to-body contacts: each pair of robots that touched counts once.
         self.robot_collisions = 0

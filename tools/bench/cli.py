@@ -35,7 +35,7 @@ from apfnav.common.messages import (
 )
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.processes import ProcessGroup, apfnav_argv
-from apfnav.common.scenario import Fleet, ScenarioError, bundled_scenario_dir, load_scenario, load_world
+from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, load_scenario, load_world
 from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.common.settings import PROFILES
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
@@ -298,7 +298,7 @@ class Bench:
         rows = []
         for path in sorted(suite.glob("*.toml")) + sorted(suite.glob("*.json")):
             scenario = load_world(path)
-            if isinstance(scenario, Fleet):
+            if not scenario.solo:
                 continue  # the fleets section runs these
             modes = scenario.expected.modes if scenario.expected else ("map",)
             for (clock, clock_args), mode, profile in itertools.product(clocks, modes, PROFILES):

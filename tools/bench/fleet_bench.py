@@ -172,7 +172,7 @@ def suite(env: dict, quick: bool) -> list[dict]:
         rows = []
         for path in paths:
             fleet = load_world(path)
-            assert isinstance(fleet, Fleet)
+            assert not fleet.solo
             orca = _orca(fleet)
             for clock, clock_args in clocks:
                 done = subprocess.run(
