@@ -10,8 +10,9 @@ The layout of one bag (one file, the README's "Bags" section):
 - **ros2** side channels, ``/odom`` (nav_msgs/msg/Odometry), ``/tf``, ``/scan`` (sensor_msgs/msg/LaserScan),
   ``/cmd_vel`` (geometry_msgs/msg/TwistStamped): CDR by the ROS 2 bridge's mapping, ``ros2msg`` schemas
   from rosbags' Jazzy typestore, channel metadata ``offered_qos_profiles`` and ``topic_type_hash`` as
-  rosbag2 writes them. A bag of only these (``--channels ros2``) has the ``ros2`` profile and is a
-  rosbag2 bag (``ros2 bag info``, rosbags' reader); a mixed bag has the generic profile.
+  rosbag2 writes them; a fleet robot's under its name (``/r1/odom``). A bag of only these
+  (``--channels ros2``) has the ``ros2`` profile and is a rosbag2 bag (``ros2 bag info``, rosbags'
+  reader); a mixed bag has the generic profile.
 
 Every message's ``log_time`` is its arrival at the recorder (wall clock, ns since the epoch) and its
 ``publish_time`` the sim stamp it carries (ns of sim time; the arrival for messages without a stamp).
@@ -39,7 +40,7 @@ except ImportError as exc:  # the bag extra is not installed
     missing = (exc.name or "mcap").split(".")[0]
     raise ImportError(f"bags need the bag extra ({missing} is missing): pip install 'apfnav[bag]'") from None
 
-from .codec import Codec, InvalidMessageError, codec_for_key
+from .codec import Codec, InvalidMessageError, codec_for_key, robot_topic
 from .messages import LaserScan, Odometry, Twist
 from .transport import key_matches
 
@@ -237,7 +238,9 @@ class BagWriter:
 
     def _write_ros(self, key: str, message: object, log_time_ns: int, publish_ns: int) -> None:
         assert self.ros is not None
-        for topic, ros_type, qos, convert in self.ros.by_topic.get(key.removeprefix(self.namespace + "/"), []):
+        robot, topic = robot_topic(self.namespace, key) or ("", "")
+        for ros_topic, ros_type, qos, convert in self.ros.by_topic.get(topic, []):
+            topic = f"/{robot}{ros_topic}" if robot else ros_topic  # a fleet robot's under its name: /r1/odom
             schema = self._schema_id(ros_type, "ros2msg", lambda t=ros_type: self.ros.schema(t))
             channel = self._channel(topic, "cdr", schema, self.ros.metadata(ros_type, qos))
             data = self.ros.wire.serialize(convert(message), ros_type)

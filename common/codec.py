@@ -8,6 +8,7 @@ whatever the bytes, so a shell can count and drop bad input with one ``except``.
 from __future__ import annotations
 
 import logging
+import re
 import time
 from typing import Generic, TypeVar
 
@@ -112,11 +113,30 @@ CODECS_BY_TOPIC: dict[str, Codec] = {
 }
 
 
-def codec_for_key(namespace: str, key: str) -> Codec | None:
-    """The codec of ``key`` under ``namespace`` (None for a key outside apfnav's contract)."""
-    topic = key.removeprefix(namespace + "/") if key.startswith(namespace + "/") else None
-    if topic is None:
+#: A fleet robot's name (docs/contract/scenarios.md, "Fleets").
+_ROBOT_NAME = re.compile(r"^[a-z0-9_]+$")
+
+
+def robot_topic(namespace: str, key: str) -> tuple[str, str] | None:
+    """(robot, topic) of a key of the contract under ``namespace``: ``robot/odom`` → ("", "odom"), a fleet
+    robot's ``fleet/r1/odom`` → ("r1", "odom"); None for a key outside it."""
+    if not key.startswith(namespace + "/"):
         return None
-    if topic.startswith("status/") and topic.count("/") == 1:
-        return STATUS
-    return CODECS_BY_TOPIC.get(topic)
+    topic = key[len(namespace) + 1 :]
+    if _known(topic):
+        return "", topic
+    name, _, rest = topic.partition("/")
+    return (name, rest) if _ROBOT_NAME.match(name) and _known(rest) else None
+
+
+def _known(topic: str) -> bool:
+    return topic in CODECS_BY_TOPIC or (topic.startswith("status/") and topic.count("/") == 1)
+
+
+def codec_for_key(namespace: str, key: str) -> Codec | None:
+    """The codec of ``key`` under ``namespace``, a fleet robot's keys too (None for a key outside apfnav's
+    contract)."""
+    found = robot_topic(namespace, key)
+    if found is None:
+        return None
+    return STATUS if found[1].startswith("status/") else CODECS_BY_TOPIC[found[1]]

@@ -351,12 +351,6 @@ class Launch:
             return self.result(summary_path)
 
 
-def fleet_flags(args: argparse.Namespace) -> None:
-    """ValueError for what a fleet run does not do yet: a bag of the whole fleet."""
-    if args.bag:
-        raise ValueError("--bag records one robot; record a robot of a fleet with apfnav record --ns fleet/<name>")
-
-
 def missing_extra(args: argparse.Namespace) -> None:
     """ValueError naming the extra a flag needs when it is not installed (checked before anything starts)."""
     if (args.record or args.view or args.serve) and importlib.util.find_spec("rerun") is None:
@@ -369,8 +363,6 @@ def main(args: argparse.Namespace) -> int:
     try:
         scenario = load_world(args.scenario)
         args.ns = world_namespace(scenario, args.ns)  # a fleet's robots under <ns>/<name>/, "fleet" by default
-        if not scenario.solo:
-            fleet_flags(args)
         options = options_from_args(args)
         if options.mode == "router":
             raise ValueError("--mode router: the services are peers or clients of a router, not routers")

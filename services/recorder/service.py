@@ -16,15 +16,18 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 from apfnav.common.bag import CHANNEL_FAMILIES, BagWriter, check_families
 from apfnav.common.codec import OBSTACLE_MAP, encode
+from apfnav.common.fleet import FleetKeys
 from apfnav.common.messages import ObstacleMap
-from apfnav.common.scenario import scenario_path
+from apfnav.common.scenario import SOLO, ScenarioError, load_world, scenario_path
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.transport import key_matches
 from apfnav.common.zenoh_session import add_connection_args
+from apfnav.services.fleet import world_namespace
 
 SERVICE = "recorder"
 ROS2_HINT = "pip install 'apfnav[ros2]'"
@@ -39,7 +42,16 @@ def default_families() -> tuple[str, ...]:
 class Recorder:
     """Zenoh → queue → one writer thread → :class:`BagWriter`."""
 
-    def __init__(self, shell: ServiceShell, writer: BagWriter, keys: list[str], exclude: list[str]) -> None:
+    def __init__(
+        self,
+        shell: ServiceShell,
+        writer: BagWriter,
+        keys: list[str],
+        exclude: list[str],
+        robots: Iterable[str] = (SOLO,),
+    ) -> None:
+        """``robots``: the names of the world's robots (a fleet's, from its scenario): each one's map is
+        queried when the recorder joined late."""
         self.shell = shell
         self.writer = writer
         self.exclude = exclude
@@ -49,9 +61,12 @@ class Recorder:
         self._seen: set[str] = set()
         for key_expr in keys:
             shell.transport.subscribe(key_expr, self.on_sample)
-        obstacles = shell.keys.obstacles
-        if any(key_matches(k, obstacles) for k in keys) and not any(key_matches(x, obstacles) for x in exclude):
-            shell.fetch(obstacles, OBSTACLE_MAP, self.on_queried_map)  # joined late: the map was put before
+        robot_keys = FleetKeys(shell.keys.namespace, solo=list(robots) == [SOLO])
+        for name in robots:
+            obstacles = robot_keys.robot(name).obstacles
+            if any(key_matches(k, obstacles) for k in keys) and not any(key_matches(x, obstacles) for x in exclude):
+                # Joined late: the map was put before.
+                shell.fetch(obstacles, OBSTACLE_MAP, lambda m, key=obstacles: self.on_queried_map(key, m))
         self._worker = threading.Thread(target=self._drain, name="bag-writer", daemon=True)
         self._worker.start()
 
@@ -59,9 +74,9 @@ class Recorder:
         if not any(key_matches(x, key) for x in self.exclude):
             self._queue.put((key, payload, time.time_ns(), False))
 
-    def on_queried_map(self, obstacle_map: ObstacleMap) -> None:
+    def on_queried_map(self, key: str, obstacle_map: ObstacleMap) -> None:
         # msgspec encodes a decoded message to the bytes it came from: the map as the sim served it.
-        self._queue.put((self.shell.keys.obstacles, encode(obstacle_map), time.time_ns(), True))
+        self._queue.put((key, encode(obstacle_map), time.time_ns(), True))
 
     def _drain(self) -> None:
         while (entry := self._queue.get()) is not None:
@@ -130,12 +145,22 @@ def main(args: argparse.Namespace) -> int:
         print(f"apfnav record: no ROS 2 channels (for them: {ROS2_HINT})", file=sys.stderr)
     recorder: Recorder | None = None
 
+    try:  # any world: the bag keeps its file; the service itself needs no goal or radius from it
+        world = load_world(args.scenario) if args.scenario else None
+    except ScenarioError as exc:
+        print(f"apfnav record: {exc}", file=sys.stderr)
+        return 2
+    scenario_file, args.scenario = args.scenario, None
+    if world is not None:
+        args.ns = world_namespace(world, args.ns)
+
     def build(shell: ServiceShell, setup: ServiceSetup) -> Recorder:
         nonlocal recorder
-        scenario = scenario_path(args.scenario).read_bytes() if args.scenario else None
+        scenario = scenario_path(scenario_file).read_bytes() if scenario_file else None
         args.file.parent.mkdir(parents=True, exist_ok=True)
         writer = BagWriter(args.file, setup.keys.namespace, families, scenario)
-        recorder = Recorder(shell, writer, args.keys or [f"{setup.keys.namespace}/**"], args.exclude)
+        keys = args.keys or [f"{setup.keys.namespace}/**"]
+        recorder = Recorder(shell, writer, keys, args.exclude, world.names if world is not None else (SOLO,))
         shell.set_state("running", f"recording to {args.file}")
         return recorder
 

@@ -263,3 +263,36 @@ def test_rerun_s_own_mcap_import_decodes_the_ros2_channels(lockstep_bag, tmp_pat
     assert "sensor_msgs.msg.LaserScan:message" in columns["/scan"]
     assert "geometry_msgs.msg.TwistStamped:message" in columns["/cmd_vel"]
     assert rows["/tf"] >= odometry and rows["/odom"] >= odometry
+
+
+@pytest.mark.slow
+def test_a_fleet_recorded_with_bag_has_every_robot_s_channels_and_replays_onto_another_namespace(tmp_path, capsys):
+    path, replayed_path = tmp_path / "fleet.mcap", tmp_path / "replayed.mcap"
+    rc, summary, stderr = run_launcher(QUIET, "fleet_swap2", "--lockstep", "--bag", str(path))
+    assert rc == 0, stderr[-2000:]
+    read = bag.read_bag(path)
+    counts = read.channel_counts
+    assert read.namespace == "fleet" and b"fleet_swap2" in read.scenario_toml
+    for name, robot in summary.robots.items():
+        stamps = [ODOMETRY.decode(m.payload).stamp for m in read.messages if m.key == f"fleet/{name}/odom"]
+        assert len(set(stamps)) == robot.steps + 1 and stamps[0] == 0.0  # every step of every robot
+        assert counts[f"/{name}/odom"] == counts[f"/{name}/tf"] == counts[f"fleet/{name}/odom"]  # ROS: /r1/odom
+        assert counts[f"fleet/{name}/obstacles"] == 1 and counts[f"fleet/{name}/run/summary"] == 1
+    assert counts["fleet/run/summary"] == 1
+    with ProcessGroup(env=QUIET) as group:
+        router = start_router(group).endpoint
+        with GraphWatcher.open(router, namespace="replayed") as watcher:
+            group.start("rec", apfnav_argv("record", str(replayed_path), "--ns", "replayed", "--connect", router))
+            watcher.wait_until(lambda w: "recorder" in w.alive, what="the recorder up")
+            time.sleep(1.0)
+            replay = ["replay", str(path), "--rate", "0", "--ns", "replayed", "--keys", "fleet/*/odom"]
+            done = apfnav(*replay, "--connect", router)
+            assert done.returncode == 0, done.stderr
+            time.sleep(1.0)
+        group.get("rec").stop(timeout_s=30.0)
+    replayed = bag.read_bag(replayed_path).messages
+    for name in summary.robots:
+        recorded = [m.payload for m in read.messages if m.key == f"fleet/{name}/odom"]
+        assert [m.payload for m in replayed if m.key == f"replayed/{name}/odom"] == recorded
+    with capsys.disabled():
+        print(f"\n[fleet bag] {summary.steps} steps, {path.stat().st_size} bytes, {len(counts)} channels; replayed")
