@@ -343,3 +343,19 @@ def test_bad_scans_are_counted_and_dropped_and_the_planner_keeps_answering():
         odom_pub.put(encode(Odometry(stamp=stamp, x=3.0, y=1.5, theta=0.0)))
         assert len(answers) == k + 1
     assert shell.board.state == "running"
+
+
+def test_one_sim_service_serves_a_fleet_under_each_robot_s_keys_and_declares_each_robot_s_token():
+    from apfnav.common.scenario import load_world
+
+    bus = LoopbackBus()
+    tokens = set()
+    bus.endpoint().watch_tokens("fleet/**", lambda key, up: up and tokens.add(key))
+    shell = ServiceShell("sim", bus.endpoint(), Keys("fleet"))
+    SimService(shell, load_world("fleet_swap2"), GraphSettings().sim, EpisodeSettings(lockstep=True, settle_s=0.0))
+    shell.start_status(period_s=3600)
+    served = {key: bus.endpoint().query(key, 1.0) for key in ("fleet/r1/obstacles", "fleet/r2/obstacles")}
+    shell.close()
+    assert {"fleet/alive/sim", "fleet/r1/alive/sim", "fleet/r2/alive/sim"} <= tokens  # health --ns fleet/r1 sim
+    assert all(len(replies) == 1 for replies in served.values())
+    assert "fleet/*/cmd_vel" in shell.transport.subscribed  # one wildcard for every robot's commands

@@ -185,6 +185,9 @@ class SimService:
         self._alive_lock = threading.Lock()
         shell.transport.watch_tokens(self.keys.every(f"alive/{episode.controller}"), self._on_controller)
         shell.watch_alive(self._on_alive)
+        if not self.sim.solo:  # each robot's own token too, so a one-robot tool at --ns fleet/r1 finds its sim
+            for name in self.names:
+                shell.transport.declare_token(self.keys.robot(name).alive(SERVICE))
 
     # -- inputs --------------------------------------------------------------
     def _on_command(self, key: str, command: Twist) -> None:
