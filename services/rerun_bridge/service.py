@@ -6,6 +6,14 @@ callbacks only enqueue; one worker thread converts and logs, and measures the
 lag between a message's arrival and its logging (reported in its status and
 on exit).
 
+Once the run summary is logged its status detail says so (``logged the run
+summary; ...``) for as long as that run is the last one, so whoever ends the
+recording can wait for it. The sim puts its summary once, before its status
+says ``finished`` (same session, same priority, so in that order): a
+``finished`` with no summary before it means this bridge missed the put (it
+joined after it, or the sample was dropped), and it then asks for the summary
+once by a query on the summary key.
+
 Sinks (any combination): ``--save FILE.rrd``, ``--spawn`` (native viewer),
 ``--viewer-connect URL`` (a running viewer; named so because ``--connect`` is
 the Zenoh router flag on every apfnav command), ``--serve`` (gRPC + web viewer
@@ -42,10 +50,11 @@ from apfnav.common.codec import (
     STATUS,
     TWIST,
     Codec,
+    InvalidMessageError,
 )
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
-from apfnav.common.messages import Status
+from apfnav.common.messages import RunSummary, Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
 from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, ScenarioError, load_world, parse_scenario
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
@@ -58,6 +67,14 @@ from apfnav.services.rerun_bridge.core import TIMELINE, BridgeCore, LogItem
 
 SERVICE = "rerun_bridge"
 APPLICATION_ID = "apfnav"
+#: The bridge's status detail starts with this once the run summary is logged (until another run starts).
+SUMMARY_LOGGED = "logged the run summary"
+#: The service that puts the run summary, and its states: running ones start a run, FINISHED follows its summary.
+SIM_SERVICE = "sim"
+RUN_STATES = frozenset({"starting", "waiting", "running"})
+FINISHED = "finished"
+#: How long the query for a missed run summary waits for an answer.
+SUMMARY_QUERY_TIMEOUT_S = 2.0
 
 
 def disable_rerun_analytics() -> None:
@@ -127,6 +144,10 @@ class RerunBridge:
         self.lags_s: list[float] = []
         self.logged = 0
         self._last_states: dict[str, str] = {}
+        self._summary_lock = threading.Lock()
+        self._last_summary: RunSummary | None = None  # the newest one taken (by subscription or by query)
+        self._have_summary = False  # a summary came since the sim last said a run is on
+        self._summary_in_recording = False  # worker thread: the status detail says SUMMARY_LOGGED
         self._subscribe()
         self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)
         self._worker.start()
@@ -140,11 +161,7 @@ class RerunBridge:
         self._route(keys.desired_pose, DESIRED_POSE, core.on_desired)
         self._route(keys.route, ROUTE, core.on_route)
         self._route(keys.cmd_vel, TWIST, core.on_command)
-        shell.subscribe(
-            keys.run_summary,
-            RUN_SUMMARY,
-            lambda summary: self.enqueue(lambda: core.on_summary(summary), after=self._summary_logged),
-        )
+        shell.subscribe(keys.run_summary, RUN_SUMMARY, self._on_summary)
         shell.subscribe(keys.all_status, STATUS, self._on_status)
         shell.watch_alive(lambda service, alive: self.enqueue(lambda: core.on_alive(service, alive)))
         shell.fetch(
@@ -157,9 +174,55 @@ class RerunBridge:
         """Convert and log on the worker thread; then call ``after`` (also there)."""
         self._queue.put((time.perf_counter(), convert, after))
 
+    def _on_summary(self, summary: RunSummary) -> None:
+        """Log a run summary once, however it came (the put, or the answer to a query for a missed one)."""
+        with self._summary_lock:
+            self._have_summary = True
+            if summary == self._last_summary:
+                return
+            self._last_summary = summary
+        self.enqueue(lambda: self.core.on_summary(summary), after=self._summary_logged)
+
     def _summary_logged(self) -> None:
-        # Said in the status at once, so whoever ends the recording knows the run is in it.
-        self.shell.set_state("running", "logged the run summary")
+        # Said in the status at once, and kept there, so whoever ends the recording knows the run is in it.
+        self._summary_in_recording = True
+        self.shell.set_state("running", self._detail())
+
+    def _run_started(self) -> None:
+        if self._summary_in_recording:  # the last run's summary is no longer the news
+            self._summary_in_recording = False
+            self.shell.board.update(detail=self._detail())
+
+    def _detail(self) -> str:
+        """The status detail: the lag so far, after SUMMARY_LOGGED once the run summary is in the recording."""
+        return f"{SUMMARY_LOGGED}; {self.lag_text()}" if self._summary_in_recording else self.lag_text()
+
+    def _on_sim_state(self, state: str) -> None:
+        """A run starts (a summary is due), or is over: then, without its summary, query for it."""
+        with self._summary_lock:
+            if state in RUN_STATES:
+                self._have_summary = False
+            missed = state == FINISHED and not self._have_summary
+        if missed:
+            self.shell.log.warning("the sim finished without a run summary reaching the bridge: querying for it")
+            threading.Thread(target=self._query_summary, name=f"{SERVICE}-summary", daemon=True).start()
+
+    def _query_summary(self) -> None:
+        key = self.shell.keys.run_summary
+        try:
+            payloads = self.shell.transport.query(key, SUMMARY_QUERY_TIMEOUT_S)
+        except Exception as exc:  # a session closing under it
+            self.shell.log.warning("query %s failed: %s", key, exc)
+            return
+        for payload in payloads:
+            try:
+                summary = RUN_SUMMARY.decode(payload)
+            except InvalidMessageError as exc:
+                self.shell.board.error(f"{key}: query reply: {exc}", rejected=True)
+                continue
+            self.shell.guarded(key, self._on_summary, summary)
+            return
+        self.shell.log.warning("no answer to the query for the run summary: it is not in the recording")
 
     def _route(self, key: str, codec: Codec, convert: Callable) -> None:
         self.shell.subscribe(key, codec, lambda message: self.enqueue(lambda: convert(message)))
@@ -167,7 +230,13 @@ class RerunBridge:
     def _on_status(self, status: Status) -> None:
         if status.service != SERVICE and self._last_states.get(status.service) != status.state:
             self._last_states[status.service] = status.state
-            self.enqueue(lambda: self.core.on_status_change(status.service, status.state, status.detail))
+            new_run = status.service == SIM_SERVICE and status.state in RUN_STATES
+            self.enqueue(
+                lambda: self.core.on_status_change(status.service, status.state, status.detail),
+                after=self._run_started if new_run else None,
+            )
+            if status.service == SIM_SERVICE:
+                self._on_sim_state(status.state)
 
     def _drain(self) -> None:
         while True:
@@ -189,7 +258,7 @@ class RerunBridge:
                 self.shell.log.exception("logging to rerun failed")
             self.lags_s.append(time.perf_counter() - arrived)
             if len(self.lags_s) % 250 == 0:
-                self.shell.board.update(detail=self.lag_text())
+                self.shell.board.update(detail=self._detail())
 
     def lag_text(self) -> str:
         pct = percentiles_us(self.lags_s)
@@ -232,8 +301,7 @@ class FleetRerunBridge(RerunBridge):
         }
         for topic, (codec, convert) in handlers.items():
             shell.subscribe(self.fleet_keys.every(topic), codec, self._robot_handler(topic, convert), keyed=True)
-        shell.subscribe(shell.keys.run_summary, RUN_SUMMARY, lambda summary: self.enqueue(
-            lambda: self.core.on_summary(summary), after=self._summary_logged))
+        shell.subscribe(shell.keys.run_summary, RUN_SUMMARY, self._on_summary)
         shell.fetch(self.fleet_keys.robot(self.first).obstacles, OBSTACLE_MAP, self._on_map)
 
     def _robot_handler(self, topic: str, convert: Callable) -> Callable[[str, object], None]:
@@ -374,11 +442,11 @@ def _fleet_of(args: argparse.Namespace) -> Fleet | None:
         world = load_world(args.scenario) if args.scenario else None
     except ScenarioError:
         return None  # run_service says what is wrong with it
-    if not isinstance(world, Fleet):
+    if world is None or world.solo:
         return None
     args.ns = fleet_namespace(args.ns)
     args.scenario = None
-    return world
+    return world  # type: ignore[return-value]
 
 
 def _from_bag(args: argparse.Namespace, servers: ProcessGroup) -> int:

@@ -38,7 +38,7 @@ import msgspec
 
 from apfnav.common.argtypes import float_in, positive_float
 from apfnav.common.clock import RealTimePacer
-from apfnav.common.codec import TWIST, InvalidMessageError
+from apfnav.common.codec import TWIST, InvalidMessageError, encode
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
@@ -178,7 +178,11 @@ class SimService:
             if not self.sim.solo:  # a world of one's summary is its robot's
                 self._summary[name] = shell.publisher(keys.run_summary, express=False)
             shell.serve(keys.obstacles, obstacle_map)
-        self._world_summary = shell.publisher(shell.keys.run_summary, express=False)
+        # The summary is put once, so it must not be dropped on a congested link; and it answers queries
+        # once the run is over, for a subscriber that missed the put (the Rerun bridge asks on "finished").
+        self._world_summary = shell.publisher(shell.keys.run_summary, express=False, block_when_congested=True)
+        self._summary_payload: bytes | None = None
+        shell.transport.serve(shell.keys.run_summary, lambda: self._summary_payload)
         shell.subscribe(self.keys.every("cmd_vel"), TWIST, self._on_command, keyed=True)
         self._controllers: set[str] = set()
         self._alive: set[str] = set()
@@ -321,6 +325,7 @@ class SimService:
         self._publish()
         for name, own in (summary.robots or {}).items():
             self._summary[name].put(own)
+        self._summary_payload = encode(summary)  # served before "finished" says to ask
         self._world_summary.put(summary)
         self.shell.set_state("finished", f"outcome {summary.outcome}")
         self.shell.log.info("episode over: %s", summary_to_json(msgspec.structs.replace(summary, robots=None)))

@@ -8,8 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from apfnav.common.codec import TWIST
+from apfnav.common.keys import Keys
 from apfnav.common.messages import summary_from_json
 from apfnav.common.processes import apfnav_argv
+from apfnav.services.rerun_bridge.service import SUMMARY_LOGGED
 from apfnav.tools.launch import start_graph
 from apfnav.tools.report import read_recording
 from tests.integration.conftest import GraphWatcher, run_launcher
@@ -84,6 +87,7 @@ def test_a_recorded_run_has_every_entity_one_v_row_per_command_and_the_final_pos
     assert rec.timelines["world/scan"] == {"sim_time"}
 
 
+@pytest.mark.slow
 def test_a_recorded_scan_mode_run_with_a_mover_shows_the_scan_and_the_mover(tmp_path, env):
     rc, summary, stderr = run_launcher(
         env, "crossing_mover", "--lockstep", "--obstacles", "scan", "--record", str(tmp_path / "run.rrd")
@@ -106,11 +110,14 @@ def test_report_writes_the_trajectory_and_both_figures(recorded_run, env, tmp_pa
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the doomed one was SIGKILLed mid-write
 def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, processes, tmp_path, capsys):
     common = ["--connect", router]
     summary_path = tmp_path / "summary.json"
     with GraphWatcher.open(router) as watcher:
+        on_bus: list[float] = []  # every command's stamp, as this session saw it: what the bridge had to log
+        watcher.transport.subscribe(Keys().cmd_vel, lambda _key, payload: on_bus.append(TWIST.decode(payload).stamp))
         start_graph(processes, "paper_obstacle", common, members=("apf", "lyapunov"))
         doomed = processes.start("doomed", apfnav_argv("bridge", "--save", str(tmp_path / "doomed.rrd"), *common))
         watcher.wait_until(lambda w: "rerun_bridge" in w.alive, what="the doomed bridge up")
@@ -127,11 +134,19 @@ def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, pr
             text=True,
         )
         try:
-            sim.popen.wait(timeout=120)
-            watcher.wait_until(
-                lambda w: "rerun_bridge" in w.status and "run summary" in w.status["rerun_bridge"].detail,
-                what="the late bridge logging the run summary",
-            )
+            try:
+                watcher.wait_until(lambda w: "rerun_bridge" in w.alive, what="the late bridge up")
+                sim.popen.wait(timeout=120)
+                watcher.wait_until(
+                    lambda w: "rerun_bridge" in w.status and SUMMARY_LOGGED in w.status["rerun_bridge"].detail,
+                    what="the late bridge logging the run summary",
+                )
+            except AssertionError as exc:  # with what the bridge said (a traceback, a warning)
+                late.terminate()
+                _, stderr = late.communicate(timeout=60)
+                raise AssertionError(
+                    f"{exc}; the late bridge (exit {late.returncode}) said:\n{stderr[-3000:]}"
+                ) from None
             late.terminate()
             _, stderr = late.communicate(timeout=60)
         finally:
@@ -146,12 +161,93 @@ def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, pr
     assert t_robot[-1] == pytest.approx(summary.sim_time_s)  # ... and saw everything to the end
     assert any("reached" in text for text in rec.texts)
     t_v, _ = rec.scalars["plots/v"]
-    expected_commands = round((summary.sim_time_s - t_v[0]) / 0.02) + 1
-    assert len(t_v) >= expected_commands - 2, "the bridge dropped commands"
+    # Every command the bus carried from the bridge's first one on (not one per 20 ms: under load the
+    # controller may skip a step, and that is no drop of the bridge's).
+    logged = {round(float(t), 6) for t in t_v}
+    carried = {round(t, 6) for t in on_bus if t >= t_v[0]}
+    assert len(carried - logged) <= 2, f"the bridge dropped commands {sorted(carried - logged)}"
     lag = re.search(r"lag p50 ([\d.]+) us, p99 ([\d.]+) us", stderr)
     assert lag, stderr[-2000:]
     with capsys.disabled():
         print(f"\n[bridge at 50 Hz real time] arrival→logged lag p50 {lag.group(1)} us, p99 {lag.group(2)} us")
+
+
+def loopback_bridge(rrd: Path):
+    """A bridge on an in-memory bus, recording to ``rrd`` (closed by the caller)."""
+    import rerun as rr
+
+    from apfnav.common.service import ServiceShell
+    from apfnav.common.transport import LoopbackBus
+    from apfnav.services.rerun_bridge.core import BridgeCore
+    from apfnav.services.rerun_bridge.service import SERVICE, RerunBridge
+
+    rr.init("apfnav-test", spawn=False)
+    rr.set_sinks(rr.FileSink(str(rrd)))
+    bus = LoopbackBus()
+    shell = ServiceShell(SERVICE, bus.endpoint(), Keys())
+    return bus, shell, RerunBridge(shell, BridgeCore())
+
+
+def a_summary(sim_time_s: float = 12.0):
+    from apfnav.common.messages import RunSummary
+
+    return RunSummary(
+        scenario="paper_obstacle", outcome="reached", time_to_goal_s=sim_time_s, sim_time_s=sim_time_s,
+        path_length_m=4.0, min_clearance_m=0.3, final_position_error_m=0.01, final_heading_rad=0.0, final_x=4.0,
+        final_y=4.5, collisions=0, stalls=0, steps=round(sim_time_s / 0.02), wall_time_s=sim_time_s,
+        steps_per_s=50.0, loop_latency_us=None,
+    )  # fmt: skip
+
+
+def sim_status(state: str) -> bytes:
+    from apfnav.common.codec import encode
+    from apfnav.common.messages import Status
+
+    return encode(
+        Status(service="sim", state=state, received=0, rejected=0, published=0, last_error="", last_stamp=0.0)
+    )
+
+
+def test_the_bridge_status_keeps_saying_the_summary_is_logged_until_the_next_run(tmp_path):
+    from apfnav.common.codec import encode
+
+    bus, shell, bridge = loopback_bridge(tmp_path / "run.rrd")
+    keys, details = Keys(), []
+    for _ in range(248):  # the summary is item 249: the status change after it is item 250, a lag update
+        bridge.enqueue(list)
+    bus.put(keys.run_summary, encode(a_summary()))
+    bus.put(keys.status("sim"), sim_status("finished"))
+    for _ in range(300):  # and another lag update
+        bridge.enqueue(list)
+    bridge.enqueue(list, after=lambda: details.append(shell.board.snapshot().detail))
+    bus.put(keys.status("sim"), sim_status("running"))  # a new run: that summary is no longer the news
+    bridge.enqueue(list, after=lambda: details.append(shell.board.snapshot().detail))
+    bridge.close()
+    shell.close()
+    assert details[0].startswith(SUMMARY_LOGGED + "; logged ") and SUMMARY_LOGGED not in details[1]
+    assert sum("run over: reached" in text for text in read_recording(tmp_path / "run.rrd").texts) == 1
+
+
+def test_a_bridge_that_missed_the_summary_queries_for_it_when_the_sim_finishes_and_logs_it_once(tmp_path):
+    import threading
+
+    from apfnav.common.codec import encode
+
+    bus, shell, bridge = loopback_bridge(tmp_path / "run.rrd")
+    keys, summary, asked = Keys(), a_summary(), threading.Event()
+    bus.endpoint().serve(keys.run_summary, lambda: asked.set() or encode(summary))  # the sim, as it ends
+    bus.put(keys.status("sim"), sim_status("running"))
+    assert not asked.is_set()
+    bus.put(keys.status("sim"), sim_status("finished"))  # its summary's put never reached the bridge
+    assert asked.wait(60.0), "the bridge did not query for the missed summary"
+    deadline = time.monotonic() + 60.0  # only a bound on a hang: the answer is logged on the worker thread
+    while SUMMARY_LOGGED not in shell.board.snapshot().detail:
+        assert time.monotonic() < deadline, "the queried summary was not logged"
+        time.sleep(0.01)
+    bus.put(keys.run_summary, encode(summary))  # the same summary again (a put that was only late)
+    bridge.close()
+    shell.close()
+    assert sum("run over: reached" in text for text in read_recording(tmp_path / "run.rrd").texts) == 1
 
 
 CHROMIUM = "/usr/bin/chromium"
@@ -181,6 +277,7 @@ def screenshot_pixels(png_path):
     return (mpimg.imread(png_path)[..., :3] * 255).astype(int)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not __import__("os").path.exists(CHROMIUM), reason="Debian's chromium is not installed")
 def test_the_web_viewer_shows_a_recorded_run_in_a_real_browser(recorded_run, processes, tmp_path):
     from playwright.sync_api import sync_playwright
