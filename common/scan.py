@@ -257,8 +257,17 @@ class ScanPlacer:
         self.latest: PlacedScan | None = None
 
     def on_scan(self, scan: LaserScan) -> None:
-        """Take a scan (refused with InvalidMessageError if its stamp goes backwards, other than to 0)."""
-        self._scan_stamps.observe(scan.stamp)
+        """Take a scan (refused with InvalidMessageError if its stamp goes backwards, other than to 0).
+
+        A scan re-sent with its odometry (lockstep, priming) is the same scan: taken once. It may come
+        after the next odometry has placed the first copy (two keys' callbacks run in either order),
+        and placing it again would count its returns twice in a route's evidence grid.
+        """
+        new_episode = self._scan_stamps.observe(scan.stamp)
+        if not new_episode:
+            placed = self.latest is not None and scan.stamp <= self.latest.stamp
+            if placed or (self._pending is not None and self._pending.stamp == scan.stamp):
+                return
         self._pending = prepare_scan(scan, self.reach_m)
         self._settle_change()
 

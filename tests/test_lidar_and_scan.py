@@ -166,6 +166,22 @@ def test_a_scan_is_used_from_the_step_after_it_whichever_arrives_first():
         assert np.hypot(placed.xs - 1.0, placed.ys - 1.0).max() == pytest.approx(0.5)
 
 
+def test_a_scan_re_sent_after_the_next_odometry_placed_it_is_not_placed_again():
+    scan = SCAN.decode(good_scan(stamp=0.2, ranges_m=[0.5] * 360))
+    placer = ScanPlacer(reach_m=1.0)
+    placer.on_scan(scan)
+    placer.on_odom(Odometry(stamp=0.2, x=1.0, y=1.0, theta=0.0))
+    assert placer.on_odom(Odometry(stamp=0.22, x=1.02, y=1.0, theta=0.0)) is not None
+    placer.on_scan(scan)  # the lockstep re-send of step 0.2, handled after odometry 0.22 (another callback)
+    placer.on_scan(scan)
+    assert placer.on_odom(Odometry(stamp=0.24, x=1.04, y=1.0, theta=0.0)) is None  # placed once, not twice
+    later = SCAN.decode(good_scan(stamp=0.4, ranges_m=[0.5] * 360))
+    placer.on_scan(later)
+    placer.on_odom(Odometry(stamp=0.4, x=1.1, y=1.0, theta=0.0))
+    placed = placer.on_odom(Odometry(stamp=0.42, x=1.12, y=1.0, theta=0.0))
+    assert placed is not None and placed.stamp == 0.4
+
+
 def map_and_scan_forces(scenario, poses):
     model = LidarModel(scenario, msgspec.structs.replace(scenario.lidar, noise_std_m=0.0))
     config = ApfConfig(robot_radius_m=scenario.robot_radius)

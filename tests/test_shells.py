@@ -359,3 +359,23 @@ def test_one_sim_service_serves_a_fleet_under_each_robot_s_keys_and_declares_eac
     assert {"fleet/alive/sim", "fleet/r1/alive/sim", "fleet/r2/alive/sim"} <= tokens  # health --ns fleet/r1 sim
     assert all(len(replies) == 1 for replies in served.values())
     assert "fleet/*/cmd_vel" in shell.transport.subscribed  # one wildcard for every robot's commands
+
+
+def test_a_command_is_proof_of_its_controller_s_life_before_the_token_arrives():
+    """The controller's token can reach the sim after its first commands (another path through the
+    network): the sim applies them, as the planner's shell counts a desired pose as proof of life."""
+    bus = LoopbackBus()
+    answers = bus.endpoint().publisher(KEYS.cmd_vel)
+
+    def answer(_key, payload):  # a controller that never declared its token
+        odom = Codec(Odometry).decode(payload)
+        answers.put(encode(Twist(stamp=odom.stamp, v=0.2, omega=0.0, state="tracking")))
+
+    bus.endpoint().subscribe(KEYS.odom, answer)
+    shell = shell_on(bus, "sim")
+    episode = EpisodeSettings(lockstep=True, settle_s=0.0, time_limit_s=1.0)
+    sim = SimService(shell, load_scenario("paper_no_obstacle"), GraphSettings().sim, episode)
+    shell.start_status(period_s=3600)
+    summary = sim.run_episode()
+    shell.close()
+    assert summary.outcome == "timeout" and summary.path_length_m > 0.1  # it drove on those commands

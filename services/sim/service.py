@@ -185,6 +185,7 @@ class SimService:
         shell.transport.serve(shell.keys.run_summary, lambda: self._summary_payload)
         shell.subscribe(self.keys.every("cmd_vel"), TWIST, self._on_command, keyed=True)
         self._controllers: set[str] = set()
+        self._gone: set[str] = set()  # robots whose controller's token was seen going down (until it is back)
         self._alive: set[str] = set()
         self._alive_lock = threading.Lock()
         shell.transport.watch_tokens(self.keys.every(f"alive/{episode.controller}"), self._on_controller)
@@ -199,6 +200,11 @@ class SimService:
         inbox = self.inboxes.get(name) if name is not None and topic == "cmd_vel" else None
         if inbox is not None:
             inbox.offer(command)
+            # A command answering our odometry is proof of life: the controller's token may reach us later
+            # than its first command (another path through the network); only a token seen gone says no.
+            with self._alive_lock:
+                if name not in self._gone:
+                    self._controllers.add(name)  # type: ignore[arg-type]
 
     def _on_controller(self, key: str, alive: bool) -> None:
         name = self.keys.robot_of(key)
@@ -206,6 +212,7 @@ class SimService:
             return
         with self._alive_lock:
             (self._controllers.add if alive else self._controllers.discard)(name)  # type: ignore[arg-type]
+            (self._gone.discard if alive else self._gone.add)(name)  # type: ignore[arg-type]
         if not alive:
             self.shell.log.warning("the controller of %s is gone: stopping it", name)
 

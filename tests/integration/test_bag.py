@@ -72,6 +72,21 @@ def realtime_bags(tmp_path_factory):
     return finished, killed, summary
 
 
+def replay_onto_a_recorder(bag_path, replayed_path, *replay_args):
+    """``apfnav replay`` of ``bag_path`` onto the namespace ``replayed`` of a fresh router, where a recorder
+    writes ``replayed_path``."""
+    with ProcessGroup(env=QUIET) as group:
+        router = start_router(group).endpoint
+        with GraphWatcher.open(router, namespace="replayed") as watcher:
+            group.start("rec", apfnav_argv("record", str(replayed_path), "--ns", "replayed", "--connect", router))
+            watcher.wait_until(lambda w: "recorder" in w.alive, what="the recorder up")
+            time.sleep(1.0)
+            done = apfnav("replay", str(bag_path), "--ns", "replayed", *replay_args, "--connect", router)
+            assert done.returncode == 0, done.stderr
+            time.sleep(1.0)
+        group.get("rec").stop(timeout_s=30.0)
+
+
 def odometry_stamps(messages):
     return [ODOMETRY.decode(m.payload).stamp for m in messages if m.key == "robot/odom"]
 
@@ -171,18 +186,7 @@ def test_after_kill_9_the_bag_is_refused_clearly_and_recovered_up_to_its_last_ch
 def test_replay_at_rate_2_keeps_the_recorded_timing(realtime_bags, tmp_path, capsys):
     finished, _, _ = realtime_bags
     replayed_path = tmp_path / "replayed.mcap"
-    with ProcessGroup(env=QUIET) as group:
-        router = start_router(group).endpoint
-        with GraphWatcher.open(router, namespace="replayed") as watcher:
-            group.start("rec", apfnav_argv("record", str(replayed_path), "--ns", "replayed", "--connect", router))
-            watcher.wait_until(lambda w: "recorder" in w.alive, what="the recorder up")
-            time.sleep(1.0)
-            done = apfnav(
-                "replay", str(finished), "--rate", "2", "--ns", "replayed", "--keys", "robot/odom", "--connect", router
-            )
-            assert done.returncode == 0, done.stderr
-            time.sleep(1.0)
-        group.get("rec").stop(timeout_s=30.0)
+    replay_onto_a_recorder(finished, replayed_path, "--rate", "2", "--keys", "robot/odom")
     recorded = [m for m in bag.read_bag(finished).messages if m.key == "robot/odom"]
     replayed = [m for m in bag.read_bag(replayed_path).messages if m.key == "replayed/odom"]
     assert [m.payload for m in replayed] == [m.payload for m in recorded]  # every sample, in order, unchanged
@@ -279,17 +283,7 @@ def test_a_fleet_recorded_with_bag_has_every_robot_s_channels_and_replays_onto_a
         assert counts[f"/{name}/odom"] == counts[f"/{name}/tf"] == counts[f"fleet/{name}/odom"]  # ROS: /r1/odom
         assert counts[f"fleet/{name}/obstacles"] == 1 and counts[f"fleet/{name}/run/summary"] == 1
     assert counts["fleet/run/summary"] == 1
-    with ProcessGroup(env=QUIET) as group:
-        router = start_router(group).endpoint
-        with GraphWatcher.open(router, namespace="replayed") as watcher:
-            group.start("rec", apfnav_argv("record", str(replayed_path), "--ns", "replayed", "--connect", router))
-            watcher.wait_until(lambda w: "recorder" in w.alive, what="the recorder up")
-            time.sleep(1.0)
-            replay = ["replay", str(path), "--rate", "0", "--ns", "replayed", "--keys", "fleet/*/odom"]
-            done = apfnav(*replay, "--connect", router)
-            assert done.returncode == 0, done.stderr
-            time.sleep(1.0)
-        group.get("rec").stop(timeout_s=30.0)
+    replay_onto_a_recorder(path, replayed_path, "--rate", "0", "--keys", "fleet/*/odom")
     replayed = bag.read_bag(replayed_path).messages
     for name in summary.robots:
         recorded = [m.payload for m in read.messages if m.key == f"fleet/{name}/odom"]
