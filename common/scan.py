@@ -240,7 +240,9 @@ class ScanPlacer:
     odometry *newer* than it arrives (its own pose is then in the buffer): whichever of a scan
     and its odometry arrives first, the scan taken at step k is used from step k + 1 on. That
     keeps lockstep runs deterministic without relying on the order of two keys, and costs one
-    control period (20 ms) of latency on a 5 Hz sensor. (S5) for a placed scan is worked out
+    control period (20 ms) of latency on a 5 Hz sensor. What it does rely on is that scan k is here
+    before odometry k + 1: the sim puts them in that order, and the transport hands a session's
+    samples over in the order they came (:meth:`~apfnav.common.transport.ZenohTransport.subscribe`). (S5) for a placed scan is worked out
     when the next scan arrives and reported with the next placement, so the odometry handler
     does only the rotation into the world.
     """

@@ -76,7 +76,11 @@ class ZenohTransport:
         return pub
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
-        self._keep(self.session.declare_subscriber(key_expr, lambda s: handler(str(s.key_expr), s.payload.to_bytes())))
+        # Called on the network thread that received the sample (not zenoh-python's default of one Python
+        # thread per subscriber): samples of different keys from one publisher's session are then handled
+        # in the order they were put (a step's scan before its odometry), which lockstep relies on.
+        callback = zenoh.handlers.Callback(lambda s: handler(str(s.key_expr), s.payload.to_bytes()), indirect=False)
+        self._keep(self.session.declare_subscriber(key_expr, callback))
 
     def subscribe_attached(self, key_expr: str, handler: AttachedHandler) -> None:
         def _on_sample(sample: zenoh.Sample) -> None:
