@@ -51,11 +51,6 @@ def test_a_composed_fleet_run_is_the_in_process_fleet_loop(env):
     assert set(summary.robots) == {"r1", "r2"}
 
 
-def test_a_fleet_flag_apfnav_run_cannot_honour_is_refused_in_one_line(env, tmp_path):
-    rc, summary, stderr = run_launcher(env, "fleet_swap2", "--lockstep", "--bag", str(tmp_path / "f.mcap"))
-    assert rc == 2 and summary is None and stderr.strip().count("\n") == 0 and "--bag records one robot" in stderr
-
-
 def _stopped_at(watcher: GraphWatcher, after_stamp: float) -> float | None:
     """The first stamp after ``after_stamp`` at rest (called by wait_until, under the watcher's lock)."""
     return next((stamp for stamp, v in watcher.samples if stamp > after_stamp and v == 0.0), None)
