@@ -1,7 +1,7 @@
 """`apfnav bench --quick` as a smoke test: it completes and produces every section (timings are not judged).
 
-It runs the whole suite twice (both profiles) through processes, over three minutes on 2 cores, so it
-is not part of the default `pytest` (which stays under ten): CI runs it on its own, `pytest -m bench`.
+It runs the whole suite twice (both profiles, every obstacle source) through processes, several minutes
+on 2 cores, so it is not part of the default `pytest`: CI runs it on its own, `pytest -m bench`.
 """
 
 import json
@@ -22,7 +22,7 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
         env=env,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=1200,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     results = json.loads(out.read_text())
