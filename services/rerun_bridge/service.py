@@ -49,14 +49,13 @@ from apfnav.common.codec import (
     SCAN,
     STATUS,
     TWIST,
-    Codec,
     InvalidMessageError,
 )
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
-from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, ScenarioError, load_world, parse_scenario
+from apfnav.common.scenario import SOLO, WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world, parse_world
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.stats import percentiles_us
 from apfnav.common.transport import LoopbackBus, LoopbackTransport
@@ -133,11 +132,21 @@ def start_server(
 
 
 class RerunBridge:
-    """Zenoh → queue → one logging thread."""
+    """Zenoh → queue → one logging thread, for every robot of a world.
 
-    def __init__(self, shell: ServiceShell, core: BridgeCore) -> None:
+    ``cores``: one converter per robot. A world of one's robot is unnamed and its entities are logged as
+    they are (``world/robot``, ``plots/v``); a fleet's robots each under their name (``world/robots/<name>/``,
+    ``plots/<name>/``, ``events/<name>``), the world they share (obstacles, bounds, movers) once.
+    """
+
+    def __init__(self, shell: ServiceShell, cores: BridgeCore | dict[str, BridgeCore]) -> None:
         self.shell = shell
-        self.core = core
+        self.cores = cores if isinstance(cores, dict) else {SOLO: cores}
+        self.names = list(self.cores)
+        self.first = self.names[0]
+        self.core = self.cores[self.first]  # the world's own events (status, liveliness, the run summary)
+        self.robots = FleetKeys(shell.keys.namespace, solo=self.names == [SOLO])
+        self._map: object | None = None
         self._queue: queue.Queue[tuple[float, Callable[[], list[LogItem]], Callable[[], None] | None] | None] = (
             queue.Queue()
         )
@@ -152,23 +161,58 @@ class RerunBridge:
         self._worker = threading.Thread(target=self._drain, name="rerun-logger", daemon=True)
         self._worker.start()
 
+    @classmethod
+    def of_world(cls, shell: ServiceShell, world: Scenario | Fleet | None, radius_m: float) -> RerunBridge:
+        """A bridge for ``world``'s robots (None: one robot, its goal from the bus), each goal logged."""
+        members = world.members() if world is not None else {SOLO: None}
+        movers = MoverPaths.of(next(iter(members.values()))) if world is not None else None
+        bridge = cls(shell, {name: BridgeCore(radius_m, movers) for name in members})
+        for name, member in members.items():
+            if member is not None:
+                goal = member.goal_message()
+                bridge.enqueue(lambda n=name, g=goal: bridge._for_robot(n, bridge.cores[n].on_goal(g)))
+        return bridge
+
     def _subscribe(self) -> None:
-        shell, core, keys = self.shell, self.core, self.shell.keys
-        self._route(keys.obstacles, OBSTACLE_MAP, core.on_obstacles)
-        self._route(keys.goal, GOAL, core.on_goal)
-        self._route(keys.odom, ODOMETRY, core.on_odom)
-        self._route(keys.scan, SCAN, core.on_scan)
-        self._route(keys.desired_pose, DESIRED_POSE, core.on_desired)
-        self._route(keys.route, ROUTE, core.on_route)
-        self._route(keys.cmd_vel, TWIST, core.on_command)
-        shell.subscribe(keys.run_summary, RUN_SUMMARY, self._on_summary)
-        shell.subscribe(keys.all_status, STATUS, self._on_status)
-        shell.watch_alive(lambda service, alive: self.enqueue(lambda: core.on_alive(service, alive)))
-        shell.fetch(
-            keys.obstacles,
-            OBSTACLE_MAP,
-            lambda m: self.enqueue(lambda: core.on_obstacles(m)),
-        )
+        shell, robots = self.shell, self.robots
+        handlers = {
+            "goal": (GOAL, BridgeCore.on_goal),
+            "odom": (ODOMETRY, BridgeCore.on_odom),
+            "scan": (SCAN, BridgeCore.on_scan),
+            "desired_pose": (DESIRED_POSE, BridgeCore.on_desired),
+            "route": (ROUTE, BridgeCore.on_route),
+            "cmd_vel": (TWIST, BridgeCore.on_command),
+        }
+        if not robots.solo:  # each robot's own summary; a world of one's is the world's (below)
+            handlers["run/summary"] = (RUN_SUMMARY, BridgeCore.on_summary)
+        for topic, (codec, convert) in handlers.items():
+            shell.subscribe(robots.every(topic), codec, self._robot_handler(topic, convert), keyed=True)
+        shell.subscribe(robots.every("obstacles"), OBSTACLE_MAP, self._on_map)
+        shell.subscribe(shell.keys.run_summary, RUN_SUMMARY, self._on_summary)
+        shell.subscribe(shell.keys.all_status, STATUS, self._on_status)
+        shell.watch_alive(lambda service, alive: self.enqueue(lambda: self.core.on_alive(service, alive)))
+        shell.fetch(robots.robot(self.first).obstacles, OBSTACLE_MAP, self._on_map)
+
+    def _robot_handler(self, topic: str, convert: Callable) -> Callable[[str, object], None]:
+        def handle(key: str, message: object) -> None:
+            name, its_topic = self.robots.split(key)
+            if name in self.cores and its_topic == topic:
+                self.enqueue(lambda: self._for_robot(name, convert(self.cores[name], message)))
+
+        return handle
+
+    def _on_map(self, obstacle_map: object) -> None:
+        """The world's map (a fleet's robots share it): every robot's clearance plot needs it, logged once."""
+        if obstacle_map == self._map:
+            return
+        self._map = obstacle_map
+        for name, core in self.cores.items():
+            self.enqueue(lambda n=name, c=core: self._for_robot(n, c.on_obstacles(obstacle_map)))
+
+    def _for_robot(self, name: str, items: list[LogItem]) -> list[LogItem]:
+        if self.robots.solo:
+            return items
+        return [item for item in (fleet_entity(item, name, name == self.first) for item in items) if item]
 
     def enqueue(self, convert: Callable[[], list[LogItem]], after: Callable[[], None] | None = None) -> None:
         """Convert and log on the worker thread; then call ``after`` (also there)."""
@@ -224,9 +268,6 @@ class RerunBridge:
             return
         self.shell.log.warning("no answer to the query for the run summary: it is not in the recording")
 
-    def _route(self, key: str, codec: Codec, convert: Callable) -> None:
-        self.shell.subscribe(key, codec, lambda message: self.enqueue(lambda: convert(message)))
-
     def _on_status(self, status: Status) -> None:
         if status.service != SERVICE and self._last_states.get(status.service) != status.state:
             self._last_states[status.service] = status.state
@@ -273,53 +314,6 @@ class RerunBridge:
         rr.disconnect()
 
 
-class FleetRerunBridge(RerunBridge):
-    """A fleet on one recording: each robot's entities under ``world/robots/<name>/`` (its body, path,
-    scan, desired pose, route, forces), its plots under ``plots/<name>/``, its events under
-    ``events/<name>``; the shared world (obstacles, bounds, movers) once, and the fleet summary."""
-
-    def __init__(self, shell: ServiceShell, fleet: Fleet, radius_m: float) -> None:
-        self.fleet_keys = FleetKeys(shell.keys.namespace)
-        movers = MoverPaths.of(fleet.member(fleet.names[0]))
-        self.cores = {name: BridgeCore(radius_m, movers) for name in fleet.names}
-        self.first = fleet.names[0]
-        super().__init__(shell, self.cores[self.first])
-        for name, member in fleet.members().items():
-            goal = member.goal_message()
-            self.enqueue(lambda n=name, g=goal: self._for_robot(n, self.cores[n].on_goal(g)))
-
-    def _subscribe(self) -> None:
-        shell = self.shell
-        handlers = {
-            "odom": (ODOMETRY, BridgeCore.on_odom),
-            "scan": (SCAN, BridgeCore.on_scan),
-            "desired_pose": (DESIRED_POSE, BridgeCore.on_desired),
-            "route": (ROUTE, BridgeCore.on_route),
-            "cmd_vel": (TWIST, BridgeCore.on_command),
-            "goal": (GOAL, BridgeCore.on_goal),
-            "run/summary": (RUN_SUMMARY, BridgeCore.on_summary),
-        }
-        for topic, (codec, convert) in handlers.items():
-            shell.subscribe(self.fleet_keys.every(topic), codec, self._robot_handler(topic, convert), keyed=True)
-        shell.subscribe(shell.keys.run_summary, RUN_SUMMARY, self._on_summary)
-        shell.fetch(self.fleet_keys.robot(self.first).obstacles, OBSTACLE_MAP, self._on_map)
-
-    def _robot_handler(self, topic: str, convert: Callable) -> Callable[[str, object], None]:
-        def handle(key: str, message: object) -> None:
-            name, its_topic = self.fleet_keys.split(key)
-            if name in self.cores and its_topic == topic:
-                self.enqueue(lambda: self._for_robot(name, convert(self.cores[name], message)))
-
-        return handle
-
-    def _on_map(self, obstacle_map: object) -> None:
-        for name, core in self.cores.items():  # every robot's clearance plot needs the world
-            self.enqueue(lambda n=name, c=core: self._for_robot(n, c.on_obstacles(obstacle_map)))
-
-    def _for_robot(self, name: str, items: list[LogItem]) -> list[LogItem]:
-        return [item for item in (fleet_entity(item, name, name == self.first) for item in items) if item]
-
-
 #: Entities of the one world a fleet shares: logged once, not per robot.
 SHARED_ENTITIES = ("world/obstacles", "world/bounds", "world/movers")
 
@@ -344,17 +338,14 @@ def log_bag(bag_path: Path, sinks: list[object], robot_radius_m: float | None = 
     from apfnav.common.bag import read_bag  # the bag extra: only for --from
 
     bag = read_bag(bag_path)
-    scenario = parse_scenario(bag.scenario_toml, f"{bag_path}:scenario.toml", "toml") if bag.scenario_toml else None
+    world = parse_world(bag.scenario_toml, f"{bag_path}:scenario.toml", "toml") if bag.scenario_toml else None
     rr.init(APPLICATION_ID, spawn=False)
     rr.set_sinks(*sinks)
     bus = LoopbackBus()
     shell = ServiceShell(SERVICE, LoopbackTransport(bus), Keys(bag.namespace or "robot"))
     shell.log.setLevel(logging.WARNING)  # an offline conversion: its state changes are nobody's news
-    radius = robot_radius_m or (scenario.robot_radius if scenario else WAFFLE_PI_RADIUS_M)
-    bridge = RerunBridge(shell, BridgeCore(radius, MoverPaths.of(scenario) if scenario else None))
-    if scenario is not None:
-        goal = scenario.goal_message()
-        bridge.enqueue(lambda: bridge.core.on_goal(goal))
+    radius = robot_radius_m or (world.robot_radius if world else WAFFLE_PI_RADIUS_M)
+    bridge = RerunBridge.of_world(shell, world, radius)
     for message in bag.messages:
         bus.put(message.key, message.payload)
     shell.stop_event.set()  # ends the map fetch: the bag's map, if any, came as a sample
@@ -411,17 +402,11 @@ def main(args: argparse.Namespace) -> int:
         rr.init(APPLICATION_ID, spawn=False)
         sinks = open_sinks(args, servers)
         rr.set_sinks(*sinks)
-        if fleet is not None:
-            bridge = FleetRerunBridge(shell, fleet, args.robot_radius or fleet.robot_radius)
-            where = ", ".join(type(s).__name__ for s in sinks)
-            shell.set_state("running", f"logging {len(fleet.robots)} robots to {where}")
-            return bridge
-        movers = MoverPaths.of(setup.scenario) if setup.scenario is not None else None
-        bridge = RerunBridge(shell, BridgeCore(setup.robot_radius_m, movers))
-        goal = setup.goal
-        if goal is not None:
-            bridge.enqueue(lambda: bridge.core.on_goal(goal))
-        shell.set_state("running", "logging to " + ", ".join(type(s).__name__ for s in sinks))
+        world = fleet if fleet is not None else setup.scenario
+        radius = args.robot_radius or fleet.robot_radius if fleet is not None else setup.robot_radius_m
+        bridge = RerunBridge.of_world(shell, world, radius)
+        robots = f"{len(bridge.names)} robots " if fleet is not None else ""
+        shell.set_state("running", f"logging {robots}to " + ", ".join(type(s).__name__ for s in sinks))
         return bridge
 
     fleet = _fleet_of(args)

@@ -288,5 +288,14 @@ def test_a_fleet_recorded_with_bag_has_every_robot_s_channels_and_replays_onto_a
     for name in summary.robots:
         recorded = [m.payload for m in read.messages if m.key == f"fleet/{name}/odom"]
         assert [m.payload for m in replayed if m.key == f"replayed/{name}/odom"] == recorded
+    pytest.importorskip("rerun", reason="the viewer extra (pip install 'apfnav[viewer]')")
+    from apfnav.tools.report import read_recording
+
+    bridged = apfnav("bridge", "--from", str(path), "--save", str(tmp_path / "fleet.rrd"))
+    assert bridged.returncode == 0, bridged.stderr
+    recording = read_recording(tmp_path / "fleet.rrd")
+    for name, robot in summary.robots.items():  # each robot under its own name, as from the live bus
+        _, positions = recording.positions[f"world/robots/{name}/robot"]
+        assert positions[-1] == pytest.approx([robot.final_x, robot.final_y])
     with capsys.disabled():
         print(f"\n[fleet bag] {summary.steps} steps, {path.stat().st_size} bytes, {len(counts)} channels; replayed")
