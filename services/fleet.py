@@ -31,6 +31,7 @@ from apfnav.common.keys import DEFAULT_NAMESPACE, Keys
 from apfnav.common.messages import ServiceState
 from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceSetup, ServiceShell
+from apfnav.common.transport import Transport
 from apfnav.common.zenoh_session import ConfigError, options_from_args
 
 T = TypeVar("T")
@@ -52,7 +53,7 @@ def names_a_fleet(args: argparse.Namespace) -> bool:
     if getattr(args, "robots", None) or getattr(args, "shard", None):
         return True
     try:
-        return bool(args.scenario) and isinstance(load_world(args.scenario), Fleet)
+        return bool(args.scenario) and not load_world(args.scenario).solo
     except ScenarioError:
         return False
 
@@ -215,6 +216,11 @@ class RobotShell:
         self.board = shell.board
         self.stop_event = shell.stop_event
         self._prefix = self.keys.namespace + "/"
+
+    @property
+    def transport(self) -> Transport:
+        """The process's one transport (what a member declares tokens and its own endpoints on)."""
+        return self.dispatch.shell.transport
 
     def _topic(self, key: str) -> str:
         if not key.startswith(self._prefix):
