@@ -11,18 +11,22 @@ list`` and ``ros2 topic list -t`` see it with the right types; every sample carr
 :mod:`apfnav.services.ros2_bridge.mapping`.
 
 ``--role robot``: apfnav drives a ROS 2 robot (:class:`RobotBridge`).
+
+A fleet (a fleet scenario, ``--robots`` or ``--shard``) is mirrored robot by robot, each as a node
+``apfnav_bridge`` in its own ROS namespace (``/r1/odom``, ``/r1/scan``, ...), over one session.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import math
 import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Literal
 
 from apfnav.common.codec import DESIRED_POSE, ODOMETRY, ROUTE, SCAN, TWIST, InvalidMessageError, encode
@@ -30,6 +34,7 @@ from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry
 from apfnav.common.scenario import ScenarioError, load_scenario
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
+from apfnav.services.fleet import RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
 from apfnav.services.ros2_bridge import mapping
 from apfnav.services.ros2_bridge.wire import (
     QOS_RELIABLE_10,
@@ -69,7 +74,10 @@ class RosNode:
         name: str = NODE,
         wire: Wire = "rmw_zenoh",
         dds_prefix: str = "",
+        ids: Iterator[int] | None = None,
     ) -> None:
+        """``ids``: the session's entity ids, shared by the nodes of one session (a fleet's: one node per
+        robot), as rmw_zenoh numbers a context's nodes and endpoints; alone, the node is 0."""
         self.shell = shell
         self.domain = domain
         self.namespace = namespace
@@ -77,20 +85,21 @@ class RosNode:
         self.name = name
         self.wire = wire
         self.dds_prefix = dds_prefix.strip("/")
-        self._next_entity = 1  # the node is entity 0 (nid == eid for its NN token)
+        self._ids = ids if ids is not None else itertools.count()
+        self.node_id = next(self._ids)  # nid == eid for its NN token
         self._lock = threading.Lock()
         if wire == "rmw_zenoh":
-            shell.transport.declare_token(node_token(domain, self.zid, 0, name, namespace))
+            shell.transport.declare_token(node_token(domain, self.zid, self.node_id, name, namespace))
 
     def _endpoint(self, kind: str, topic: str, ros_type: str, qos: str) -> tuple[str, str, str | None]:
         """(topic path, data key, liveliness token or None) of a new endpoint."""
         path = topic_path(self.namespace, topic)
         if self.wire == "ros2dds":
             return path, "/".join(p for p in (self.dds_prefix, path) if p), None
+        entity = next(self._ids)
         token = endpoint_token(
-            kind, self.domain, self.zid, 0, self._next_entity, self.name, path, ros_type, qos, self.namespace
+            kind, self.domain, self.zid, self.node_id, entity, self.name, path, ros_type, qos, self.namespace
         )
-        self._next_entity += 1
         return path, data_key(self.domain, path, ros_type), token
 
     def publisher(
@@ -340,11 +349,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="TwistStamped as TurtleBot3 Jazzy expects, or Twist for Humble-era robots",
     )
     add_scenario_arguments(parser)
+    add_fleet_arguments(parser)  # mirror a fleet: each robot under /<name>
     add_connection_args(parser)
 
 
+def ros_namespace(root: str, robot: str = "") -> str:
+    """The ROS namespace of a robot's topics: ``--ros-ns``, and a fleet robot's name under it (``/r1``)."""
+    parts = [p for p in (root.strip("/"), robot) if p]
+    return "/" + "/".join(parts) if parts else "/"
+
+
 def main(args: argparse.Namespace) -> int:
-    namespace = "/" + args.ros_ns.strip("/") if args.ros_ns.strip("/") else "/"
+    namespace = ros_namespace(args.ros_ns)
+    topics = {"odom": args.odom_topic, "scan": args.scan_topic, "cmd_vel": args.cmd_vel_topic}
+    stamped = args.cmd_vel_type == "twist-stamped"
+    if names_a_fleet(args):  # each robot a node in its own ROS namespace, over the process's one session
+        if args.role != "mirror":
+            print("apfnav ros2: a fleet is mirrored (--role mirror); --role robot drives one robot", file=sys.stderr)
+            return 2
+        ids = itertools.count()
+
+        def build_robot(shell: RobotShell, _setup: ServiceSetup, _dispatch: object) -> MirrorBridge:
+            where = ros_namespace(args.ros_ns, shell.name)
+            node = RosNode(shell, int(args.domain), where, wire=args.wire, ids=ids)  # type: ignore[arg-type]
+            return MirrorBridge(shell, node, topics, stamped)  # type: ignore[arg-type]
+
+        return run_fleet_member(SERVICE, args, build_robot)  # type: ignore[arg-type]
 
     try:
         obstacle_map = load_scenario(args.map).obstacle_map() if args.map else None
@@ -356,8 +386,6 @@ def main(args: argparse.Namespace) -> int:
     def build(shell: ServiceShell, setup: ServiceSetup) -> object:
         nonlocal robot
         node = RosNode(shell, int(args.domain), namespace, wire=args.wire, dds_prefix=args.dds_prefix)
-        topics = {"odom": args.odom_topic, "scan": args.scan_topic, "cmd_vel": args.cmd_vel_topic}
-        stamped = args.cmd_vel_type == "twist-stamped"
         if args.role == "mirror":
             return MirrorBridge(shell, node, topics, stamped)
         robot = RobotBridge(shell, node, topics, stamped, args.controller, obstacle_map, args.scan_offset_x)

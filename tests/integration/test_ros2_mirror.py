@@ -167,3 +167,42 @@ def test_the_mirror_shows_a_run_to_a_ros2_subscriber_with_rmw_zenohs_wire(env, r
     with capsys.disabled():
         counts = ", ".join(f"{name} seq 1..{len(received)}" for name, received in samples.items())
         print(f"\n[mirror, paper_obstacle x4] {summary.steps} steps; no gaps: {counts}; GIDs = XXH3 of the MP tokens")
+
+
+def test_a_fleet_is_mirrored_robot_by_robot_each_under_its_own_ros_namespace(env, router, processes, capsys):
+    robots = ("r1", "r2")
+    odom_keys = {name: f"0/{name}/odom/" + KEYS["odom"].split("/", 2)[2] for name in robots}  # 0/r1/odom/<type>/<hash>
+    received = {name: [] for name in robots}
+    lock = threading.Lock()
+    tokens: set[str] = set()
+    with GraphWatcher.open(router, mode="client") as watcher:
+        session = watcher.transport.session
+
+        def on_odom(name, sample):
+            with lock:
+                received[name].append(sample.payload.to_bytes())
+
+        for name, key in odom_keys.items():
+            session.declare_subscriber(key, lambda s, name=name: on_odom(name, s))
+        session.liveliness().declare_subscriber("@ros2_lv/0/**", lambda s: tokens.add(str(s.key_expr)), history=True)
+        processes.start("ros2", apfnav_argv("ros2", "fleet_swap2", "--connect", router))
+        watcher.wait_until(lambda _w: len([t for t in tokens if "/NN/" in t]) >= 2, what="both robots' nodes")
+        rc, summary, stderr = run_launcher(env, "fleet_swap2", "--speed", "4", "--connect", router)
+        assert rc == 0, stderr[-2000:]
+
+        def caught_up(_w):  # each robot's last odometry (at rest at its final pose) has come through
+            with lock:
+                last = {name: decode_odometry(samples[-1]) if samples else None for name, samples in received.items()}
+            return all(
+                odom is not None and odom["v"] == 0.0 and odom["x"] == pytest.approx(summary.robots[n].final_x)
+                for n, odom in last.items()
+            )
+
+        watcher.wait_until(caught_up, timeout_s=20.0, what="every robot's last odometry mirrored")
+    nodes = sorted(t for t in tokens if "/NN/" in t)
+    assert [t.rsplit("/", 2)[1:] for t in nodes] == [["%r1", "apfnav_bridge"], ["%r2", "apfnav_bridge"]]
+    assert len({t.split("/")[3] for t in nodes}) == 2  # distinct node ids in the one session
+    for name in robots:
+        assert len(received[name]) >= summary.robots[name].steps and decode_odometry(received[name][0])["stamp"] == 0
+    with capsys.disabled():
+        print("\n[mirror, fleet_swap2 x4] " + ", ".join(f"/{n}/odom {len(received[n])} samples" for n in robots))
