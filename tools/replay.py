@@ -32,6 +32,7 @@ from apfnav.common.bag import Bag, BagError, BagMessage, read_bag, remap, select
 from apfnav.common.codec import DESIRED_POSE, ODOMETRY, TWIST, InvalidMessageError, codec_for_key
 from apfnav.common.keys import Keys
 from apfnav.common.processes import ProcessGroup
+from apfnav.common.scenario import ScenarioError, parse_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
 from apfnav.common.transport import Publisher, ZenohTransport
 from apfnav.common.zenoh_session import (
@@ -214,6 +215,15 @@ class Lockstep:
     def __init__(self, bag: Bag, args: argparse.Namespace) -> None:
         if bag.scenario_toml is None:
             raise BagError("the bag has no scenario.toml (record with --scenario, or with apfnav run --bag)")
+        try:
+            world = parse_world(bag.scenario_toml, "the bag's scenario.toml", "toml")
+        except ScenarioError as exc:
+            raise BagError(str(exc)) from None
+        if not world.solo:
+            raise BagError(
+                f"the regression replay runs one robot; this bag is a fleet's ({len(world.names)} robots): "
+                "replay it onto the bus without --lockstep"
+            )
         self.bag, self.args = bag, args
         self.check = AnswerCheck(bag)
         self.namespace = bag.namespace or "robot"
@@ -292,6 +302,7 @@ def main(args: argparse.Namespace) -> int:
         plan = schedule(select(bag.messages, args.keys, args.exclude), args.rate, args.start_offset)
         if not plan and not args.lockstep:
             raise BagError("nothing to replay (check --keys, --exclude and --start-offset)")
+        lockstep = Lockstep(bag, args) if args.lockstep else None  # its refusals before anything starts
     except (BagError, ConfigError, ValueError) as exc:
         print(f"apfnav replay: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -301,17 +312,12 @@ def main(args: argparse.Namespace) -> int:
         if not given_router_endpoints(args):
             router = start_router(group)
             options = dataclasses.replace(options, connect=(router.endpoint,))
-        if args.lockstep:
-            return _lockstep(bag, args, group, options)
+        if lockstep is not None:
+            return _lockstep(lockstep, bag, group, options)
         return _timed(bag, plan, args, options)
 
 
-def _lockstep(bag: Bag, args: argparse.Namespace, group: ProcessGroup, options) -> int:  # noqa: ANN001
-    try:
-        lockstep = Lockstep(bag, args)
-    except BagError as exc:
-        print(f"apfnav replay: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+def _lockstep(lockstep: Lockstep, bag: Bag, group: ProcessGroup, options) -> int:  # noqa: ANN001
     with tempfile.TemporaryDirectory(prefix="apfnav-replay-") as tmp:
         scenario = Path(tmp) / "scenario.toml"
         scenario.write_bytes(bag.scenario_toml or b"")

@@ -288,6 +288,9 @@ def test_a_fleet_recorded_with_bag_has_every_robot_s_channels_and_replays_onto_a
     for name in summary.robots:
         recorded = [m.payload for m in read.messages if m.key == f"fleet/{name}/odom"]
         assert [m.payload for m in replayed if m.key == f"replayed/{name}/odom"] == recorded
+    refused = apfnav("replay", str(path), "--lockstep")  # the regression replay runs one robot: said in a line
+    assert refused.returncode == 2 and "this bag is a fleet's (2 robots)" in refused.stderr
+    assert refused.stderr.strip().count("\n") == 0
     pytest.importorskip("rerun", reason="the viewer extra (pip install 'apfnav[viewer]')")
     from apfnav.tools.report import read_recording
 
