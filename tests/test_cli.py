@@ -41,3 +41,18 @@ def test_bag_commands_without_the_bag_extra_say_how_to_install_it():
         assert done.stderr.strip().splitlines() == [
             f"apfnav {command[0]}: bags need the bag extra (mcap is missing): pip install 'apfnav[bag]'"
         ]
+
+
+def test_a_run_that_ended_without_the_sim_s_summary_is_summarised_by_the_world_s_own_builder():
+    from apfnav.common.messages import Odometry
+    from apfnav.common.scenario import load_world
+    from apfnav.tools.run import error_summary
+
+    last = Odometry(stamp=3.0, x=2.0, y=1.5, theta=0.4)
+    alone = error_summary(load_world("paper_obstacle"), "apf exited early", 4.0, last, "lockstep")
+    assert (alone.outcome, alone.detail, alone.clock) == ("error", "apf exited early", "lockstep")
+    assert (alone.final_x, alone.final_y, alone.sim_time_s, alone.steps) == (2.0, 1.5, 3.0, 150)  # where it was
+    assert alone.robots is None and alone.min_clearance_m is None
+    fleet = error_summary(load_world("fleet_swap2"), "stopped by signal", 1.0, None)
+    assert fleet.outcome == "error" and set(fleet.robots) == {"r1", "r2"}
+    assert all(robot.outcome == "error" and robot.steps == 0 for robot in fleet.robots.values())

@@ -46,6 +46,7 @@ from apfnav.common.zenoh_session import (
 )
 from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import GraphSettings
+from apfnav.services.sim.world import WorldSim
 from apfnav.tools.launch import member_argv, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
@@ -159,32 +160,18 @@ class Observer:
         )
 
 
-def error_summary(scenario: Scenario | Fleet, detail: str, wall_s: float, last: Odometry | None) -> RunSummary:
-    """The summary of a run that ended without the sim's: the last odometry seen (or the start) as its end
-    (a fleet's: its first robot's start, with no per-robot summaries)."""
-    if not scenario.solo:
-        first = scenario.member(scenario.names[0])
-        return msgspec.structs.replace(error_summary(first, detail, wall_s, None), scenario=scenario.name)
-    x, y, theta = (last.x, last.y, last.theta) if last else (scenario.start.x, scenario.start.y, scenario.start.theta)
-    return RunSummary(
-        scenario=scenario.name,
-        outcome="error",
-        time_to_goal_s=None,
-        sim_time_s=last.stamp if last else 0.0,
-        path_length_m=0.0,
-        min_clearance_m=None,
-        final_position_error_m=math.hypot(x - scenario.goal.x, y - scenario.goal.y),
-        final_heading_rad=theta,
-        final_x=x,
-        final_y=y,
-        collisions=0,
-        stalls=0,
-        steps=0,
-        wall_time_s=round(wall_s, 3),
-        steps_per_s=0.0,
-        loop_latency_us=None,
-        detail=detail,
-    )
+def error_summary(
+    world: Scenario | Fleet, detail: str, wall_s: float, last: Odometry | None, clock: str = "realtime"
+) -> RunSummary:
+    """The summary of a run that ended without the sim's, by the world's own summary builder: every run
+    ended in an error where it started, or a lone robot where its last odometry seen put it."""
+    sim = WorldSim(world)
+    if last is not None and sim.solo:
+        robot = sim.robots[SOLO]
+        robot.state.x, robot.state.y, robot.state.theta = last.x, last.y, last.theta
+        robot.step_index = sim.step_index = round(last.stamp / sim.config.period_s)
+    sim.end_all("error", detail)
+    return sim.summary(wall_time_s=wall_s, clock=clock, speed=0.0 if clock == "lockstep" else 1.0)
 
 
 def _metres(value: float | None) -> str:
@@ -333,7 +320,8 @@ class Launch:
             return msgspec.structs.replace(summary, detail=self.stop_reason)
         last = self.observer.latest if self.observer else None
         wall = time.perf_counter() - self.started
-        return error_summary(self.scenario, self.stop_reason or "the sim ended without a summary", wall, last)
+        detail = self.stop_reason or "the sim ended without a summary"
+        return error_summary(self.scenario, detail, wall, last, "lockstep" if self.args.lockstep else "realtime")
 
     def run(self) -> RunSummary:
         with tempfile.TemporaryDirectory(prefix="apfnav-run-") as tmp, self.group:
