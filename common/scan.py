@@ -242,9 +242,9 @@ class ScanPlacer:
     keeps lockstep runs deterministic without relying on the order of two keys, and costs one
     control period (20 ms) of latency on a 5 Hz sensor. What it does rely on is that scan k is here
     before odometry k + 1: the sim puts them in that order, and the transport hands a session's
-    samples over in the order they came (:meth:`~apfnav.common.transport.ZenohTransport.subscribe`). (S5) for a placed scan is worked out
-    when the next scan arrives and reported with the next placement, so the odometry handler
-    does only the rotation into the world.
+    samples over in the order they came (:meth:`~apfnav.common.transport.ZenohTransport.subscribe`).
+    (S5) for a placed scan is worked out when the next scan arrives and reported with the next
+    placement, so the odometry handler does only the rotation into the world.
     """
 
     def __init__(self, reach_m: float, buffer: int = 64) -> None:
