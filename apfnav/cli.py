@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -76,10 +77,20 @@ def _main(module, parser: argparse.ArgumentParser, argv: Sequence[str] | None) -
     return module.main(args)
 
 
+#: A command whose reader closed the pipe (``apfnav run --json | head -c 1``) exits as a program killed by
+#: SIGPIPE does, 128 + 13, instead of with a traceback.
+EXIT_BROKEN_PIPE = 141
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in COMMANDS:
-        return run_command(argv[0], argv[1:])
+        try:
+            return run_command(argv[0], argv[1:])
+        except BrokenPipeError:
+            # Later writes (and the interpreter's last flush) go nowhere instead of raising again.
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return EXIT_BROKEN_PIPE
     try:
         build_parser().parse_args(argv)  # no valid command: prints the usage, or --help
     except SystemExit as exc:

@@ -41,6 +41,7 @@ def main(args: argparse.Namespace) -> int:
     with session:
         listen = ", ".join(options.listen) or "tcp/127.0.0.1:7447"
         log.info("router %s listening on %s", session.zid(), listen)
-        print(f"apfnav router listening on {listen}", flush=True)
+        # On stderr: a launcher's stdout is its result (apfnav run --json | jq), and children share it.
+        print(f"apfnav router listening on {listen}", file=sys.stderr, flush=True)
         stop.wait()
     return 0

@@ -105,6 +105,8 @@ def run_launcher(env, *args: str, timeout_s: float = 240.0) -> tuple[int, RunSum
         stdin=subprocess.DEVNULL,
     )
     lines = done.stdout.strip().splitlines()
+    # With --json stdout is the summary and nothing else (apfnav run --json | jq), whatever the children print.
+    assert len(lines) <= 1, f"stdout is more than the summary: {done.stdout[:2000]!r}"
     return done.returncode, summary_from_json(lines[-1]) if lines else None, done.stderr
 
 

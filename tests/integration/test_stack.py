@@ -162,3 +162,22 @@ def test_each_service_by_hand_against_one_router(env, router, processes, tmp_pat
         assert sim.returncode == 0, (episode, sim.stderr[-2000:])
         summary = summary_from_json(summary_path.read_bytes())
         assert summary.outcome == "reached" and summary.steps > 500, (episode, summary)
+
+
+def test_json_output_pipes_into_a_reader_and_a_closed_pipe_is_no_traceback(env):
+    """``apfnav run --json | jq``: stdout is the summary alone (the router it starts speaks on stderr);
+    a reader that closes early gets 141, as a program killed by SIGPIPE, and no traceback."""
+    run = [sys.executable, "-m", "apfnav", "run", "paper_no_obstacle", "--lockstep", "--json"]
+    whole = subprocess.run(run, env=env, capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    assert summary_from_json(whole.stdout).outcome == "reached"  # the whole of stdout is one JSON object
+    assert "apfnav router listening on" in whole.stderr
+    piped = subprocess.run(
+        ["bash", "-c", 'set -o pipefail; "$@" | true', "bash", *run],  # true: closed before the summary
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        stdin=subprocess.DEVNULL,
+    )
+    assert piped.returncode == 141 and "Traceback" not in piped.stderr and "BrokenPipe" not in piped.stderr
