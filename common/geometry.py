@@ -67,6 +67,13 @@ def segment_clearances(
     return dist - body_radius_m, dx / safe, dy / safe
 
 
+def inside_circles(xs: np.ndarray, ys: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """Per point (xs, ys): does it lie strictly inside any of ``circles``, (x, y, radius) rows?"""
+    dx = np.asarray(xs, dtype=float)[:, None] - circles[None, :, 0]
+    dy = np.asarray(ys, dtype=float)[:, None] - circles[None, :, 1]
+    return np.any(dx * dx + dy * dy < circles[None, :, 2] ** 2, axis=1)
+
+
 def bounds_clearance(x: float, y: float, workspace: Workspace, body_radius_m: float) -> float:
     """(G3): clearance of the body to the nearest workspace bound (negative: outside)."""
     ws = workspace

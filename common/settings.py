@@ -16,6 +16,7 @@ are flags of their own here, added once per command.
 from __future__ import annotations
 
 import argparse
+import operator
 import types
 import typing
 from collections.abc import Callable, Iterable
@@ -92,21 +93,20 @@ def _meta(metas: list[msgspec.Meta], name: str) -> Any:
     return next((getattr(m, name) for m in metas if getattr(m, name) is not None), None)
 
 
+#: msgspec's numeric bounds, as the check each makes and the words that say it.
+_BOUNDS = (("ge", operator.ge, ">="), ("gt", operator.gt, ">"), ("le", operator.le, "<="), ("lt", operator.lt, "<"))
+
+
 def _number_parser(metas: list[msgspec.Meta], allow_none: bool) -> Callable[[str], float | None]:
-    lo_incl, lo_excl, hi_incl, hi_excl = (_meta(metas, bound) for bound in ("ge", "gt", "le", "lt"))
+    checks = [(bound, test, says) for name, test, says in _BOUNDS if (bound := _meta(metas, name)) is not None]
 
     def parse(text: str) -> float | None:
         if allow_none and text.strip().lower() == "none":
             return None
         value = finite_float(text)
-        for ok, says in (
-            (lo_incl is None or value >= lo_incl, f">= {lo_incl:g}" if lo_incl is not None else ""),
-            (lo_excl is None or value > lo_excl, f"> {lo_excl:g}" if lo_excl is not None else ""),
-            (hi_incl is None or value <= hi_incl, f"<= {hi_incl:g}" if hi_incl is not None else ""),
-            (hi_excl is None or value < hi_excl, f"< {hi_excl:g}" if hi_excl is not None else ""),
-        ):
-            if not ok:
-                raise argparse.ArgumentTypeError(f"{text!r} must be {says}")
+        for bound, test, says in checks:
+            if not test(value, bound):
+                raise argparse.ArgumentTypeError(f"{text!r} must be {says} {bound:g}")
         return value
 
     return parse

@@ -96,8 +96,7 @@ class RobotLoop:
         controller = settings.controller.controller(scenario.robot_radius)
         source = settings.obstacle_source
         planning = Planning(planner, source, scenario.workspace, neighbours)
-        loop = cls(planning, CommandMatcher(controller), None)  # type: ignore[arg-type]
-        loop.monitor = monitor_feed(controller.monitor, source)
+        loop = cls(planning, CommandMatcher(controller), monitor_feed(controller.monitor, source))
         loop.matcher.planner_alive = True  # the planner is in this process
         goal, obstacle_map = scenario.goal_message(), scenario.obstacle_map()
         loop.planning.on_goal(goal)

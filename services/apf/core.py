@@ -36,7 +36,7 @@ from apfnav.common.field import (
     subgoal_pull,
     vortex_force,
 )
-from apfnav.common.geometry import circle_clearances
+from apfnav.common.geometry import circle_clearances, inside_circles
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, Workspace
 from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
@@ -243,8 +243,7 @@ class ApfPlanner:
         robots = None
         if self._neighbours.size:  # a fleet's other robots push by (F1)-(F3): their returns are theirs
             robots = np.column_stack([self._neighbours[:, :2], self._neighbours[:, 4] + ROBOT_RETURN_M])
-            dx, dy = xs[:, None] - robots[None, :, 0], ys[:, None] - robots[None, :, 1]
-            keep = ~np.any(dx * dx + dy * dy < robots[None, :, 2] ** 2, axis=1)
+            keep = ~inside_circles(xs, ys, robots)
             xs, ys = xs[keep], ys[keep]
         radii = np.zeros(len(xs))
         if self.route is not None:

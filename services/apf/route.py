@@ -38,6 +38,7 @@ from typing import Literal
 
 import numpy as np
 
+from apfnav.common.geometry import inside_circles
 from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
 
 
@@ -206,8 +207,7 @@ class ScanGrid(Grid):
             finite = np.isfinite(ranges)
             hx = ox + np.where(finite, ranges, 0.0) * np.cos(angles)
             hy = oy + np.where(finite, ranges, 0.0) * np.sin(angles)
-            dx, dy = hx[:, None] - exclude[None, :, 0], hy[:, None] - exclude[None, :, 1]
-            on_body = finite & np.any(dx * dx + dy * dy < exclude[None, :, 2] ** 2, axis=1)
+            on_body = finite & inside_circles(hx, hy, exclude)
             ranges = np.where(on_body, -np.inf, ranges)
         hit = np.isfinite(ranges)
         # A beam with no return saw free space out to the range limit; one too near saw nothing.
