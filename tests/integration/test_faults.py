@@ -62,8 +62,8 @@ def test_killed_service_stops_the_robot_within_half_a_second_and_the_run_recover
         sim = start_sim(processes, connection, tmp_path / "summary.json")
         watcher.wait_until(lambda w: w.samples and w.samples[-1][0] > 5.0 and w.samples[-1][1] > 0.1)
         victim_argv = processes.get(victim).popen.args
+        killed_at, _ = watcher.latest()  # read first: the delay measured is an upper bound
         processes.get(victim).kill()  # SIGKILL: no goodbye
-        killed_at, _ = watcher.latest()
         stopped_at = watcher.wait_until(
             lambda w: next((t for t, v in w.samples if t > killed_at and v == 0.0), None), timeout_s=20.0
         )

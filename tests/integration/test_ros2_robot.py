@@ -118,8 +118,10 @@ def test_killing_the_controller_stops_the_standin_within_half_a_second(router, p
         drive, clock = Drive(watcher), RobotClock(watcher)
         start_robot(processes, router, "map", record=record)
         watcher.wait_until(lambda _w: drive.odoms and drive.odoms[-1].v > 0.15, timeout_s=60.0, what="moving")
+        # Read before the kill: the stand-in stamps a command with its current tick, so a clock read
+        # after kill() returns may already be a tick past the liveliness stop and filter it out.
+        killed_at = clock.latest
         processes.get("lyapunov").kill()
-        killed_at = clock.latest  # the robot's clock when the controller died
         watcher.wait_until(lambda _w: clock.latest > killed_at + 1.0, what="a second more of robot time")
         processes.get("standin").stop()
     received = json.loads(record.read_text())["commands"]
