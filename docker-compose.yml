@@ -30,7 +30,7 @@ services:
 
   apf:
     <<: *apfnav
-    command: ["apf", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
+    command: ["apf", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
     depends_on:
       router:
         condition: service_healthy
@@ -42,7 +42,7 @@ services:
 
   lyapunov:
     <<: *apfnav
-    command: ["lyapunov", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
+    command: ["lyapunov", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
     depends_on:
       router:
         condition: service_healthy
@@ -54,7 +54,7 @@ services:
 
   bridge:
     <<: *apfnav
-    command: ["bridge", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client",
+    command: ["bridge", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client",
               "--save", "/recordings/run.rrd"]
     volumes:
       - recordings:/recordings
@@ -106,7 +106,7 @@ services:
   recorder:
     <<: *apfnav
     profiles: ["bag"]
-    command: ["record", "/recordings/run.mcap", "--scenario", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
+    command: ["record", "/recordings/run.mcap", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
     volumes:
       - recordings:/recordings
     depends_on:

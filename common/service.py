@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
 import threading
 import time
@@ -24,14 +23,24 @@ from typing import TypeVar
 
 import msgspec
 
+from .argtypes import renamed
 from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
 from .messages import Goal, LatencyPercentiles, ServiceState, Status
 from .scenario import WAFFLE_PI_RADIUS_M, Scenario, ScenarioError, load_scenario
 from .settings import add_obstacle_arguments, add_profile_argument, add_struct_arguments
+from .signals import StopSignals
 from .stats import percentiles_us
 from .transport import Publisher, Transport, ZenohTransport
-from .zenoh_session import ConfigError, ConnectionOptions, add_connection_args, open_session, options_from_args
+from .zenoh_session import (
+    ConfigError,
+    ConnectionOptions,
+    add_connection_args,
+    met_anyone,
+    no_router,
+    open_session,
+    options_from_args,
+)
 
 T = TypeVar("T")
 
@@ -194,6 +203,8 @@ class ServiceShell:
         self.log = setup_logging(name)
         self.board = StatusBoard(name)
         self.stop_event = threading.Event()
+        self.endpoints: tuple[str, ...] = ()  # the routers it was told to connect to
+        self.signals = StopSignals(self.stop_event)  # installed by install_signal_handlers
         self._rate_limited = RateLimitedLog(self.log)
         self._status_publisher = transport.publisher(keys.status(name), express=False)
 
@@ -202,18 +213,16 @@ class ServiceShell:
         """A shell on a new Zenoh session for ``options``."""
         log = setup_logging(name)
         log.info("connecting (%s mode) to %s", options.mode, ", ".join(options.connect) or "nothing")
-        return cls(name, ZenohTransport(open_session(options)), keys)
+        shell = cls(name, ZenohTransport(open_session(options)), keys)
+        shell.endpoints = options.connect
+        return shell
 
     # -- lifecycle -----------------------------------------------------------
     def install_signal_handlers(self) -> None:
-        """SIGINT and SIGTERM set the stop event (call from the main thread)."""
-
-        def _stop(signum: int, _frame: object) -> None:
-            self.log.info("signal %d: stopping", signum)
-            self.stop_event.set()
-
-        signal.signal(signal.SIGTERM, _stop)
-        signal.signal(signal.SIGINT, _stop)
+        """SIGINT and SIGTERM set the stop event (call from the main thread); ``signals.exit_status()``
+        then tells the status the command ends with (128 + N after signal N)."""
+        self.signals = StopSignals(self.stop_event, lambda signum: self.log.info("signal %d: stopping", signum))
+        self.signals.install()
 
     def start_status(self, period_s: float = STATUS_PERIOD_S) -> None:
         """Declare the liveliness token, publish status now and every ``period_s`` until stopped.
@@ -384,17 +393,23 @@ class ServiceSetup:
 
 
 def add_scenario_argument(parser: argparse.ArgumentParser, default: str | None = None, what: str = "") -> None:
-    """The scenario, one spelling for every command: ``apfnav NAME SCENARIO``, ``--scenario SCENARIO`` too."""
+    """The scenario, one spelling for every command: ``apfnav NAME SCENARIO`` (the former ``--scenario``
+    still works, with a note)."""
     # The positional's SUPPRESS keeps an absent positional from overwriting a given --scenario.
-    text = f"scenario file or shipped name{what}" + (f" (default {default})" if default else "")
+    text = f"scenario file or shipped name (apfnav scenarios lists them){what}" + (
+        f" (default {default})" if default else ""
+    )
     parser.add_argument("scenario", nargs="?", default=argparse.SUPPRESS, metavar="SCENARIO", help=text)
-    parser.add_argument("--scenario", dest="scenario", default=default, metavar="SCENARIO", help="the same, as a flag")
+    renamed(parser, "--scenario", "scenario", default=default)
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
-    """A planning member's scenario (goal, tolerance and body radius from it) and ``--robot-radius``."""
+    """A planning member's scenario (goal, tolerance and body radius from it) and ``--robot-radius-m``."""
     add_scenario_argument(parser, what=": the goal, tolerance and robot radius come from it")
-    parser.add_argument("--robot-radius", type=float, help="body radius, m (default: the scenario's, or 0.22)")
+    parser.add_argument(
+        "--robot-radius-m", dest="robot_radius", type=float, help="body radius, m (default: the scenario's, or 0.22)"
+    )
+    renamed(parser, "--robot-radius", "--robot-radius-m")
 
 
 def add_member_arguments(parser: argparse.ArgumentParser, settings: type[msgspec.Struct]) -> None:
@@ -421,7 +436,7 @@ def run_service(
         scenario = load_scenario(args.scenario) if args.scenario else None
         radius = args.robot_radius or (scenario.robot_radius if scenario else WAFFLE_PI_RADIUS_M)
         if not 0.0 < radius < 100.0:
-            raise ValueError(f"--robot-radius {radius} must be in (0, 100) m")
+            raise ValueError(f"--robot-radius-m {radius} must be in (0, 100) m")
         setup = ServiceSetup(
             options=options_from_args(args, identity=name),
             keys=Keys(args.ns),
@@ -436,7 +451,33 @@ def run_service(
         shell.install_signal_handlers()
         build(shell, setup)
         shell.start_status()
+        threading.Thread(target=_warn_while_alone, args=(shell,), name=f"{name}-alone", daemon=True).start()
         shell.stop_event.wait()
         if before_close is not None:
             before_close(shell)
-    return 0
+    return shell.signals.exit_status()
+
+
+#: How long a service may be linked to nobody before it says so (it keeps trying).
+ALONE_WARNING_S = 5.0
+
+
+def alone(shell: ServiceShell) -> str | None:
+    """Why ``shell`` hears nobody, when its session has met no router and no peer (None when it has):
+    the routers it tries, named, and what to do."""
+    session = getattr(shell.transport, "session", None)
+    if session is None or met_anyone(session):
+        return None
+    return no_router(shell.endpoints)
+
+
+def _warn_while_alone(shell: ServiceShell) -> None:
+    if not shell.stop_event.wait(ALONE_WARNING_S) and (reason := alone(shell)) is not None:
+        shell.log.warning("%s; still trying", reason)
+
+
+def heard_nothing(shell: ServiceShell, what: str) -> str:
+    """The line a listening tool (record, bridge) ends with when nothing came: nobody to hear, or nothing
+    published on ``what``."""
+    return alone(shell) or f"nothing was published on {what}"
+

@@ -7,7 +7,8 @@ the argv that gives it, so a field is written once: its name is the flag (``q_st
 ``--q-star-m``), its ``msgspec.Meta(description=...)`` the help, its type and bounds the
 check. A bool defaulting to True is switched off by ``--no-NAME``; one defaulting to
 False on by ``--NAME``; ``float | None`` with a default takes ``none`` for None. A
-field's former spelling is kept as an alias (``Meta(extra={"aliases": [...]})``).
+field's former spelling is still accepted, hidden from ``--help`` and noted on stderr when used
+(``Meta(extra={"aliases": [...]})``).
 
 The profile and the obstacle source are shared by planner and controller, so they
 are flags of their own here, added once per command.
@@ -24,7 +25,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
-from .argtypes import finite_float
+from .argtypes import finite_float, renamed
 from .obstacles import OBSTACLE_SOURCES, ObstacleSource
 
 S = TypeVar("S", bound=msgspec.Struct)
@@ -141,28 +142,25 @@ def add_struct_arguments(
         aliases = list((_meta(metas, "extra") or {}).get("aliases", ()))
         default = getattr(shown, field.name)
         dest = {"dest": field.name, "default": argparse.SUPPRESS}
+        flag = flag_of("no_" + field.name) if base is bool and field.default is True else flag_of(field.name)
         if base is bool:
-            if field.default is True:
-                parser.add_argument(flag_of("no_" + field.name), *aliases, action="store_false", help=text, **dest)
-            else:
-                parser.add_argument(flag_of(field.name), *aliases, action="store_true", help=text, **dest)
-            continue
-        if typing.get_origin(base) is Literal:
-            choices = typing.get_args(base)
-            shows = f"{text} (default {default})"
-            parser.add_argument(flag_of(field.name), *aliases, choices=choices, help=shows, **dest)
+            action = "store_false" if field.default is True else "store_true"
+            parser.add_argument(flag, action=action, help=text, **dest)
+        elif typing.get_origin(base) is Literal:
+            parser.add_argument(flag, choices=typing.get_args(base), help=f"{text} (default {default})", **dest)
         elif base in (float, int):
             shows = "the profile's" if default is None and allow_none else default
             parser.add_argument(
-                flag_of(field.name),
-                *aliases,
+                flag,
                 type=_number_parser(metas, allow_none),
                 metavar="NONE|X" if allow_none and field.default is not None else "X",
                 help=f"{text} (default {shows})",
                 **dest,
             )
         else:
-            parser.add_argument(flag_of(field.name), *aliases, help=f"{text} (default {default})", **dest)
+            parser.add_argument(flag, help=f"{text} (default {default})", **dest)
+        for alias in aliases:
+            renamed(parser, alias, flag)
 
 
 def struct_from_args(struct_type: type[S], args: argparse.Namespace, **fixed: object) -> S:
@@ -187,3 +185,15 @@ def struct_argv(settings: msgspec.Struct, *, skip: Iterable[str] = ()) -> list[s
             text = "none" if value is None else (repr(value) if isinstance(value, float) else str(value))
             argv += [flag_of(field.name), text]
     return argv
+
+
+def field_named(struct_type: type[msgspec.Struct], name: str) -> str | None:
+    """The field of ``struct_type`` that ``name`` means, however a user writes it: the field (``q_star_m``),
+    its flag (``--q-star-m``, ``q-star-m``) or a former spelling (``q_star``); None if none."""
+    wanted = name.strip().removeprefix("--").replace("-", "_")
+    hints = _hints(struct_type)
+    for field in msgspec.structs.fields(struct_type):
+        aliases = (_meta(_field_type(hints[field.name])[2], "extra") or {}).get("aliases", ())
+        if wanted == field.name or wanted in (a.removeprefix("--").replace("-", "_") for a in aliases):
+            return field.name
+    return None

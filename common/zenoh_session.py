@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -236,10 +238,65 @@ def build_config(options: ConnectionOptions) -> zenoh.Config:
     return config
 
 
+#: Where in Zenoh's Rust sources an error was raised (`` at /root/.cargo/.../orchestrator.rs:388.``): noise to a user.
+_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
+
+
+def session_error(options: ConnectionOptions, error: object) -> str:
+    """What went wrong opening a session, for a person: no Rust internals, and an unreachable router named
+    with what to do about it."""
+    text = _RUST_LOCATION.sub("", str(error)).strip()
+    if "Unable to connect to any of" in text:
+        return no_router(options.connect)
+    return f"cannot open a zenoh session ({options.mode}): {text}"
+
+
+def no_router(endpoints: tuple[str, ...]) -> str:
+    """The line saying no router answered at ``endpoints``, and what to do."""
+    where = ", ".join(endpoints) or "the default endpoint"
+    return f"no router at {where} (start one with apfnav router, or name it with --connect ENDPOINT)"
+
+
 def open_session(options: ConnectionOptions) -> zenoh.Session:
-    """Open a Zenoh session for ``options``; use it as a context manager."""
+    """Open a Zenoh session for ``options``; use it as a context manager. Raises :class:`ConfigError`
+    with a one-line message (:func:`session_error`)."""
     zenoh.try_init_log_from_env()
     try:
         return zenoh.open(build_config(options))
     except Exception as exc:
-        raise ConfigError(f"cannot open zenoh session ({options.mode}): {exc}") from None
+        raise ConfigError(session_error(options, exc)) from None
+
+
+def met_anyone(session: zenoh.Session) -> bool:
+    """Whether the session is linked to a router or a peer now."""
+    return bool(session.info.routers_zid() or session.info.peers_zid())
+
+
+def wait_for_network(session: zenoh.Session, options: ConnectionOptions, timeout_s: float) -> None:
+    """Wait until the session meets a router or a peer; :class:`ConfigError` naming the endpoints if it does
+    not within ``timeout_s`` (a tool that would otherwise talk to nobody and say yes)."""
+    deadline = time.monotonic() + timeout_s
+    while not met_anyone(session):
+        if time.monotonic() >= deadline:
+            raise ConfigError(no_router(options.connect))
+        time.sleep(0.05)
+
+
+def has_subscriber(publisher: object) -> bool:
+    """Whether a publisher has a subscriber now (a Zenoh publisher's matching status; True for a test
+    double without one)."""
+    status = getattr(publisher, "matching_status", None)
+    return True if status is None else bool(status.matching)
+
+
+def wait_matched(publishers: list, timeout_s: float) -> int:
+    """Wait until every publisher has a subscriber, or ``timeout_s``; how many had one at the end.
+
+    A new session's first puts reach only the subscribers it has heard of yet, so a tool that puts
+    once waits for this first."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        matched = sum(has_subscriber(p) for p in publishers)
+        if matched == len(publishers) or time.monotonic() >= deadline:
+            return matched
+        time.sleep(0.02)

@@ -121,4 +121,4 @@ def main(args: argparse.Namespace) -> int:
         summary = graph.run()
     if args.summary is not None:
         write_summary(args.summary, summary)
-    return 0 if summary.outcome == "reached" else 1
+    return shell.signals.exit_status(0 if summary.outcome == "reached" else 1)

@@ -304,4 +304,4 @@ def run_fleet_member(
         shell.start_status()
         shell.log.info("serving %d robots: %s", len(members.robots), ", ".join(members.robots))
         shell.stop_event.wait()
-    return 0
+    return shell.signals.exit_status()

@@ -229,7 +229,13 @@ def test_the_answer_check_finds_the_first_difference_and_says_what_it_is(tmp_pat
     check = AnswerCheck(bag.read_bag(tmp_path / "run.mcap"))
     assert check.answered(0.02) and not check.answered(0.5)
     assert check.compare(1, 0.02, "cmd_vel", encode(Twist(0.02, 0.2, 0.3))) is None
-    difference = check.compare(1, 0.02, "cmd_vel", encode(Twist(0.02, 0.2, 0.31)))
-    assert str(difference).startswith("first difference at step 1 (t=0.02 s) on cmd_vel: recorded stamp=0.02")
-    assert "omega=0.3," in difference.recorded and "omega=0.31," in difference.replayed
-    assert check.compare(1, 0.02, "desired_pose", None).replayed == "nothing"
+    difference = check.compare(1, 0.02, "cmd_vel", encode(Twist(0.02, 0.2, 0.31, d=1.25)))
+    # Only the fields that differ, a row each, their columns aligned under the header.
+    assert str(difference).splitlines() == [
+        "first difference at step 1 (t=0.02 s) on cmd_vel",
+        "  field  recorded  replayed",
+        "  omega  0.3       0.31",
+        "  d      0.0       1.25",
+    ]
+    missing = check.compare(1, 0.02, "desired_pose", None)
+    assert missing.replayed == "nothing" and missing.rows()[0][0] == "message" and missing.rows()[0][2] == "nothing"

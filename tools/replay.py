@@ -1,15 +1,17 @@
 """``apfnav replay FILE.mcap``: a bag back onto the bus, with its timing, or step by step into a fresh graph.
 
 Timed (default): every exact sample (see :mod:`apfnav.common.bag`) is put again on its key, moved to
-``--ns``, at its recorded arrival time scaled by ``--rate`` (``--rate 0``: as fast as possible);
-``--start-offset S`` skips the first S seconds, ``--loop`` starts again at the end. The recorded
-obstacle map is also served to late queries, as the sim does. A progress bar on a terminal.
+``--ns``, at its recorded arrival time scaled by ``--speed`` (``--speed 0``: as fast as possible);
+``--start-offset-s S`` skips the first S seconds, ``--loop`` starts again at the end. The recorded
+obstacle map is also served to late queries, as the sim does. A progress bar on a terminal. Exit 1
+when no subscriber heard any of it (naming the router, the replay's own when none was given).
 
 ``--lockstep`` (regression replay): starts a fresh ``apfnav apf`` and ``apfnav lyapunov`` from the one
 graph factory, with the bag's scenario and the planner/controller flags given here (``--k-rep 0.4``
 to try a gain), feeds them the recorded goal, map, scans and odometry one step at a time, and
 compares every desired pose and command they answer with the recorded ones, byte for byte. Exit 0
-when all are identical, 1 at the first difference (the step, its time, both values), 2 on bad input.
+when all are identical, 1 at the first difference (the step, its time, the fields that differ), 2 on
+bad input; a signal ends it with 128 + N.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import signal
 import sys
 import tempfile
 import threading
@@ -27,27 +28,32 @@ from pathlib import Path
 
 import msgspec
 
-from apfnav.common.argtypes import float_in
+from apfnav.common.argtypes import float_in, renamed
 from apfnav.common.bag import Bag, BagError, BagMessage, read_bag, remap, select
 from apfnav.common.codec import DESIRED_POSE, ODOMETRY, TWIST, InvalidMessageError, codec_for_key
 from apfnav.common.keys import Keys
 from apfnav.common.processes import ProcessGroup
 from apfnav.common.scenario import ScenarioError, parse_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
+from apfnav.common.signals import StopSignals
 from apfnav.common.transport import Publisher, ZenohTransport
 from apfnav.common.zenoh_session import (
     ConfigError,
+    ConnectionOptions,
     add_connection_args,
     connection_argv,
     given_router_endpoints,
+    has_subscriber,
     open_session,
     options_from_args,
+    wait_matched,
 )
 from apfnav.services.graph import add_settings_arguments, settings_from_args
 from apfnav.tools.launch import start_graph, start_router
 from apfnav.tools.progress import ProgressBar
 
 EXIT_IDENTICAL, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_NOBODY = 1  # a timed replay that reached no subscriber
 NON_NEGATIVE = float_in(0.0, 1e9)
 #: How long a step waits for the fresh graph's answer before the replay calls it missing.
 ANSWER_TIMEOUT_S = 10.0
@@ -80,21 +86,14 @@ class Bus:
         transport.serve(keys.obstacles, lambda: self._map)
 
     def wait_matched(self, keys: set[str], timeout_s: float) -> int:
-        """Declare the publishers of ``keys`` and wait until each has a subscriber, or ``timeout_s``.
+        """Declare the publishers of ``keys`` and wait until each has a subscriber, or ``timeout_s``
+        (:func:`wait_matched`: keys nobody subscribes to cost the timeout once). The number that had one."""
+        return wait_matched([self._publisher(key) for key in keys], timeout_s)
 
-        A new session's first puts go only to the subscribers it has heard of yet: without this the
-        first recorded samples could reach no one. Keys nobody subscribes to cost the timeout once.
-        The number of keys that had a subscriber.
-        """
-        publishers = [self._publisher(key) for key in keys]
-        deadline = time.monotonic() + timeout_s
-        matched = 0
-        while time.monotonic() < deadline:
-            matched = sum(_matched(publisher) for publisher in publishers)
-            if matched == len(publishers):
-                break
-            time.sleep(0.02)
-        return matched
+    @property
+    def heard(self) -> bool:
+        """Whether any of the replay's publishers has a subscriber now."""
+        return any(has_subscriber(p) for p in self._publishers.values())
 
     def _publisher(self, key: str) -> Publisher:
         if key not in self._publishers:  # every sample, as recorded: a full link delays the replay, never drops
@@ -105,11 +104,6 @@ class Bus:
         if key == self.keys.obstacles:
             self._map = payload
         self._publisher(key).put(payload)
-
-
-def _matched(publisher: object) -> bool:
-    status = getattr(publisher, "matching_status", None)  # a Zenoh publisher; the loopback bus has none
-    return True if status is None else bool(status.matching)
 
 
 def play(bus: Bus, plan: list[tuple[float, BagMessage]], bag: Bag, stop: threading.Event, bar: ProgressBar) -> int:
@@ -124,19 +118,38 @@ def play(bus: Bus, plan: list[tuple[float, BagMessage]], bag: Bag, stop: threadi
     return len(plan)
 
 
+#: A message as the difference shows it: its fields (name → repr), or what stands in for it
+#: ("nothing", "an invalid message (...)").
+Shown = dict[str, str] | str
+
+
 @dataclasses.dataclass(frozen=True)
 class Difference:
     step: int
     stamp_s: float
     key: str
-    recorded: str
-    replayed: str
+    recorded: Shown
+    replayed: Shown
+
+    def rows(self) -> list[tuple[str, str, str]]:
+        """(field, recorded, replayed) for each field that differs; one row for a missing or invalid message."""
+        if isinstance(self.recorded, str) or isinstance(self.replayed, str):
+            def whole(shown: Shown) -> str:
+                return shown if isinstance(shown, str) else ", ".join(f"{k}={v}" for k, v in shown.items())
+
+            return [("message", whole(self.recorded), whole(self.replayed))]
+        names = [*self.recorded, *(k for k in self.replayed if k not in self.recorded)]
+        return [
+            (name, self.recorded.get(name, "-"), self.replayed.get(name, "-"))
+            for name in names
+            if self.recorded.get(name) != self.replayed.get(name)
+        ]
 
     def __str__(self) -> str:
-        return (
-            f"first difference at step {self.step} (t={self.stamp_s:.2f} s) on {self.key}: "
-            f"recorded {self.recorded}, replayed {self.replayed}"
-        )
+        rows = [("field", "recorded", "replayed"), *self.rows()]
+        widths = [max(len(row[i]) for row in rows) for i in range(2)]
+        table = [f"  {name:<{widths[0]}}  {old:<{widths[1]}}  {new}".rstrip() for name, old, new in rows]
+        return "\n".join([f"first difference at step {self.step} (t={self.stamp_s:.2f} s) on {self.key}", *table])
 
 
 class AnswerCheck:
@@ -167,15 +180,15 @@ class AnswerCheck:
         return Difference(step, stamp_s, topic, describe(codec, recorded), describe(codec, payload))
 
 
-def describe(codec, payload: bytes | None) -> str:  # noqa: ANN001 - any Codec
-    """A message's fields for a person, or what is wrong with it."""
+def describe(codec, payload: bytes | None) -> Shown:  # noqa: ANN001 - any Codec
+    """A message's fields for a person, or what stands in for it."""
     if not payload:
         return "nothing"
     try:
         message = codec.decode(payload)
     except InvalidMessageError as exc:
         return f"an invalid message ({exc})"
-    return ", ".join(f"{k}={v!r}" for k, v in msgspec.structs.asdict(message).items() if k != "type")
+    return {k: repr(v) for k, v in msgspec.structs.asdict(message).items() if k != "type"}
 
 
 class Answers:
@@ -280,9 +293,13 @@ class Lockstep:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, metavar="FILE.mcap", help="a bag written by apfnav record")
-    parser.add_argument("--rate", type=NON_NEGATIVE, default=1.0, help="speed factor (0: as fast as possible)")
+    parser.add_argument(
+        "--speed", type=NON_NEGATIVE, default=1.0, metavar="X", help="real-time factor (0: as fast as possible)"
+    )
+    renamed(parser, "--rate", "--speed")
     parser.add_argument("--loop", action="store_true", help="start again at the end (until Ctrl-C)")
-    parser.add_argument("--start-offset", type=NON_NEGATIVE, default=0.0, metavar="S", help="skip the first S s")
+    parser.add_argument("--start-offset-s", type=NON_NEGATIVE, default=0.0, metavar="S", help="skip the first S s")
+    renamed(parser, "--start-offset", "--start-offset-s")
     parser.add_argument("--keys", nargs="+", default=[], metavar="KEYEXPR", help="replay only these (recorded keys)")
     parser.add_argument("--exclude", nargs="+", default=[], metavar="KEYEXPR", help="never replay these")
     regression = parser.add_argument_group("regression replay (--lockstep)")
@@ -299,7 +316,7 @@ def main(args: argparse.Namespace) -> int:
         options = options_from_args(args)
         if not bag.messages:
             raise BagError(f"{args.file}: no apfnav samples to replay (no exact channels)")
-        plan = schedule(select(bag.messages, args.keys, args.exclude), args.rate, args.start_offset)
+        plan = schedule(select(bag.messages, args.keys, args.exclude), args.speed, args.start_offset_s)
         if not plan and not args.lockstep:
             raise BagError("nothing to replay (check --keys, --exclude and --start-offset)")
         lockstep = Lockstep(bag, args) if args.lockstep else None  # its refusals before anything starts
@@ -309,12 +326,13 @@ def main(args: argparse.Namespace) -> int:
     env = dict(os.environ)
     env.setdefault(LOG_LEVEL_ENV, "WARNING")
     with ProcessGroup(env=env, stdout=sys.stderr.fileno()) as group:  # stdout: only the verdict
+        own_router = None
         if not given_router_endpoints(args):
-            router = start_router(group)
-            options = dataclasses.replace(options, connect=(router.endpoint,))
+            own_router = start_router(group)
+            options = dataclasses.replace(options, connect=(own_router.endpoint,))
         if lockstep is not None:
             return _lockstep(lockstep, bag, group, options)
-        return _timed(bag, plan, args, options)
+        return _timed(bag, plan, args, options, own_router.endpoint if own_router else None)
 
 
 def _lockstep(lockstep: Lockstep, bag: Bag, group: ProcessGroup, options) -> int:  # noqa: ANN001
@@ -327,26 +345,41 @@ def _lockstep(lockstep: Lockstep, bag: Bag, group: ProcessGroup, options) -> int
             print(f"apfnav replay: {exc}", file=sys.stderr)
             return EXIT_DIFFERENT
     if difference is not None:
-        print(f"apfnav replay: {difference} ({compared} steps identical before it)", flush=True)
+        head, _, table = str(difference).partition("\n")
+        print(f"apfnav replay: {head}, {compared} steps identical before it\n{table}", flush=True)
         return EXIT_DIFFERENT
     print(f"apfnav replay: {compared} steps: desired poses and commands identical to the recording", flush=True)
     return EXIT_IDENTICAL
 
 
-def _timed(bag: Bag, plan: list[tuple[float, BagMessage]], args: argparse.Namespace, options) -> int:  # noqa: ANN001
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+def _timed(
+    bag: Bag,
+    plan: list[tuple[float, BagMessage]],
+    args: argparse.Namespace,
+    options: ConnectionOptions,
+    own_router: str | None,
+) -> int:
+    """Play ``plan`` onto the bus; exit 1 when nobody subscribed to any replayed key all along
+    (``own_router``: the endpoint of the router replay started itself, when none was named)."""
+    signals = StopSignals().install()
+    stop = signals.event
     total = 0
     with open_session(options) as session:
         bus = Bus(ZenohTransport(session), Keys(options.namespace))
-        bus.wait_matched({remap(m.key, bag.namespace, bus.keys.namespace) for _, m in plan}, MATCH_TIMEOUT_S)
+        keys = {remap(m.key, bag.namespace, bus.keys.namespace) for _, m in plan}
+        heard = bus.wait_matched(keys, MATCH_TIMEOUT_S) > 0
         while not stop.is_set():
             bar = ProgressBar(len(plan))
             total += play(bus, plan, bag, stop, bar)
             bar.end()
+            heard = heard or bus.heard
             if not args.loop:
                 break
         stop.wait(0.5)  # let the last samples leave before the session closes
+    if not heard:
+        where = f"a router of its own ({own_router})" if own_router else ", ".join(options.connect)
+        advice = ": name the stack's router with --connect ENDPOINT" if own_router else ""
+        print(f"apfnav replay: nobody listened: {total} samples replayed onto {where}{advice}", file=sys.stderr)
+        return EXIT_NOBODY
     print(f"apfnav replay: {total} samples replayed from {args.file}", file=sys.stderr, flush=True)
-    return 0
+    return signals.exit_status()

@@ -6,7 +6,7 @@ repeatable, or ``$APFNAV_ROUTER``), then the graph from the one graph factory
 to the goal, speed) on stderr; when the sim ends the episode it reads the run
 summary the sim wrote, stops every child by PID and writes/prints the summary.
 A child that dies early, a wall-clock timeout or Ctrl-C ends the run with
-outcome ``error``. Exit status: 0 reached, 1 any other outcome, 2 bad input.
+outcome ``error``. Exit status: 0 reached, 1 any other outcome, 2 bad input, 128 + N after signal N (130: Ctrl-C).
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import dataclasses
 import importlib.util
 import math
 import os
-import signal
 import sys
 import tempfile
 import threading
@@ -25,15 +24,15 @@ from pathlib import Path
 
 import msgspec
 
-from apfnav.common.argtypes import positive_float
+from apfnav.common.argtypes import add_clock_arguments, positive_float, renamed
 from apfnav.common.codec import ODOMETRY, InvalidMessageError
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summary_to_json, write_summary
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
 from apfnav.common.scenario import DEFAULT_SCENARIO, SOLO, Fleet, Scenario, ScenarioError, load_world
-from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
-from apfnav.common.settings import add_obstacle_arguments, add_profile_argument
+from apfnav.common.service import LOG_LEVEL_ENV, AliveServices, add_scenario_argument
+from apfnav.common.signals import StopSignals
 from apfnav.common.transport import ZenohTransport
 from apfnav.common.zenoh_session import (
     ConfigError,
@@ -45,35 +44,39 @@ from apfnav.common.zenoh_session import (
     options_from_args,
 )
 from apfnav.services.fleet import world_namespace
-from apfnav.services.graph import GraphSettings
+from apfnav.services.graph import add_settings_arguments, settings_from_args
 from apfnav.services.sim.world import WorldSim
 from apfnav.tools.launch import member_argv, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
 
 
+class _NoRemedies(argparse.Action):
+    """The former ``--no-remedies``: both of the planner's remedies off, with a note."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # noqa: ANN001
+        print(f"{parser.prog}: --no-remedies is now --no-goal-factor --no-vortex", file=sys.stderr)
+        namespace.goal_factor = namespace.vortex = False
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "scenario",
-        nargs="?",
-        default=DEFAULT_SCENARIO,
-        help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})",
-    )
-    clock = parser.add_mutually_exclusive_group()
-    clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
-    clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
+    add_scenario_argument(parser, default=DEFAULT_SCENARIO)
+    add_clock_arguments(parser)
     parser.add_argument(
         "--composed", action="store_true", help="sim, planner and controller in one process (lockstep; bus unchanged)"
     )
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
-    parser.add_argument("--json", action="store_true", help="print the summary as the last stdout line")
-    parser.add_argument("--no-remedies", action="store_true", help="plain Khatib field: no Ge-Cui factor, no vortex")
-    add_profile_argument(parser)
-    add_obstacle_arguments(parser)
+    parser.add_argument("--json", action="store_true", help="print the summary JSON on stdout (nothing else there)")
     parser.add_argument(
-        "--wall-timeout-s",
+        "--timeout-s",
         type=positive_float,
+        metavar="S",
         help="give up after this many wall seconds (default: from the time limit and speed)",
+    )
+    renamed(parser, "--wall-timeout-s", "--timeout-s")
+    add_settings_arguments(parser.add_argument_group("graph settings (as sim, apf and lyapunov take them)"), sim=True)
+    parser.add_argument(
+        "--no-remedies", action=_NoRemedies, nargs=0, default=argparse.SUPPRESS, help=argparse.SUPPRESS
     )
     parser.add_argument("--record", type=Path, metavar="FILE.rrd", help="record the run to a Rerun file")
     parser.add_argument("--bag", type=Path, metavar="FILE.mcap", help="record the bus to an MCAP bag, from step 0")
@@ -178,23 +181,29 @@ def _metres(value: float | None) -> str:
     return "—" if value is None else f"{value:.4f} m"
 
 
+def _seconds(value: float | None, absent: str) -> str:
+    """Sim seconds, or ``absent``."""
+    return absent if value is None else f"{value} s"
+
+
 def format_summary(summary: RunSummary) -> str:
+    """The summary for a person: a line per figure, none saying ``None`` (a figure the run has not got is
+    left out or said in words)."""
     lat = summary.loop_latency_us
-    return "\n".join(
-        [
-            f"scenario         {summary.scenario}",
-            f"outcome          {summary.outcome}" + (f"  ({summary.detail})" if summary.detail else ""),
-            f"time to goal     {summary.time_to_goal_s} s (sim)",
-            f"sim time         {summary.sim_time_s} s",
-            f"path length      {summary.path_length_m:.3f} m",
-            f"min clearance    {_metres(summary.min_clearance_m)}",
-            f"final error      {_metres(summary.final_position_error_m)}",
-            f"collisions       {summary.collisions}   stalls {summary.stalls}",
-            f"steps/s          {summary.steps_per_s}   wall {summary.wall_time_s} s",
-            f"loop latency     p50 {lat and lat.p50} us  p99 {lat and lat.p99} us",
-            *_fleet_lines(summary),
-        ]
-    )
+    lines = [
+        f"scenario         {summary.scenario}",
+        f"outcome          {summary.outcome}" + (f"  ({summary.detail})" if summary.detail else ""),
+        f"time to goal     {_seconds(summary.time_to_goal_s, 'not reached')}",
+        f"sim time         {summary.sim_time_s} s",
+        f"path length      {summary.path_length_m:.3f} m",
+        f"min clearance    {_metres(summary.min_clearance_m)}",
+        f"final error      {_metres(summary.final_position_error_m)}",
+        f"collisions       {summary.collisions}   stalls {summary.stalls}",
+        f"steps/s          {summary.steps_per_s}   wall {summary.wall_time_s} s",
+    ]
+    if lat is not None:  # a loop in one process (composed) has no bus round trip to measure
+        lines.append(f"loop latency     p50 {lat.p50} us  p99 {lat.p99} us")
+    return "\n".join([*lines, *_fleet_lines(summary)])
 
 
 def _fleet_lines(summary: RunSummary) -> list[str]:
@@ -203,8 +212,8 @@ def _fleet_lines(summary: RunSummary) -> list[str]:
         return []
     lines = [f"robot contacts   {summary.robot_collisions}   robots {len(summary.robots)}"]
     for name, robot in summary.robots.items():
-        clearance = _metres(robot.min_clearance_m)
-        lines.append(f"  {name:<14} {robot.outcome:<11} at {robot.time_to_goal_s} s  min clearance {clearance}")
+        when, clearance = _seconds(robot.time_to_goal_s, "—"), _metres(robot.min_clearance_m)
+        lines.append(f"  {name:<14} {robot.outcome:<11} at {when}  min clearance {clearance}")
     return lines
 
 
@@ -225,7 +234,7 @@ class Launch:
         self.group = ProcessGroup(env=env)
         self.observer: Observer | None = None
 
-    def on_signal(self, signum: int, _frame: object) -> None:
+    def on_signal(self, signum: int) -> None:
         self.stop_reason = f"stopped by signal {signum}"
         self.stop.set()
 
@@ -248,15 +257,12 @@ class Launch:
         if self.watching:
             sinks = [*(["--save", str(args.record)] if args.record else []), *(["--spawn"] if args.view else [])]
             sinks += ["--serve"] if args.serve else []
-            self.group.start("bridge", apfnav_argv("bridge", "--scenario", scenario, *sinks, *connection))
+            self.group.start("bridge", apfnav_argv("bridge", scenario, *sinks, *connection))
             wait_for += self._wait_alive("rerun_bridge", "the Rerun bridge")  # record from the very first step
         if args.bag:
-            self.group.start("recorder", apfnav_argv("record", str(args.bag), "--scenario", scenario, *connection))
+            self.group.start("recorder", apfnav_argv("record", str(args.bag), scenario, *connection))
             wait_for += self._wait_alive("recorder", "the bag recorder")
-        if args.no_remedies:
-            settings = GraphSettings.without_remedies(args.obstacles, profile=args.profile)
-        else:
-            settings = GraphSettings.of_profile(args.profile, args.obstacles)
+        settings = settings_from_args(args, sim=True)
         if args.composed:  # one process; the launcher watches it under the sim's name
             argv = member_argv("composed", scenario, connection, settings, *wait_for, "--summary", str(summary_path))
             return self.group.start("sim", argv)
@@ -274,7 +280,7 @@ class Launch:
         """Until the sim exits, another child dies, the wall timeout passes or a signal comes; progress lines."""
         args = self.args
         speed = 20.0 if args.lockstep else args.speed  # lockstep runs at least this fast
-        wall_timeout = args.wall_timeout_s or self.scenario.time_limit_s / speed + 60.0
+        wall_timeout = args.timeout_s or self.scenario.time_limit_s / speed + 60.0
         next_line = time.monotonic() + 1.0
         while not self.stop.is_set() and sim.exited() is None:
             dead = self.group.first_exited(exclude=("sim",))
@@ -361,10 +367,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"apfnav run: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     launch = Launch(args, scenario, options)
-    signal.signal(signal.SIGINT, launch.on_signal)
-    signal.signal(signal.SIGTERM, launch.on_signal)
+    signals = StopSignals(on_signal=launch.on_signal).install()
     summary = launch.run()
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(summary_to_json(summary) if args.json else format_summary(summary), flush=True)
-    return EXIT_REACHED if summary.outcome == "reached" else EXIT_OTHER
+    return signals.exit_status(EXIT_REACHED if summary.outcome == "reached" else EXIT_OTHER)

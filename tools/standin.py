@@ -5,8 +5,9 @@ Written from docs/ros2-wire.md and the TurtleBot3 facts: node ``turtlebot3_node`
 wall clock since the epoch like a real robot) and ``scan`` (LDS-01, 5 Hz, SensorDataQoS), and
 subscribes ``cmd_vel`` (TwistStamped, as Jazzy's bringup does), with the tokens and attachments
 rmw_zenoh uses. Its body is the sim's Waffle Pi (limits, 1 m/s² acceleration, the firmware's
-500 ms command timeout), its world and lidar the scenario's. ``--record PATH`` writes every command
-it received, with the time of its own clock (the epoch seconds its odometry is stamped with), when it stops.
+500 ms command timeout; the sim's flags set them), its world and lidar the scenario's. ``--summary PATH``
+writes every command it received, with the time of its own clock (the epoch seconds its odometry is
+stamped with), when it stops.
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ import threading
 import time
 from pathlib import Path
 
-from apfnav.common.argtypes import positive_float
+from apfnav.common.argtypes import renamed
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Twist
 from apfnav.common.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
-from apfnav.common.service import ServiceShell
+from apfnav.common.service import ServiceShell, add_scenario_argument
+from apfnav.common.settings import add_struct_arguments, struct_from_args
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.ros2_bridge import mapping
 from apfnav.services.ros2_bridge.service import RosNode, add_ros_arguments
@@ -32,6 +34,8 @@ from apfnav.services.sim.core import SimConfig, WaffleSim
 
 SERVICE = "standin"
 NODE = "turtlebot3_node"
+#: The stand-in's body: the sim's Waffle Pi, publishing odometry at 30 Hz as TurtleBot3 does in simulation.
+STANDIN = SimConfig(rate_hz=30.0)
 
 
 class StandIn:
@@ -73,9 +77,13 @@ class StandIn:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help="its world: scenario file or name")
-    parser.add_argument("--rate-hz", type=positive_float, default=30.0, help="odometry rate (default 30)")
-    parser.add_argument("--record", type=Path, metavar="PATH", help="write the commands it received here (JSON)")
+    add_scenario_argument(parser, default=DEFAULT_SCENARIO, what=": its world")
+    add_struct_arguments(parser, SimConfig, defaults=STANDIN)
+    parser.set_defaults(rate_hz=STANDIN.rate_hz)  # a TurtleBot3 in simulation publishes odometry at 30 Hz
+    parser.add_argument(
+        "--summary", type=Path, metavar="PATH", help="write the commands it received here when it stops (JSON)"
+    )
+    renamed(parser, "--record", "--summary")
     add_ros_arguments(parser)
     add_connection_args(parser)
 
@@ -87,7 +95,7 @@ def main(args: argparse.Namespace) -> int:
     except (ScenarioError, ConfigError, ValueError) as exc:
         print(f"apfnav standin: {exc}", file=sys.stderr)
         return 2
-    sim = WaffleSim(scenario, SimConfig(rate_hz=args.rate_hz))
+    sim = WaffleSim(scenario, struct_from_args(SimConfig, args))
     with ServiceShell.connect(SERVICE, options, Keys(args.ns)) as shell:
         shell.install_signal_handlers()
         node = RosNode(shell, int(args.domain), "/", name=NODE, wire=args.wire, dds_prefix=args.dds_prefix)
@@ -95,6 +103,6 @@ def main(args: argparse.Namespace) -> int:
         shell.start_status()
         shell.set_state("running", f"a TurtleBot3 at {args.rate_hz:g} Hz in {scenario.name}")
         robot.run()
-        if args.record is not None:
-            args.record.write_text(json.dumps({"commands": robot.received, "rate_hz": args.rate_hz}))
-    return 0
+        if args.summary is not None:
+            args.summary.write_text(json.dumps({"commands": robot.received, "rate_hz": args.rate_hz}))
+    return shell.signals.exit_status()

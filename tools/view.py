@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 from apfnav.common.processes import ProcessGroup
+from apfnav.common.signals import StopSignals
 from apfnav.services.rerun_bridge.service import disable_rerun_analytics, rerun_executable, start_server
 
 
@@ -29,12 +28,11 @@ def main(args: argparse.Namespace) -> int:
     if args.spawn:
         disable_rerun_analytics()
         return subprocess.call([rerun_executable(), str(args.recording)])
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signals = StopSignals().install()
+    stop = signals.event
     with ProcessGroup(env=dict(os.environ)) as group:
         _, web_url = start_server(group, args.bind, args.grpc_port, args.web_port, recording=args.recording)
         print(f"apfnav view: {args.recording} at {web_url} (Ctrl-C to stop)", flush=True)
         while not stop.is_set() and group.get("rerun-server").exited() is None:
             stop.wait(0.2)
-    return 0
+    return signals.exit_status()

@@ -28,7 +28,7 @@ def _render(docs_dir: Path, file: str, sections: list[str], page: str) -> str:
     try:
         results = json.loads(path.read_text())
     except FileNotFoundError:
-        raise PluginError(f"{page}: docs/{file} is missing (make it with: apfnav bench --json docs/{file})") from None
+        raise PluginError(f"{page}: docs/{file} is missing (apfnav bench --summary docs/{file} makes it)") from None
     except (OSError, ValueError) as exc:
         raise PluginError(f"{page}: docs/{file} cannot be read as JSON ({exc})") from None
     try:

@@ -5,7 +5,8 @@ on another host, and its death disturbs nothing. Zenoh callbacks only stamp the 
 one writer thread writes, closing a chunk and flushing the file at least once a second, so after a
 ``kill -9`` everything up to the last second is recoverable (``apfnav recover``). SIGTERM/SIGINT
 drain the queue and finish the file. A write error (a full disk) stops the recording with one
-clear line and exit status 1; the graph never notices.
+clear line and exit status 1; the graph never notices. A recording that got nothing ends with one
+line saying why (no router answered, or nothing was published on its keys) and exit status 1.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from apfnav.common.codec import OBSTACLE_MAP, encode
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.messages import ObstacleMap
 from apfnav.common.scenario import SOLO, ScenarioError, load_world, scenario_path
-from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
+from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, heard_nothing, run_service
 from apfnav.common.transport import key_matches
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.fleet import world_namespace
@@ -164,8 +165,17 @@ def main(args: argparse.Namespace) -> int:
         shell.set_state("running", f"recording to {args.file}")
         return recorder
 
+    silence: str | None = None
+
+    def before_close(shell: ServiceShell) -> None:
+        nonlocal silence
+        if recorder is not None:
+            recorder.close()
+            if recorder.writer.written == 0:  # asked while the session is open: did it meet anyone?
+                silence = heard_nothing(shell, ", ".join(args.keys) or f"{shell.keys.namespace}/**")
+
     try:
-        status = run_service(SERVICE, args, build, before_close=lambda _shell: recorder and recorder.close())
+        status = run_service(SERVICE, args, build, before_close=before_close)
     except OSError as exc:  # the file cannot be created at all
         print(f"apfnav record: cannot write {args.file}: {exc.strerror or exc}", file=sys.stderr)
         return 1
@@ -173,6 +183,9 @@ def main(args: argparse.Namespace) -> int:
         return status
     if recorder.failure is not None:
         print(f"apfnav record: {recorder.failure}", file=sys.stderr)
+        return 1
+    if silence is not None:
+        print(f"apfnav record: nothing recorded to {args.file}: {silence}", file=sys.stderr)
         return 1
     print(f"apfnav record: {recorder.detail()} to {args.file}", file=sys.stderr)
     return status

@@ -29,7 +29,6 @@ import logging
 import os
 import queue
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -56,7 +55,8 @@ from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary, Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
 from apfnav.common.scenario import SOLO, WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world, parse_world
-from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
+from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, heard_nothing, run_service
+from apfnav.common.signals import StopSignals
 from apfnav.common.stats import percentiles_us
 from apfnav.common.transport import LoopbackBus, LoopbackTransport
 from apfnav.common.world import MoverPaths
@@ -409,15 +409,22 @@ def main(args: argparse.Namespace) -> int:
         shell.set_state("running", f"logging {robots}to " + ", ".join(type(s).__name__ for s in sinks))
         return bridge
 
+    silence: str | None = None
+
+    def before_close(shell: ServiceShell) -> None:
+        nonlocal silence
+        if bridge is not None and bridge.logged == 0:  # asked while the session is open: did it meet anyone?
+            silence = heard_nothing(shell, f"{shell.keys.namespace}/**")
+
     fleet = _fleet_of(args)
     try:
-        status = run_service(SERVICE, args, build)
+        status = run_service(SERVICE, args, build, before_close=before_close)
     finally:
         if bridge is not None:
             bridge.close()
-            print(f"apfnav bridge: {bridge.lag_text()}", file=sys.stderr, flush=True)
+            print(f"apfnav bridge: {silence and 'nothing logged: ' + silence or bridge.lag_text()}", file=sys.stderr)
         servers.stop_all()
-    return status
+    return 1 if silence is not None else status
 
 
 def _fleet_of(args: argparse.Namespace) -> Fleet | None:
@@ -445,11 +452,10 @@ def _from_bag(args: argparse.Namespace, servers: ProcessGroup) -> int:
             bridge = log_bag(args.from_bag, open_sinks(args, servers), args.robot_radius)
             print(f"apfnav bridge: {args.from_bag}: {bridge.lag_text()}", file=sys.stderr, flush=True)
             if args.serve:  # the server has the data; it serves until Ctrl-C
-                stop = threading.Event()
-                for signum in (signal.SIGINT, signal.SIGTERM):
-                    signal.signal(signum, lambda *_: stop.set())
+                signals = StopSignals().install()
                 print("apfnav bridge: serving the bag until Ctrl-C", file=sys.stderr, flush=True)
-                stop.wait()
+                signals.event.wait()
+                return signals.exit_status()
     except (BagError, ScenarioError) as exc:
         print(f"apfnav bridge: {exc}", file=sys.stderr)
         return 2

@@ -29,9 +29,9 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Literal
 
+from apfnav.common.argtypes import renamed
 from apfnav.common.codec import DESIRED_POSE, ODOMETRY, ROUTE, SCAN, TWIST, InvalidMessageError, encode
 from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, RoutePlan, Twist
-from apfnav.common.scenario import ScenarioError, load_scenario
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.fleet import RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
@@ -211,7 +211,7 @@ class RobotBridge:
     taken from, as apfnav's contract wants). ``robot/cmd_vel`` → ROS ``cmd_vel``. Safety, stricter
     than the firmware: a stop at once when the controller's liveliness token vanishes, a stop when no
     command came for 0.5 s, a stop on shutdown; a command answering odometry older than 0.5 s is
-    never sent. ``--map SCENARIO`` serves that scenario's obstacles for map mode.
+    never sent. Given a scenario, it serves that scenario's obstacles (the map layer).
     """
 
     def __init__(
@@ -329,14 +329,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="mirror",
         help="mirror: apfnav's sim as a ROS 2 robot; robot: apfnav drives a ROS 2 robot",
     )
-    parser.add_argument("--map", metavar="SCENARIO", help="robot role: serve this scenario's obstacles (map mode)")
     parser.add_argument("--controller", default="lyapunov", help="robot role: whose liveliness the robot needs")
     parser.add_argument(
-        "--scan-offset-x",
+        "--scan-offset-x-m",
         type=float,
         default=-0.064,
+        metavar="X",
         help="robot role: the lidar's position ahead of the centre, m (Waffle Pi: -0.064)",
     )
+    renamed(parser, "--scan-offset-x", "--scan-offset-x-m")
     add_ros_arguments(parser)
     parser.add_argument("--ros-ns", default="/", help="ROS namespace of the topics (default: the root)")
     parser.add_argument("--odom-topic", default="odom")
@@ -348,7 +349,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="twist-stamped",
         help="TwistStamped as TurtleBot3 Jazzy expects, or Twist for Humble-era robots",
     )
-    add_scenario_arguments(parser)
+    add_scenario_arguments(parser)  # robot role: its obstacles are served as the map layer
+    renamed(parser, "--map", "scenario")
     add_fleet_arguments(parser)  # mirror a fleet: each robot under /<name>
     add_connection_args(parser)
 
@@ -376,11 +378,6 @@ def main(args: argparse.Namespace) -> int:
 
         return run_fleet_member(SERVICE, args, build_robot)  # type: ignore[arg-type]
 
-    try:
-        obstacle_map = load_scenario(args.map).obstacle_map() if args.map else None
-    except ScenarioError as exc:
-        print(f"apfnav ros2: {exc}", file=sys.stderr)
-        return 2
     robot: RobotBridge | None = None
 
     def build(shell: ServiceShell, setup: ServiceSetup) -> object:
@@ -388,7 +385,8 @@ def main(args: argparse.Namespace) -> int:
         node = RosNode(shell, int(args.domain), namespace, wire=args.wire, dds_prefix=args.dds_prefix)
         if args.role == "mirror":
             return MirrorBridge(shell, node, topics, stamped)
-        robot = RobotBridge(shell, node, topics, stamped, args.controller, obstacle_map, args.scan_offset_x)
+        obstacle_map = setup.scenario.obstacle_map() if setup.scenario else None
+        robot = RobotBridge(shell, node, topics, stamped, args.controller, obstacle_map, args.scan_offset_x_m)
         return robot
 
     def on_shutdown(_shell: ServiceShell) -> None:

@@ -8,11 +8,10 @@ gossip scouting, learn each other's endpoints and link directly.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 
 from apfnav.common.service import setup_logging
+from apfnav.common.signals import StopSignals
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, open_session, options_from_args
 
 
@@ -30,9 +29,7 @@ def main(args: argparse.Namespace) -> int:
     if options.mode != "router":
         print("apfnav router: --mode must be router", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signals = StopSignals().install()
     try:
         session = open_session(options)
     except ConfigError as exc:
@@ -43,5 +40,5 @@ def main(args: argparse.Namespace) -> int:
         log.info("router %s listening on %s", session.zid(), listen)
         # On stderr: a launcher's stdout is its result (apfnav run --json | jq), and children share it.
         print(f"apfnav router listening on {listen}", file=sys.stderr, flush=True)
-        stop.wait()
-    return 0
+        signals.event.wait()
+    return signals.exit_status()

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import msgspec
 
-from apfnav.common.argtypes import float_in, positive_float
+from apfnav.common.argtypes import add_clock_arguments, float_in, positive_float
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import TWIST, InvalidMessageError, encode
 from apfnav.common.fleet import FleetKeys
@@ -214,7 +214,7 @@ class SimService:
             (self._controllers.add if alive else self._controllers.discard)(name)  # type: ignore[arg-type]
             (self._gone.discard if alive else self._gone.add)(name)  # type: ignore[arg-type]
         if not alive:
-            self.shell.log.warning("the controller of %s is gone: stopping it", name)
+            self.shell.log.warning("the controller of %s is gone: stopping it", name or "the robot")
 
     def _on_alive(self, service: str, alive: bool) -> None:
         with self._alive_lock:
@@ -341,14 +341,13 @@ class SimService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_argument(parser, default=DEFAULT_SCENARIO)
-    clock = parser.add_mutually_exclusive_group()
-    clock.add_argument("--lockstep", action="store_true", help="deterministic lockstep clock")
-    clock.add_argument("--speed", type=positive_float, default=1.0, help="real-time factor (default 1.0)")
+    add_clock_arguments(parser)
     add_struct_arguments(parser, SimConfig)
     parser.add_argument(
         "--lockstep-timeout-s",
         type=positive_float,
         default=0.5,
+        metavar="S",
         help="wall seconds to wait for a cmd_vel before re-sending odom (default 0.5)",
     )
     parser.add_argument(
@@ -398,4 +397,4 @@ def main(args: argparse.Namespace) -> int:
         if args.summary is not None:
             write_summary(args.summary, summary)
         time.sleep(0.2)  # let the summary and final odometry leave before the session closes
-    return 0 if summary.outcome == "reached" else 1
+    return shell.signals.exit_status(0 if summary.outcome == "reached" else 1)

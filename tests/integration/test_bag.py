@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import msgspec
 import pytest
 
 from apfnav.common.codec import ODOMETRY
@@ -57,7 +58,7 @@ def realtime_bags(tmp_path_factory):
         with GraphWatcher.open(router) as watcher:
             for name, path in (("finished", finished), ("killed", killed)):
                 group.start(
-                    name, apfnav_argv("record", str(path), "--scenario", "paper_no_obstacle", "--connect", router)
+                    name, apfnav_argv("record", str(path), "paper_no_obstacle", "--connect", router)
                 )
             watcher.wait_until(lambda w: "recorder" in w.alive, what="the recorders up")
             time.sleep(1.0)  # both recorders' subscriptions routed (the run's sim waits for one of them only)
@@ -68,7 +69,7 @@ def realtime_bags(tmp_path_factory):
             time.sleep(2.5)  # a status sample after the run makes each recorder flush its last chunk
             group.get("killed").popen.send_signal(signal.SIGKILL)
             group.get("finished").stop(timeout_s=30.0)
-            assert group.get("finished").exited() == 0
+            assert group.get("finished").exited() == 143  # stopped by SIGTERM (128 + 15), not killed
     return finished, killed, summary
 
 
@@ -135,12 +136,22 @@ def test_regression_replay_is_identical_and_a_changed_gain_names_the_first_diffe
     assert steps >= summary.steps + 1
     changed = apfnav("replay", str(path), "--lockstep", "--k-rep", "0.4")
     assert changed.returncode == 1, changed.stderr[-2000:]
-    line = changed.stdout.strip().splitlines()[-1]
-    assert line.startswith("apfnav replay: first difference at step ") and " on desired_pose: recorded " in line
+    lines = changed.stdout.strip().splitlines()
+    at = next(i for i, text in enumerate(lines) if text.startswith("apfnav replay: first difference at step "))
+    line, table = lines[at], lines[at + 1 :]
+    assert " on desired_pose, " in line and line.endswith(" steps identical before it"), line
     step = int(line.split("at step ")[1].split(" ")[0])
     assert 0 < step < steps
+    # Only the fields that differ, one row each, aligned under the header: the stamp is the same.
+    assert table[0].split() == ["field", "recorded", "replayed"] and len(table) >= 2
+    fields = [row.split()[0] for row in table[1:]]
+    from apfnav.common.messages import DesiredPose
+
+    assert "stamp" not in fields and set(fields) <= {f.name for f in msgspec.structs.fields(DesiredPose)}, table
+    assert all(row.split()[1] != row.split()[2] for row in table[1:])
+    assert len({row.index(row.split()[1], len(row.split()[0])) for row in table}) == 1  # one column start
     with capsys.disabled():
-        print(f"\n[replay --lockstep] {verdict}\n[replay --lockstep --k-rep 0.4] {line[:160]}...")
+        print("\n[replay --lockstep] " + verdict + "\n[replay --lockstep --k-rep 0.4] " + "\n".join(lines[at:]))
 
 
 @pytest.mark.slow
@@ -186,7 +197,7 @@ def test_after_kill_9_the_bag_is_refused_clearly_and_recovered_up_to_its_last_ch
 def test_replay_at_rate_2_keeps_the_recorded_timing(realtime_bags, tmp_path, capsys):
     finished, _, _ = realtime_bags
     replayed_path = tmp_path / "replayed.mcap"
-    replay_onto_a_recorder(finished, replayed_path, "--rate", "2", "--keys", "robot/odom")
+    replay_onto_a_recorder(finished, replayed_path, "--speed", "2", "--keys", "robot/odom")
     recorded = [m for m in bag.read_bag(finished).messages if m.key == "robot/odom"]
     replayed = [m for m in bag.read_bag(replayed_path).messages if m.key == "replayed/odom"]
     assert [m.payload for m in replayed] == [m.payload for m in recorded]  # every sample, in order, unchanged
@@ -198,7 +209,7 @@ def test_replay_at_rate_2_keeps_the_recorded_timing(realtime_bags, tmp_path, cap
     p50, p99 = statistics.median(errors_ms), errors_ms[int(0.99 * (len(errors_ms) - 1))]
     with capsys.disabled():
         print(
-            f"\n[replay --rate 2] {len(replayed)} samples; inter-arrival error vs recorded / 2: "
+            f"\n[replay --speed 2] {len(replayed)} samples; inter-arrival error vs recorded / 2: "
             f"p50 {p50:.3f} ms, p99 {p99:.3f} ms"
         )
 
@@ -283,7 +294,7 @@ def test_a_fleet_recorded_with_bag_has_every_robot_s_channels_and_replays_onto_a
         assert counts[f"/{name}/odom"] == counts[f"/{name}/tf"] == counts[f"fleet/{name}/odom"]  # ROS: /r1/odom
         assert counts[f"fleet/{name}/obstacles"] == 1 and counts[f"fleet/{name}/run/summary"] == 1
     assert counts["fleet/run/summary"] == 1
-    replay_onto_a_recorder(path, replayed_path, "--rate", "0", "--keys", "fleet/*/odom")
+    replay_onto_a_recorder(path, replayed_path, "--speed", "0", "--keys", "fleet/*/odom")
     replayed = bag.read_bag(replayed_path).messages
     for name in summary.robots:
         recorded = [m.payload for m in read.messages if m.key == f"fleet/{name}/odom"]

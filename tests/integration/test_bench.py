@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.bench]
 def test_quick_bench_completes_with_every_section(env, tmp_path):
     out = tmp_path / "bench.json"
     done = subprocess.run(
-        [sys.executable, "-m", "apfnav", "bench", "--quick", "--json", str(out)],
+        [sys.executable, "-m", "apfnav", "bench", "--quick", "--summary", str(out)],
         env=env,
         capture_output=True,
         text=True,

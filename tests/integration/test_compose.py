@@ -336,7 +336,8 @@ def test_compose_runs_paper_obstacle_to_the_goal_under_podman(podman, project, c
             service: run(["podman", "inspect", "--format", "{{.State.ExitCode}}", container], podman, 30).stdout.strip()
             for service, container in project_containers(project, podman).items()
         }
-        assert exits == dict.fromkeys([*LONG_LIVED, "sim"], "0"), exits  # 137 would be SIGKILL after 10 s
+        # The long-lived services end as stopped by SIGTERM (128 + 15); 137 would be SIGKILL after 10 s.
+        assert exits == {**dict.fromkeys(LONG_LIVED, "143"), "sim": "0"}, exits
 
         mountpoint = run(
             ["podman", "volume", "inspect", "--format", "{{.Mountpoint}}", f"{project}_recordings"], podman, 30

@@ -153,7 +153,7 @@ def test_health_check_says_alive_not_alive_and_gives_up_on_a_missing_router(rout
     def health(*args):
         return subprocess.run(apfnav_argv("health", *args), env=env, capture_output=True, text=True, timeout=60)
 
-    processes.start("apf", apfnav_argv("apf", "--scenario", "paper_obstacle", "--connect", router))
+    processes.start("apf", apfnav_argv("apf", "paper_obstacle", "--connect", router))
     deadline = __import__("time").monotonic() + 20
     while health("apf", "--connect", router).returncode != 0:
         assert __import__("time").monotonic() < deadline, "apf never reported alive"
@@ -177,8 +177,8 @@ def test_a_fleet_with_its_planner_split_over_two_hosts_and_the_sim_on_a_third(fl
         return hosts.argv(host, apfnav_argv(*argv, *connection))
 
     for k in (1, 2):
-        processes.start(f"apf{k}", on(f"shard{k}", "apf", "--scenario", "fleet_cross4", "--shard", f"{k}/2"))
-    processes.start("lyapunov", on("sim", "lyapunov", "--scenario", "fleet_cross4"))
+        processes.start(f"apf{k}", on(f"shard{k}", "apf", "fleet_cross4", "--shard", f"{k}/2"))
+    processes.start("lyapunov", on("sim", "lyapunov", "fleet_cross4"))
     summary_path = tmp_path / "summary.json"
     sim = processes.start("sim", on("sim", "sim", "fleet_cross4", "--lockstep", "--summary", str(summary_path)))
     assert sim.popen.wait(timeout=180) == 0

@@ -203,5 +203,5 @@ def test_sigterm_stops_a_service_promptly(router, processes):
         watcher.wait_until(lambda w: "apf" in w.alive, what="apf alive")
         service = processes.get("apf")
         os.kill(service.pid, signal.SIGTERM)
-        assert service.popen.wait(timeout=5) == 0
+        assert service.popen.wait(timeout=5) == 128 + signal.SIGTERM  # stopped by it, cleanly
         watcher.wait_until(lambda w: "apf" not in w.alive, what="apf's token withdrawn")

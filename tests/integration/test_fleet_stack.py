@@ -62,10 +62,10 @@ def test_killing_one_of_two_planner_shards_stops_only_its_robots_and_a_restart_b
 ):
     """fleet_cross4 in real time x2 with the planner split in two (--shard 1/2: r1, r3; 2/2: r2, r4)."""
     connection = ["--connect", router]
-    shard = {k: apfnav_argv("apf", "--scenario", "fleet_cross4", "--shard", f"{k}/2", *connection) for k in (1, 2)}
+    shard = {k: apfnav_argv("apf", "fleet_cross4", "--shard", f"{k}/2", *connection) for k in (1, 2)}
     processes.start("apf1", shard[1])
     processes.start("apf2", shard[2])
-    processes.start("lyapunov", apfnav_argv("lyapunov", "--scenario", "fleet_cross4", *connection))
+    processes.start("lyapunov", apfnav_argv("lyapunov", "fleet_cross4", *connection))
     path = tmp_path / "summary.json"
     argv = apfnav_argv("sim", "fleet_cross4", "--speed", "2", "--summary", str(path), *connection)
     sim = processes.start("sim", argv)

@@ -128,7 +128,7 @@ def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, pr
         watcher.wait_until(lambda w: "rerun_bridge" not in w.alive, what="the doomed bridge's token gone")
         killed_at = watcher.wait_for_sim_time(watcher.latest()[0] + 1.0)  # the graph ran on without it
         late = subprocess.Popen(
-            apfnav_argv("bridge", "--scenario", "paper_obstacle", "--save", str(tmp_path / "late.rrd"), *common),
+            apfnav_argv("bridge", "paper_obstacle", "--save", str(tmp_path / "late.rrd"), *common),
             env=processes.env,
             stderr=subprocess.PIPE,
             text=True,

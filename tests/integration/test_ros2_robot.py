@@ -60,9 +60,9 @@ def watcher_keys():
 def start_robot(processes, router, mode, record=None, wire="rmw_zenoh"):
     """The stand-in, the bridge in the robot role, and apfnav's planner and controller."""
     connection = ["--connect", router]
-    recording = ["--record", str(record)] if record else []
+    recording = ["--summary", str(record)] if record else []
     processes.start("standin", apfnav_argv("standin", str(SCENARIO), "--wire", wire, *recording, *connection))
-    map_args = ["--map", str(SCENARIO)] if mode == "map" else []
+    map_args = [str(SCENARIO)] if mode == "map" else []
     processes.start("ros2", apfnav_argv("ros2", "--role", "robot", "--wire", wire, *map_args, *connection))
     start_graph(processes, str(SCENARIO), connection, GraphSettings(obstacles=mode), members=("apf", "lyapunov"))
 

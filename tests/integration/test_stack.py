@@ -39,7 +39,7 @@ def test_a_real_time_run_meets_the_scenario_s_envelope(env, name, mode):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NO_REMEDY_NEEDED)
 def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name):
-    rc, summary, stderr = run_launcher(env, name, "--lockstep", "--no-remedies", "--profile", "paper")
+    rc, summary, stderr = run_launcher(env, name, "--lockstep", "--no-goal-factor", "--no-vortex", "--profile", "paper")
     assert envelope_violations(summary, load_scenario(name), "paper") == [], stderr[-2000:]
     assert rc == 0
 
@@ -133,7 +133,7 @@ def test_launcher_takes_the_router_from_the_environment_and_connect_more_than_on
 @pytest.mark.slow
 def test_launcher_with_only_a_dead_router_named_starts_none_of_its_own(env):
     rc, summary, _ = run_launcher(
-        env | {"APFNAV_ROUTER": "tcp/127.0.0.1:9"}, "paper_no_obstacle", "--lockstep", "--wall-timeout-s", "5"
+        env | {"APFNAV_ROUTER": "tcp/127.0.0.1:9"}, "paper_no_obstacle", "--lockstep", "--timeout-s", "5"
     )
     assert rc == 1 and summary.outcome == "error" and "wall seconds" in summary.detail
 
@@ -147,8 +147,8 @@ def test_launcher_uses_an_existing_router_with_client_sessions(env, router):
 def test_each_service_by_hand_against_one_router(env, router, processes, tmp_path):
     """What the README tells a user to do in four terminals, with both entry points."""
     common = ["--connect", router]
-    processes.start("apf", [sys.executable, "-m", "services.apf", "--scenario", "narrow_gap", *common])
-    processes.start("lyapunov", [sys.executable, "-m", "apfnav", "lyapunov", "--scenario", "narrow_gap", *common])
+    processes.start("apf", [sys.executable, "-m", "services.apf", "narrow_gap", *common])
+    processes.start("lyapunov", [sys.executable, "-m", "apfnav", "lyapunov", "narrow_gap", *common])
     summary_path = tmp_path / "summary.json"
     for episode in range(2):  # a second sim run against the same long-lived services starts afresh
         sim = subprocess.run(

@@ -62,11 +62,22 @@ APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
 NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
 
 
+#: ``--json`` given without a path: the results go to stdout.
+STDOUT = "-"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="a short run (under 2 minutes)")
     parser.add_argument("--only", action="append", choices=SECTIONS, help="run only these sections (repeatable)")
     parser.add_argument("--suite", type=Path, help="scenario folder for navigation quality (default: shipped suite)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write all results as JSON here")
+    parser.add_argument("--summary", type=Path, metavar="PATH", help="write all results as JSON here")
+    parser.add_argument(
+        "--json",
+        nargs="?",
+        const=STDOUT,
+        metavar="",
+        help="print all results as JSON on stdout instead of the tables (nothing else there)",
+    )
 
 
 class Bench:
@@ -349,6 +360,9 @@ def machine_description() -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.json not in (None, STDOUT):  # the former --json PATH
+        print(f"apfnav bench: --json {args.json} is now --summary {args.json}", file=sys.stderr)
+        args.summary, args.json = Path(args.json), None
     suite = args.suite or bundled_scenario_dir()
     if not suite.is_dir():
         print(f"apfnav bench: --suite {suite} is not a folder", file=sys.stderr)
@@ -385,9 +399,13 @@ def main(args: argparse.Namespace) -> int:
         "elapsed_s": round(time.perf_counter() - started, 1),
         "sections": sections,
     }
-    print(render_report(results))
-    print(f"\n_total {results['elapsed_s']} s_")
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    text = json.dumps(results, indent=2) + "\n"
+    if args.json == STDOUT:
+        sys.stdout.write(text)
+    else:
+        print(render_report(results))
+        print(f"\n_total {results['elapsed_s']} s_")
+    if args.summary is not None:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(text)
     return 0

@@ -93,8 +93,8 @@ def _run_fleet(
         for k in range(1, shards + 1):
             shard = ["--shard", f"{k}/{shards}"] if shards > 1 else []
             name = "apf" if shards == 1 else f"apf {k}/{shards}"
-            members[name] = group.start(name, apfnav_argv("apf", "--scenario", str(path), *shard, *connection))
-        members["lyapunov"] = group.start("lyapunov", apfnav_argv("lyapunov", "--scenario", str(path), *connection))
+            members[name] = group.start(name, apfnav_argv("apf", str(path), *shard, *connection))
+        members["lyapunov"] = group.start("lyapunov", apfnav_argv("lyapunov", str(path), *connection))
         summary_path = Path(tmp) / "summary.json"
         argv = apfnav_argv("sim", str(path), *sim_args, "--summary", str(summary_path), *connection)
         members["sim"] = group.start("sim", argv)

@@ -1,0 +1,37 @@
+"""How a command is stopped: SIGINT and SIGTERM set an event, and the command then exits 128 + N, as a
+shell expects of a program ended by signal N (130 after Ctrl-C, 143 after SIGTERM), whatever it was
+doing; 137 (SIGKILL) stays the sign of a process that did not stop by itself."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignals:
+    """The stop signals of this process: each sets ``event`` (and calls ``on_signal``); remembers the first."""
+
+    def __init__(self, event: threading.Event | None = None, on_signal: Callable[[int], None] | None = None) -> None:
+        self.event = event if event is not None else threading.Event()
+        self.signum: int | None = None
+        self._on_signal = on_signal
+
+    def install(self) -> StopSignals:
+        """Handle SIGINT and SIGTERM from now on (call from the main thread)."""
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, self._handle)
+        return self
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        if self.signum is None:
+            self.signum = signum
+        if self._on_signal is not None:
+            self._on_signal(signum)
+        self.event.set()
+
+    def exit_status(self, otherwise: int = 0) -> int:
+        """128 + the signal that stopped the command, else ``otherwise``."""
+        return otherwise if self.signum is None else 128 + self.signum
