@@ -14,6 +14,7 @@ from collections.abc import Sequence
 #: command -> (module with add_arguments(parser) and main(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("apfnav.tools.run", "run a scenario end to end (router + sim + apf + lyapunov)"),
+    "scenarios": ("apfnav.tools.scenarios", "list the shipped scenarios, or print one's file"),
     "router": ("apfnav.services.router.service", "the Zenoh router every service connects to"),
     "sim": ("apfnav.services.sim.service", "the Waffle Pi simulator (owns sim time, publishes odom)"),
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),

@@ -87,9 +87,10 @@ def cmdline(pid):
         return f.read().split(b"\0")
 
 
-def interrupt_a_run(env, marker, router, interrupt):
+def interrupt_a_run(env, marker, router, interrupt, status=1):
     """Start ``apfnav run`` on ``router``, ``interrupt(watcher, launcher)`` once the robot is under way;
-    the summary it printed. Afterwards no process of the run is left (the fixture's router is not its)."""
+    the summary it printed. Afterwards no process of the run is left (the fixture's router is not its),
+    and the launcher ended with ``status``."""
     with GraphWatcher.open(router) as watcher:
         launcher = start_launcher(env, "paper_obstacle", "--speed", "1", "--connect", router)
         try:
@@ -99,13 +100,14 @@ def interrupt_a_run(env, marker, router, interrupt):
             out, _ = launcher.communicate(timeout=30)
         finally:
             launcher.kill()
-    assert launcher.returncode == 1
+    assert launcher.returncode == status
     assert [p for p in pids_with_marker(marker) if cmdline(p)[3:4] != [b"router"]] == []
     return summary_from_json(out.strip().splitlines()[-1])
 
 
 def test_ctrl_c_stops_every_process_and_reports_an_error_outcome(env, marker, router):
-    summary = interrupt_a_run(env, marker, router, lambda launcher: launcher.send_signal(signal.SIGINT))
+    ctrl_c = lambda launcher: launcher.send_signal(signal.SIGINT)  # noqa: E731
+    summary = interrupt_a_run(env, marker, router, ctrl_c, status=128 + signal.SIGINT)  # 130, as a shell expects
     assert summary.outcome == "error" and "signal" in summary.detail
     assert summary.sim_time_s >= 1.0  # the sim's own summary, cut short: where the robot really was
 
