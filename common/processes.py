@@ -94,10 +94,11 @@ class ProcessGroup:
     stderr: IO | int | None = None
     processes: list[ManagedProcess] = field(default_factory=list)
 
-    def start(self, name: str, argv: Sequence[str]) -> ManagedProcess:
+    def start(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None) -> ManagedProcess:
+        """Start ``argv`` as ``name`` (``env``: variables set for this one on top of the group's)."""
         popen = subprocess.Popen(
             list(argv),
-            env=self.env,
+            env=self.env if env is None else {**(self.env or os.environ), **env},
             cwd=self.cwd,
             stdin=subprocess.DEVNULL,
             stdout=self.stdout,

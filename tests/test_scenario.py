@@ -1,8 +1,10 @@
 """Scenario files: the shipped suite loads, and a bad file is refused naming file and field."""
 
 import json
+import re
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from apfnav.common.scenario import (
@@ -155,3 +157,30 @@ def test_invalid_toml_and_missing_files_are_refused_clearly(tmp_path):
         load_scenario(write(tmp_path, "name = [unclosed"))
     with pytest.raises(ScenarioError, match="cannot read scenario.*shipped scenarios: .*paper_obstacle"):
         load_scenario(tmp_path / "missing.toml")
+
+
+def test_the_scenario_format_page_names_every_field_the_parser_takes():
+    """docs/contract/scenarios.md is the format's reference: each field of every table is on it."""
+    import typing
+
+    from apfnav.common import scenario
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "contract" / "scenarios.md").read_text()
+    seen: set[type] = set()
+    missing: list[str] = []
+
+    def walk(struct: type) -> None:
+        if not (isinstance(struct, type) and issubclass(struct, msgspec.Struct)) or struct in seen:
+            return
+        seen.add(struct)
+        hints = typing.get_type_hints(struct)
+        for field in msgspec.structs.fields(struct):
+            if not re.search(rf"\b{field.name}\b", page):
+                missing.append(f"{struct.__name__}.{field.name}")
+            for arg in typing.get_args(hints[field.name]) or (hints[field.name],):
+                for inner in typing.get_args(arg) or (arg,):
+                    walk(inner)
+
+    walk(scenario.Scenario)
+    walk(scenario.Fleet)
+    assert len(seen) >= 10 and missing == []

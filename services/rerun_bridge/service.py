@@ -98,6 +98,15 @@ def rerun_executable() -> str:
     return shutil.which("rerun") or "rerun"
 
 
+def quiet_rust_env() -> dict[str, str]:
+    """Rerun's own logging, for a user: warnings and errors only (its INFO lines repeat what apfnav says),
+    and no colour codes unless stderr is a terminal."""
+    env = {"RUST_LOG": os.environ.get("RUST_LOG", "warn")}
+    if not sys.stderr.isatty():
+        env["NO_COLOR"] = "1"
+    return env
+
+
 def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
     return f"http://{bind}:{web_port}/?url=rerun%2Bhttp://{bind}:{grpc_port}/proxy"
 
@@ -125,7 +134,7 @@ def start_server(
     disable_rerun_analytics()
     grpc_port = grpc_port or free_loopback_port()
     web_port = web_port or free_loopback_port()
-    group.start("rerun-server", serve_argv(bind, grpc_port, web_port, recording))
+    group.start("rerun-server", serve_argv(bind, grpc_port, web_port, recording), env=quiet_rust_env())
     if not (wait_for_port(bind, grpc_port, 30.0) and wait_for_port(bind, web_port, 30.0)):
         raise RuntimeError(f"rerun server did not listen on {bind}:{grpc_port}/{web_port}")
     return f"rerun+http://{bind}:{grpc_port}/proxy", web_viewer_url(bind, web_port, grpc_port)
@@ -373,7 +382,7 @@ def open_sinks(args: argparse.Namespace, servers: ProcessGroup) -> list[object]:
     if args.serve:
         grpc_url, web_url = start_server(servers, args.bind, args.grpc_port, args.web_port)
         sinks.append(rr.GrpcSink(grpc_url))
-        print(f"apfnav bridge: web viewer at {web_url}", flush=True)
+        print(f"apfnav bridge: web viewer at {web_url}", file=sys.stderr, flush=True)  # a notice: stdout is results
     return sinks
 
 
