@@ -23,7 +23,7 @@ from typing import TypeVar
 
 import msgspec
 
-from .argtypes import renamed
+from .argtypes import positive_float, renamed
 from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
 from .messages import Goal, LatencyPercentiles, ServiceState, Status
@@ -407,7 +407,11 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """A planning member's scenario (goal, tolerance and body radius from it) and ``--robot-radius-m``."""
     add_scenario_argument(parser, what=": the goal, tolerance and robot radius come from it")
     parser.add_argument(
-        "--robot-radius-m", dest="robot_radius", type=float, help="body radius, m (default: the scenario's, or 0.22)"
+        "--robot-radius-m",
+        dest="robot_radius",
+        type=positive_float,
+        metavar="X",
+        help="body radius, m (default: the scenario's, or 0.22)",
     )
     renamed(parser, "--robot-radius", "--robot-radius-m")
 

@@ -6,13 +6,16 @@ import argparse
 import dataclasses
 import sys
 
+from apfnav.common.argtypes import positive_float
 from apfnav.common.keys import Keys
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, open_session, options_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("service", help="service name: router, sim, apf, lyapunov, rerun_bridge")
-    parser.add_argument("--timeout-s", type=float, default=3.0, help="how long to wait for an answer")
+    parser.add_argument(
+        "--timeout-s", type=positive_float, default=3.0, metavar="S", help="how long to wait for an answer (default 3)"
+    )
     add_connection_args(parser, default_mode="client")
 
 

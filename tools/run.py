@@ -257,7 +257,8 @@ class Launch:
         if self.watching:
             sinks = [*(["--save", str(args.record)] if args.record else []), *(["--spawn"] if args.view else [])]
             sinks += ["--serve"] if args.serve else []
-            self.group.start("bridge", apfnav_argv("bridge", scenario, *sinks, *connection))
+            profile = ["--profile", args.profile]  # for the report's titles
+            self.group.start("bridge", apfnav_argv("bridge", scenario, *sinks, *profile, *connection))
             wait_for += self._wait_alive("rerun_bridge", "the Rerun bridge")  # record from the very first step
         if args.bag:
             self.group.start("recorder", apfnav_argv("record", str(args.bag), scenario, *connection))

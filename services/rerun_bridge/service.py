@@ -56,6 +56,7 @@ from apfnav.common.messages import RunSummary, Status
 from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_port
 from apfnav.common.scenario import SOLO, WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world, parse_world
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, heard_nothing, run_service
+from apfnav.common.settings import PROFILES
 from apfnav.common.signals import StopSignals
 from apfnav.common.stats import percentiles_us
 from apfnav.common.transport import LoopbackBus, LoopbackTransport
@@ -355,6 +356,7 @@ def log_bag(bag_path: Path, sinks: list[object], robot_radius_m: float | None = 
     world = parse_world(bag.scenario_toml, f"{bag_path}:scenario.toml", "toml") if bag.scenario_toml else None
     rr.init(APPLICATION_ID, spawn=False)
     rr.set_sinks(*sinks)
+    describe_recording(world.name if world is not None else None, None)
     bus = LoopbackBus()
     shell = ServiceShell(SERVICE, LoopbackTransport(bus), Keys(bag.namespace or "robot"))
     shell.log.setLevel(logging.WARNING)  # an offline conversion: its state changes are nobody's news
@@ -386,10 +388,24 @@ def open_sinks(args: argparse.Namespace, servers: ProcessGroup) -> list[object]:
     return sinks
 
 
+def describe_recording(scenario: str | None, profile: str | None) -> None:
+    """Name the recording after its scenario and store the profile as a property, so a report titles
+    its figures with them (``apfnav report``)."""
+    if scenario is not None:
+        rr.send_recording_name(scenario)
+    if profile is not None:
+        rr.send_property("apfnav", rr.AnyValues(profile=profile))
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument(
         "--from", dest="from_bag", type=Path, metavar="FILE.mcap", help="log this bag instead of the live bus"
+    )
+    parser.add_argument(
+        "--profile",
+        choices=PROFILES,
+        help="the profile the graph runs, written into the recording for apfnav report (default: not said)",
     )
     sinks = parser.add_argument_group("rerun sinks")
     sinks.add_argument("--save", type=Path, metavar="FILE.rrd", help="record to this file")
@@ -417,6 +433,7 @@ def main(args: argparse.Namespace) -> int:
         sinks = open_sinks(args, servers)
         rr.set_sinks(*sinks)
         world = fleet if fleet is not None else setup.scenario
+        describe_recording(world.name if world is not None else None, args.profile)
         radius = args.robot_radius or fleet.robot_radius if fleet is not None else setup.robot_radius_m
         bridge = RerunBridge.of_world(shell, world, radius)
         robots = f"{len(bridge.names)} robots " if fleet is not None else ""

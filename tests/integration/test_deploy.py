@@ -160,7 +160,7 @@ def test_health_check_says_alive_not_alive_and_gives_up_on_a_missing_router(rout
     assert health("router", "--connect", router).returncode == 0
     assert health("lyapunov", "--connect", router).returncode == 1  # not started
     unreachable = health("router", "--connect", f"tcp/127.0.0.1:{free_loopback_port()}", "--timeout-s", "1")
-    assert unreachable.returncode == 1 and "cannot open" in unreachable.stderr
+    assert unreachable.returncode == 1 and "no router at tcp/127.0.0.1:" in unreachable.stderr
 
 
 @pytest.mark.slow

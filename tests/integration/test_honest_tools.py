@@ -6,7 +6,6 @@ port), or a real router with nobody subscribed.
 
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
@@ -124,24 +123,3 @@ def test_a_service_stopped_by_ctrl_c_exits_130_and_by_sigterm_143(router):
             if process.poll() is None:
                 process.kill()
                 process.wait()
-
-
-@pytest.mark.slow
-def test_a_json_run_pipes_into_a_json_parser():
-    """``apfnav run --lockstep --json | python -c 'import json,sys; json.load(sys.stdin)'``, through a real pipe."""
-    run = subprocess.Popen(
-        apfnav_argv("run", "paper_no_obstacle", "--lockstep", "--json", "-q"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-    )
-    parser = subprocess.run(
-        [sys.executable, "-c", "import json,sys; print(json.load(sys.stdin)['outcome'])"],
-        stdin=run.stdout,
-        capture_output=True,
-        text=True,
-        timeout=180,
-        check=False,
-    )
-    run.stdout.close()
-    assert run.wait(timeout=60) == 0
-    assert (parser.returncode, parser.stdout) == (0, "reached\n"), parser.stderr

@@ -45,7 +45,12 @@ def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name)
 
 
 @pytest.mark.parametrize(
-    ("name", "mode"), [("paper_obstacle", "map"), ("crossing_mover", "scan"), ("room_door", "layered")]
+    ("name", "mode"),
+    [  # scan alone runs with the slow set (the composed test holds crossing_mover-scan to the same loop)
+        ("paper_obstacle", "map"),
+        pytest.param("crossing_mover", "scan", marks=pytest.mark.slow),
+        ("room_door", "layered"),
+    ],
 )
 def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path, name, mode):
     """One scenario per obstacle source (from the scan with the lidar's noise on, too): the processes over
@@ -170,9 +175,18 @@ def test_json_output_pipes_into_a_reader_and_a_closed_pipe_is_no_traceback(env):
     """``apfnav run --json | jq``: stdout is the summary alone (the router it starts speaks on stderr);
     a reader that closes early gets 141, as a program killed by SIGPIPE, and no traceback."""
     run = [sys.executable, "-m", "apfnav", "run", "paper_no_obstacle", "--lockstep", "--json"]
-    whole = subprocess.run(run, env=env, capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
+    # The acceptance's pipe, as a shell runs it: | python -c 'import json,sys; json.load(sys.stdin)'.
+    reader = f"{sys.executable} -c 'import json,sys; print(json.load(sys.stdin)[\"outcome\"])'"
+    whole = subprocess.run(
+        ["bash", "-c", f'set -o pipefail; "$@" | {reader}', "bash", *run],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        stdin=subprocess.DEVNULL,
+    )
     assert whole.returncode == 0, whole.stderr[-2000:]
-    assert summary_from_json(whole.stdout).outcome == "reached"  # the whole of stdout is one JSON object
+    assert whole.stdout == "reached\n"  # the whole of stdout was one JSON object
     assert "apfnav router listening on" in whole.stderr
     piped = subprocess.run(
         ["bash", "-c", 'set -o pipefail; "$@" | true', "bash", *run],  # true: closed before the summary
