@@ -6,7 +6,8 @@ repeatable, or ``$APFNAV_ROUTER``), then the graph from the one graph factory
 to the goal, speed) on stderr; when the sim ends the episode it reads the run
 summary the sim wrote, stops every child by PID and writes/prints the summary.
 A child that dies early, a wall-clock timeout or Ctrl-C ends the run with
-outcome ``error``. Exit status: 0 reached, 1 any other outcome, 2 bad input, 128 + N after signal N (130: Ctrl-C).
+outcome ``error``. Exit status: 0 reached, 1 any other outcome, 2 bad input, 128 + N after signal N
+(130: Ctrl-C) cut the run short (the Ctrl-C that ends ``--serve`` after the run is not one).
 """
 
 from __future__ import annotations
@@ -227,6 +228,7 @@ class Launch:
         self.keys = Keys(options.namespace)
         self.stop = threading.Event()
         self.stop_reason = ""
+        self.serving = False  # the run is over and --serve keeps the viewer up until Ctrl-C
         self.started = time.perf_counter()
         self.watching = bool(args.record or args.view or args.serve)
         env = dict(os.environ)
@@ -235,7 +237,8 @@ class Launch:
         self.observer: Observer | None = None
 
     def on_signal(self, signum: int) -> None:
-        self.stop_reason = f"stopped by signal {signum}"
+        if not self.serving:
+            self.stop_reason = f"stopped by signal {signum}"
         self.stop.set()
 
     def connect(self) -> None:
@@ -308,6 +311,7 @@ class Launch:
         if not self.watching:
             return
         if self.args.serve and not self.stop.is_set():
+            self.serving = True  # from now on Ctrl-C is the way to end the serving, not an interruption
             print("apfnav run: run over; the web viewer keeps serving until Ctrl-C", file=sys.stderr, flush=True)
             while not self.stop.is_set() and self.group.get("bridge").exited() is None:
                 self.stop.wait(0.2)
@@ -373,4 +377,5 @@ def main(args: argparse.Namespace) -> int:
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(summary_to_json(summary) if args.json else format_summary(summary), flush=True)
-    return signals.exit_status(EXIT_REACHED if summary.outcome == "reached" else EXIT_OTHER)
+    status = EXIT_REACHED if summary.outcome == "reached" else EXIT_OTHER
+    return status if launch.serving else signals.exit_status(status)

@@ -233,7 +233,7 @@ def table_rows(grid: list, results: list[RunSummary], axis_names: list[str]) -> 
         row |= {
             "outcome": summary.outcome,
             "time_to_goal_s": summary.time_to_goal_s,
-            "path_ratio": summary.path_ratio,
+            "path_ratio": None if summary.path_ratio is None else round(summary.path_ratio, 3),
             "min_clearance_m": None if summary.min_clearance_m is None else round(summary.min_clearance_m, 4),
         }
         rows.append(row)
