@@ -122,7 +122,12 @@ def test_robots_driven_into_each_other_touch_once_and_stop_and_each_lidar_sees_t
     assert b.x - a.x >= 0.44 and a.v == b.v == 0.0  # stopped at the last free pose, not inside each other
 
 
-FLEET_SUITE = ["fleet_swap2", "fleet_cross4", "fleet_circle8", str(HERE / "scenarios/fleet_random12.toml")]
+FLEET_SUITE = [  # the twelve random robots run with the slow set (the default set keeps the shipped three)
+    "fleet_swap2",
+    "fleet_cross4",
+    "fleet_circle8",
+    pytest.param(str(HERE / "scenarios/fleet_random12.toml"), marks=pytest.mark.slow, id="fleet_random12"),
+]
 
 
 @pytest.mark.parametrize("name", FLEET_SUITE)

@@ -22,6 +22,7 @@ sys.exit(status)
 """
 
 
+@pytest.mark.slow
 def test_a_planner_that_planned_a_whole_run_imported_no_sim_controller_or_launcher(env, router, processes, tmp_path):
     connection = ["--connect", router]
     planner = subprocess.Popen(

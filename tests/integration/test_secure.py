@@ -75,6 +75,7 @@ def test_without_a_certificate_nobody_gets_in(certs, processes):
             zenoh.open(config).close()
 
 
+@pytest.mark.slow
 def test_a_valid_certificate_without_the_controller_identity_cannot_drive_the_robot(certs, processes, tmp_path):
     endpoint = start_router(processes, str(certs)).endpoint
     options = ConnectionOptions(mode="client", connect=(endpoint,), secure_dir=certs, identity="visitor")

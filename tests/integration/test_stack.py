@@ -46,10 +46,10 @@ def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name)
 
 @pytest.mark.parametrize(
     ("name", "mode"),
-    [  # scan alone runs with the slow set (the composed test holds crossing_mover-scan to the same loop)
+    [  # the default set keeps one; the composed and shell tests hold the others' loops in-process too
         ("paper_obstacle", "map"),
         pytest.param("crossing_mover", "scan", marks=pytest.mark.slow),
-        ("room_door", "layered"),
+        pytest.param("room_door", "layered", marks=pytest.mark.slow),
     ],
 )
 def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path, name, mode):
