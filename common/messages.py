@@ -294,3 +294,101 @@ def write_summary(path: Path, summary: RunSummary) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(summary_to_json(summary, indent=2) + "\n")
     tmp.replace(path)
+
+
+# -- navigation: a goal's life in the shape of a ROS 2 action (action_msgs) ---------------------------
+#: A goal's state, action_msgs/msg/GoalStatus by name (:data:`GOAL_STATUS`: the numbers ROS gives them).
+GoalState = Literal["accepted", "executing", "canceling", "succeeded", "canceled", "aborted"]
+GOAL_STATUS: dict[str, int] = {
+    "accepted": 1,
+    "executing": 2,
+    "canceling": 3,
+    "succeeded": 4,
+    "canceled": 5,
+    "aborted": 6,
+}
+#: The states a goal ends in: its result is final.
+TERMINAL_STATES: frozenset[str] = frozenset({"succeeded", "canceled", "aborted"})
+#: A goal's id: a UUID's 16 bytes in hex, as action_msgs/GoalInfo carries it.
+GoalId = Annotated[str, msgspec.Meta(pattern=r"^[0-9a-f]{32}$")]
+#: ``stop``: halt (and dwell) at every waypoint, Nav2's FollowWaypoints; ``through``: pass through
+#: them and halt at the last, NavigateThroughPoses.
+MissionMode = Literal["stop", "through"]
+
+
+class Waypoint(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One pose of a goal: where, the heading to reach there (``stop`` mode), how long to wait there."""
+
+    x: Metres
+    y: Metres
+    theta: Radians | None = None
+    wait_s: Annotated[float, msgspec.Meta(ge=0.0, le=86_400.0)] = 0.0
+    tolerance_m: PositiveMetres = 0.05
+
+
+class NavigationGoal(msgspec.Struct, tag=True, frozen=True):
+    """A goal for the navigator (query ``<ns>/navigate/goal``): one pose, or waypoints driven in order,
+    ``loops`` times."""
+
+    goal_id: GoalId
+    waypoints: Annotated[list[Waypoint], msgspec.Meta(min_length=1, max_length=10_000)]
+    mode: MissionMode = "stop"
+    loops: Annotated[int, msgspec.Meta(ge=1, le=1_000)] = 1
+
+
+class GoalResponse(msgspec.Struct, tag=True, frozen=True):
+    """The navigator's answer to a goal: accepted (it preempts the active one), or rejected with why."""
+
+    goal_id: GoalId
+    accepted: bool
+    reason: ShortText = ""
+    stamp: Stamp = 0.0
+
+
+class CancelGoal(msgspec.Struct, tag=True, frozen=True):
+    """Cancel a goal (query ``<ns>/navigate/cancel``); no id: whatever goal is active."""
+
+    goal_id: GoalId | None = None
+
+
+class CancelResponse(msgspec.Struct, tag=True, frozen=True):
+    """The goals a cancel ended (none: there was no such active goal, ``reason`` says so)."""
+
+    canceled: Annotated[list[GoalId], msgspec.Meta(max_length=16)] = []
+    reason: ShortText = ""
+
+
+class NavigationFeedback(msgspec.Struct, tag=True, frozen=True):
+    """How the active goal goes (``<ns>/navigate/feedback``, at least 2 Hz of sim time): Nav2's
+    NavigateToPose feedback, with the waypoint being driven to."""
+
+    goal_id: GoalId
+    stamp: Stamp
+    x: Metres
+    y: Metres
+    theta: Radians
+    waypoint: Count
+    waypoints: Count
+    distance_remaining_m: NonNegative
+    navigation_time_s: NonNegative
+    estimated_time_remaining_s: NonNegative | None = None
+    recoveries: Count = 0
+
+
+class WaypointResult(msgspec.Struct, frozen=True):
+    """When a waypoint was reached (sim time) and how far from it the robot was then (None: not reached)."""
+
+    reached_at_s: Stamp | None = None
+    error_m: NonNegative | None = None
+
+
+class NavigationResult(msgspec.Struct, tag=True, frozen=True):
+    """How a goal ended (``<ns>/navigate/result``, also answered as a query): ``succeeded``, ``canceled``
+    or ``aborted`` with the reason, and each waypoint's time and error."""
+
+    goal_id: GoalId
+    state: GoalState
+    stamp: Stamp
+    navigation_time_s: NonNegative
+    reason: ShortText = ""
+    waypoints: Annotated[list[WaypointResult], msgspec.Meta(max_length=10_000_000)] = []
