@@ -66,6 +66,7 @@ nav:
       - Scenario files: contract/scenarios.md
       - Obstacle sources: contract/obstacle-sources.md
       - Run summary: contract/summary.md
+      - Navigation (in progress): contract/navigation.md
       - ROS 2 mapping: contract/ros2-mapping.md
       - ROS 2 wire format: ros2-wire.md
   - Measured:
