@@ -14,14 +14,46 @@ from typing import Generic, TypeVar
 
 import msgspec
 
-from .messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, RunSummary, Status, Twist
+from .messages import (
+    CancelGoal,
+    CancelResponse,
+    DesiredPose,
+    Goal,
+    GoalResponse,
+    LaserScan,
+    NavigationFeedback,
+    NavigationGoal,
+    NavigationResult,
+    ObstacleMap,
+    Odometry,
+    RoutePlan,
+    RunSummary,
+    Status,
+    Twist,
+)
 
 T = TypeVar("T")
 
 #: Every tagged message. Decoding against the union makes the tag mandatory and
 #: lets a wrong-type error name both types (msgspec accepts a missing tag when
 #: decoding a single tagged Struct).
-AnyMessage = Odometry | DesiredPose | Twist | Goal | ObstacleMap | Status | RunSummary | LaserScan | RoutePlan
+AnyMessage = (
+    Odometry
+    | DesiredPose
+    | Twist
+    | Goal
+    | ObstacleMap
+    | Status
+    | RunSummary
+    | LaserScan
+    | RoutePlan
+    | NavigationGoal
+    | GoalResponse
+    | CancelGoal
+    | CancelResponse
+    | NavigationFeedback
+    | NavigationResult
+)
 
 #: Ordinary messages are ~100-300 bytes; anything far larger is garbage or an attack.
 DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
@@ -99,6 +131,13 @@ SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 ROUTE = Codec(RoutePlan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 STATUS = Codec(Status)
 RUN_SUMMARY = Codec(RunSummary)
+# The navigator's (docs/contract/navigation.md): the requests and replies of its queryables, its puts.
+NAVIGATION_GOAL = Codec(NavigationGoal)
+GOAL_RESPONSE = Codec(GoalResponse)
+CANCEL_GOAL = Codec(CancelGoal)
+CANCEL_RESPONSE = Codec(CancelResponse)
+NAVIGATION_FEEDBACK = Codec(NavigationFeedback)
+NAVIGATION_RESULT = Codec(NavigationResult)
 
 #: The codec of each topic of a namespace (the key after ``<ns>/``); status keys are ``status/<service>``.
 CODECS_BY_TOPIC: dict[str, Codec] = {
@@ -110,6 +149,8 @@ CODECS_BY_TOPIC: dict[str, Codec] = {
     "scan": SCAN,
     "route": ROUTE,
     "run/summary": RUN_SUMMARY,
+    "navigate/feedback": NAVIGATION_FEEDBACK,
+    "navigate/result": NAVIGATION_RESULT,
 }
 
 

@@ -81,3 +81,31 @@ class Keys:
     @property
     def all_alive(self) -> str:
         return f"{self.namespace}/alive/*"
+
+
+@dataclass(frozen=True)
+class NavigateKeys:
+    """The navigator's keys under a namespace (docs/contract/navigation.md): ``goal`` and ``cancel`` are
+    queryables, ``feedback`` and ``result`` puts (``result`` answered as a query too)."""
+
+    namespace: str = DEFAULT_NAMESPACE
+
+    def __post_init__(self) -> None:
+        validate_namespace(self.namespace)
+
+    @property
+    def goal(self) -> str:
+        return f"{self.namespace}/navigate/goal"
+
+    @property
+    def cancel(self) -> str:
+        return f"{self.namespace}/navigate/cancel"
+
+    @property
+    def feedback(self) -> str:
+        return f"{self.namespace}/navigate/feedback"
+
+    @property
+    def result(self) -> str:
+        return f"{self.namespace}/navigate/result"
+

@@ -19,6 +19,8 @@ PayloadHandler = Callable[[str, bytes], None]
 #: (key, payload, attachment or None): for wires that carry metadata in the attachment (rmw_zenoh).
 AttachedHandler = Callable[[str, bytes, bytes | None], None]
 TokenHandler = Callable[[str, bool], None]
+#: A queryable's answer to one query: the query's payload (None: it carried none) → the reply (None: none).
+Responder = Callable[[bytes | None], bytes | None]
 
 
 class Publisher(Protocol):
@@ -39,9 +41,17 @@ class Transport(Protocol):
         without a callback per sample: for watchers that look once a second at a 50 Hz stream."""
         ...
 
-    def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None: ...
+    def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
+        """Answer queries on ``key`` with what ``payload_source`` gives (None: no reply): a value to fetch."""
+        ...
 
-    def query(self, key: str, timeout_s: float) -> list[bytes]: ...
+    def answer(self, key: str, respond: Responder) -> None:
+        """Answer each query on ``key`` with ``respond(its payload)`` (None: no reply): a request's reply."""
+        ...
+
+    def query(self, key: str, timeout_s: float, payload: bytes | None = None) -> list[bytes]:
+        """The replies to a query on ``key`` (carrying ``payload``, if any) within ``timeout_s``."""
+        ...
 
     def declare_token(self, key: str) -> None: ...
 
@@ -101,15 +111,20 @@ class ZenohTransport:
         return poll
 
     def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
+        self.answer(key, lambda _request: payload_source())
+
+    def answer(self, key: str, respond: Responder) -> None:
         def _on_query(query: zenoh.Query) -> None:
-            payload = payload_source()
-            if payload is not None:
-                query.reply(key, payload)
+            request = query.payload.to_bytes() if query.payload is not None else None
+            reply = respond(request)
+            if reply is not None:
+                query.reply(key, reply)
 
         self._keep(self.session.declare_queryable(key, _on_query))
 
-    def query(self, key: str, timeout_s: float) -> list[bytes]:
-        return [reply.ok.payload.to_bytes() for reply in self.session.get(key, timeout=timeout_s) if reply.ok]
+    def query(self, key: str, timeout_s: float, payload: bytes | None = None) -> list[bytes]:
+        replies = self.session.get(key, timeout=timeout_s, payload=payload)
+        return [reply.ok.payload.to_bytes() for reply in replies if reply.ok]
 
     def declare_token(self, key: str) -> None:
         self._keep(self.session.liveliness().declare_token(key))
@@ -150,7 +165,7 @@ class LoopbackBus:
     def __init__(self) -> None:
         self._lock = threading.RLock()
         self._subscribers: list[tuple[str, AttachedHandler]] = []
-        self._queryables: list[tuple[str, Callable[[], bytes | None]]] = []
+        self._queryables: list[tuple[str, Responder]] = []
         self._tokens: dict[str, int] = {}
         self._watchers: list[tuple[str, TokenHandler]] = []
         self.log: list[tuple[str, bytes]] = []  # every put, in order: what a test asserts on
@@ -227,13 +242,16 @@ class LoopbackTransport:
         return poll
 
     def serve(self, key: str, payload_source: Callable[[], bytes | None]) -> None:
-        self._declare(self.bus._queryables, (key, payload_source))
+        self.answer(key, lambda _request: payload_source())
 
-    def query(self, key: str, timeout_s: float) -> list[bytes]:
+    def answer(self, key: str, respond: Responder) -> None:
+        self._declare(self.bus._queryables, (key, respond))
+
+    def query(self, key: str, timeout_s: float, payload: bytes | None = None) -> list[bytes]:
         self.queried.append(key)
         with self.bus._lock:
-            sources = [source for expr, source in self.bus._queryables if key_matches(expr, key)]
-        return [payload for source in sources if (payload := source()) is not None]
+            responders = [respond for expr, respond in self.bus._queryables if key_matches(expr, key)]
+        return [reply for respond in responders if (reply := respond(payload)) is not None]
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)
