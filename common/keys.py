@@ -6,7 +6,7 @@ Several robots can share a Zenoh network by giving each its own ``--ns``.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 DEFAULT_NAMESPACE = "robot"
 
@@ -83,29 +83,22 @@ class Keys:
         return f"{self.namespace}/alive/*"
 
 
+#: The parts of the navigator's keys, ``<ns>/navigate/<part>``.
+NAVIGATE_PARTS = ("goal", "cancel", "feedback", "result")
+
+
 @dataclass(frozen=True)
 class NavigateKeys:
     """The navigator's keys under a namespace (docs/contract/navigation.md): ``goal`` and ``cancel`` are
     queryables, ``feedback`` and ``result`` puts (``result`` answered as a query too)."""
 
     namespace: str = DEFAULT_NAMESPACE
+    goal: str = field(init=False)
+    cancel: str = field(init=False)
+    feedback: str = field(init=False)
+    result: str = field(init=False)
 
     def __post_init__(self) -> None:
         validate_namespace(self.namespace)
-
-    @property
-    def goal(self) -> str:
-        return f"{self.namespace}/navigate/goal"
-
-    @property
-    def cancel(self) -> str:
-        return f"{self.namespace}/navigate/cancel"
-
-    @property
-    def feedback(self) -> str:
-        return f"{self.namespace}/navigate/feedback"
-
-    @property
-    def result(self) -> str:
-        return f"{self.namespace}/navigate/result"
-
+        for part in NAVIGATE_PARTS:
+            object.__setattr__(self, part, f"{self.namespace}/navigate/{part}")  # frozen: set once, here

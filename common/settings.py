@@ -158,7 +158,8 @@ def add_struct_arguments(
                 **dest,
             )
         else:
-            parser.add_argument(flag, help=f"{text} (default {default})", **dest)
+            metavar = (_meta(metas, "extra") or {}).get("metavar")
+            parser.add_argument(flag, metavar=metavar, help=f"{text} (default {default})", **dest)
         for alias in aliases:
             renamed(parser, alias, flag)
 

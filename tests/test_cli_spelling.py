@@ -136,3 +136,10 @@ def test_a_former_spelling_is_hidden_from_help(helps):
     formers = ("--scenario ", "--q-star ", "--rate ", "--wall-timeout-s", "--no-remedies", "--map ", "--record PATH")
     for former in formers:
         assert former not in everything, former
+
+
+def test_a_flag_that_names_a_service_calls_its_value_service(helps):
+    for name, opts in every_option(helps).items():
+        for flag in ("--planner", "--controller", "--wait-for"):
+            if flag in opts:
+                assert opts[flag] == "SERVICE", (name, flag, opts[flag])

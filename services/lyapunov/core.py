@@ -431,7 +431,9 @@ class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True
             extra={"aliases": ["--stop-distance"]},
         ),
     ] = DEFAULT_STOP_DISTANCE_M
-    planner: Annotated[str, msgspec.Meta(description="service whose liveliness the controller follows")] = "apf"
+    planner: Annotated[
+        str, msgspec.Meta(description="service whose liveliness the controller follows", extra={"metavar": "SERVICE"})
+    ] = "apf"
     k1: Annotated[Positive | None, msgspec.Meta(description="distance gain k1 (40 in both profiles)")] = None
     k2: Annotated[Positive | None, msgspec.Meta(description="heading gain k2 (10 in both profiles)")] = None
 

@@ -329,7 +329,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="mirror",
         help="mirror: apfnav's sim as a ROS 2 robot; robot: apfnav drives a ROS 2 robot",
     )
-    parser.add_argument("--controller", default="lyapunov", help="robot role: whose liveliness the robot needs")
+    parser.add_argument(
+        "--controller", default="lyapunov", metavar="SERVICE", help="robot role: whose liveliness the robot needs"
+    )
     parser.add_argument(
         "--scan-offset-x-m",
         type=float,

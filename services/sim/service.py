@@ -367,6 +367,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controller",
         default="lyapunov",
+        metavar="SERVICE",
         help="service whose liveliness the robot's motion depends on (default lyapunov)",
     )
     parser.add_argument(
