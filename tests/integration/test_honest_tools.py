@@ -4,6 +4,7 @@ Each case runs the real command against a real endpoint with nothing behind it (
 port), or a real router with nobody subscribed.
 """
 
+import json
 import signal
 import subprocess
 import time
@@ -123,3 +124,12 @@ def test_a_service_stopped_by_ctrl_c_exits_130_and_by_sigterm_143(router):
             if process.poll() is None:
                 process.kill()
                 process.wait()
+
+
+def test_bench_json_is_the_only_thing_on_stdout_and_parses():
+    """``apfnav bench --json | python -c 'import json,sys; json.load(sys.stdin)'``, on its quickest section."""
+    done = apfnav("bench", "--quick", "--only", "codec", "--json")
+    assert done.returncode == 0, done.stderr
+    results = json.loads(done.stdout)  # the whole of stdout is one JSON document
+    assert sorted(results["sections"]) == ["codec"] and results["mode"] == "quick"
+    assert "apfnav bench: codec ..." in done.stderr  # progress goes to stderr
