@@ -72,7 +72,8 @@ def run_command(name: str, argv: Sequence[str] | None = None) -> int:
 
 def _main(module, parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:  # noqa: ANN001
     try:
-        args = parser.parse_args(argv)
+        # Intermixed: a positional may follow options (apfnav record out.mcap --connect E paper_obstacle).
+        args = parser.parse_intermixed_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad flags, 0 on --help
         return int(exc.code or 0)
     return module.main(args)

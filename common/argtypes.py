@@ -44,11 +44,14 @@ class _Renamed(argparse.Action):
     line on stderr, so old scripts keep working and their authors learn the one spelling."""
 
     def __init__(self, option_strings: list[str], dest: str, *, target: argparse.Action, **kwargs: object) -> None:
+        if target.required or target.nargs in ("*", "+", argparse.REMAINDER):
+            raise ValueError(f"{option_strings[0]}: a required or many-valued target cannot have a former spelling")
         nargs = None if not target.option_strings else target.nargs  # a positional's '?' is one value here
         super().__init__(
             option_strings,
             dest,
             nargs=nargs,
+            const=target.const,
             type=target.type,
             choices=target.choices,
             metavar=target.metavar,
@@ -88,7 +91,10 @@ def renamed(
     target = parser._option_string_actions.get(new) or next(
         a for a in parser._actions if not a.option_strings and a.dest == new
     )
-    parser.add_argument(old, dest=target.dest, action=_Renamed, target=target, default=default)
+    # In the target's mutually exclusive group, if it has one: --lockstep --rate 2 stays refused.
+    groups = getattr(parser, "_mutually_exclusive_groups", [])
+    home = next((g for g in groups if target in g._group_actions), parser)
+    home.add_argument(old, dest=target.dest, action=_Renamed, target=target, default=default)
 
 
 def add_clock_arguments(parser: argparse.ArgumentParser) -> None:

@@ -61,6 +61,8 @@ DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024
 OBSTACLE_MAP_MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
 #: A scan of the most beams a LaserScan may have (10^5 ranges, 9 bytes each).
 SCAN_MAX_PAYLOAD_BYTES = 1024 * 1024
+#: A goal of the most waypoints (10^4, about 70 bytes each) or a result of as many points (about 40 each).
+NAVIGATION_MAX_PAYLOAD_BYTES = 1024 * 1024
 
 _ENCODER = msgspec.msgpack.Encoder()
 
@@ -132,12 +134,12 @@ ROUTE = Codec(RoutePlan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 STATUS = Codec(Status)
 RUN_SUMMARY = Codec(RunSummary)
 # The navigator's (docs/contract/navigation.md): the requests and replies of its queryables, its puts.
-NAVIGATION_GOAL = Codec(NavigationGoal)
+NAVIGATION_GOAL = Codec(NavigationGoal, max_payload_bytes=NAVIGATION_MAX_PAYLOAD_BYTES)
 GOAL_RESPONSE = Codec(GoalResponse)
 CANCEL_GOAL = Codec(CancelGoal)
 CANCEL_RESPONSE = Codec(CancelResponse)
 NAVIGATION_FEEDBACK = Codec(NavigationFeedback)
-NAVIGATION_RESULT = Codec(NavigationResult)
+NAVIGATION_RESULT = Codec(NavigationResult, max_payload_bytes=NAVIGATION_MAX_PAYLOAD_BYTES)
 
 #: The codec of each topic of a namespace (the key after ``<ns>/``); status keys are ``status/<service>``.
 CODECS_BY_TOPIC: dict[str, Codec] = {

@@ -391,4 +391,4 @@ class NavigationResult(msgspec.Struct, tag=True, frozen=True):
     stamp: Stamp
     navigation_time_s: NonNegative
     reason: ShortText = ""
-    waypoints: Annotated[list[WaypointResult], msgspec.Meta(max_length=10_000_000)] = []
+    waypoints: Annotated[list[WaypointResult], msgspec.Meta(max_length=10_000)] = []

@@ -9,6 +9,7 @@ publisher's thread; unit tests run real service shells over it, without Zenoh.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Protocol
@@ -21,6 +22,16 @@ AttachedHandler = Callable[[str, bytes, bytes | None], None]
 TokenHandler = Callable[[str, bool], None]
 #: A queryable's answer to one query: the query's payload (None: it carried none) → the reply (None: none).
 Responder = Callable[[bytes | None], bytes | None]
+
+
+def answered(key: str, respond: Responder, request: bytes | None) -> bytes | None:
+    """``respond(request)``; a responder that raises is logged and gives no reply (the querier sees a
+    timeout, never the queryable's exception), on every transport alike."""
+    try:
+        return respond(request)
+    except Exception:
+        logging.getLogger("apfnav.transport").exception("answering a query on %s failed", key)
+        return None
 
 
 class Publisher(Protocol):
@@ -116,7 +127,7 @@ class ZenohTransport:
     def answer(self, key: str, respond: Responder) -> None:
         def _on_query(query: zenoh.Query) -> None:
             request = query.payload.to_bytes() if query.payload is not None else None
-            reply = respond(request)
+            reply = answered(key, respond, request)
             if reply is not None:
                 query.reply(key, reply)
 
@@ -251,7 +262,7 @@ class LoopbackTransport:
         self.queried.append(key)
         with self.bus._lock:
             responders = [respond for expr, respond in self.bus._queryables if key_matches(expr, key)]
-        return [reply for respond in responders if (reply := respond(payload)) is not None]
+        return [reply for respond in responders if (reply := answered(key, respond, payload)) is not None]
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)

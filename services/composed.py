@@ -116,6 +116,8 @@ def main(args: argparse.Namespace) -> int:
         graph = ComposedGraph(shell, scenario, settings)
         shell.start_status()
         if not graph.wait_for(args.wait_for):
+            if shell.stop_event.is_set():  # a signal came while it waited
+                return shell.signals.exit_status(1)
             print(f"apfnav composed: {', '.join(args.wait_for)} not alive: not started", file=sys.stderr)
             return 1
         summary = graph.run()

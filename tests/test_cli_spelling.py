@@ -128,6 +128,8 @@ def test_a_former_spelling_still_works_with_a_one_line_note(command, argv, dest,
     assert run_command(command, argv) == 0
     got = getattr(seen["args"], dest)
     assert (str(got) if isinstance(value, str) else got) == value
+    if argv == ["--no-remedies"]:
+        assert seen["args"].goal_factor is False  # both remedies off
     assert capsys.readouterr().err == f"apfnav {command}: {note}\n"
 
 

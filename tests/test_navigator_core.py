@@ -36,7 +36,9 @@ def at(t, x, y, theta=0.0, v=0.0):
     return Odometry(t, x, y, theta, v)
 
 
-REACHED = Twist(0.0, 0.0, 0.0, state="goal_reached")
+def reached(t):
+    """The controller's goal_reached answer to the odometry at ``t``."""
+    return Twist(t, 0.0, 0.0, state="goal_reached")
 
 
 def test_the_states_are_action_msgs_numbers():
@@ -92,15 +94,16 @@ def test_stop_waypoints_are_reached_held_for_their_wait_and_the_last_succeeds():
     nav = navigator("paper_no_obstacle")
     nav.submit(goal(Waypoint(2.0, 1.0, wait_s=1.0), Waypoint(3.0, 2.0, theta=1.57), n=1), 0.0)
     nav.on_odom(at(5.0, 2.01, 1.0))
-    assert nav.on_command(REACHED).target_changed is False  # reached: held for 1 s
+    assert nav.on_command(reached(5.0)).target_changed is False  # reached: held for 1 s
     assert nav.active.results[0].reached_at_s == 5.0 and nav.active.results[0].error_m == pytest.approx(0.01)
     assert not nav.on_odom(at(5.5, 2.01, 1.0)).target_changed
     moved_on = nav.on_odom(at(6.0, 2.01, 1.0))
     assert moved_on.target_changed and (moved_on.target.x, moved_on.target.y, moved_on.target.theta) == (3.0, 2.0, 1.57)
-    # The previous waypoint's goal_reached, still in flight, does not count here: the robot is not there.
-    assert nav.on_command(REACHED).result is None
+    # The previous waypoint's goal_reached, still in flight, does not count here: it answers an odometry
+    # from before the switch, and the robot is not at the new waypoint either.
+    assert nav.on_command(reached(5.98)).result is None and nav.on_command(reached(6.02)).result is None
     nav.on_odom(at(12.0, 3.0, 2.02, 1.57))
-    done = nav.on_command(REACHED)
+    done = nav.on_command(reached(12.0))
     assert done.result.state == "succeeded" and done.target_changed and done.target is None
     assert [w.reached_at_s for w in done.result.waypoints] == [5.0, 12.0] and done.result.navigation_time_s == 12.0
 
@@ -115,7 +118,7 @@ def test_through_waypoints_are_passed_without_stopping_and_loops_repeat_the_list
         nav.on_odom(at(t, x, 1.0, v=0.26))
     assert nav.active.index == 3  # (2, 1) the second time round
     nav.on_odom(at(4.0, 3.0, 1.0))
-    assert nav.on_command(REACHED).result.state == "succeeded"
+    assert nav.on_command(reached(4.0)).result.state == "succeeded"
 
 
 def test_a_stall_or_an_unreachable_goal_aborts_with_the_controllers_reason():
@@ -173,3 +176,40 @@ def test_the_world_ending_first_aborts_the_goal():
     update = nav.end_episode("collision with obstacle 0", 12.0)
     assert update.result.state == "aborted" and update.result.reason == "collision with obstacle 0"
     assert nav.end_episode("timeout", 13.0).result is None
+
+
+def test_a_new_goal_sent_to_a_stalled_robot_is_not_aborted_by_the_old_goals_verdict_in_flight():
+    nav = navigator()
+    nav.submit(goal((4.0, 4.5), n=1), 0.0)
+    nav.on_odom(at(5.0, 2.0, 2.0))
+    nav.submit(goal((1.0, 4.0), n=2), 5.0)
+    stalled = Twist(5.0, 0.0, 0.0, state="stalled", detail="local minimum")  # answers the odometry at 5.0
+    assert nav.on_command(stalled).result is None and nav.active.goal.goal_id == f"{2:032x}"
+    nav.on_odom(at(5.02, 2.0, 2.0))
+    later = nav.on_command(Twist(5.02, 0.0, 0.0, state="stalled", detail="local minimum"))
+    assert later.result.state == "aborted" and later.result.goal_id == f"{2:032x}"
+
+
+def test_a_goal_too_long_to_list_is_refused_and_a_maximal_one_round_trips_its_codec():
+    from apfnav.common.codec import NAVIGATION_GOAL, NAVIGATION_RESULT, encode
+    from apfnav.common.messages import NavigationResult, WaypointResult
+    from apfnav.services.navigator.core import MAX_POINTS
+
+    nav = navigator("paper_no_obstacle")
+    points = [Waypoint(1.0 + (i % 30) * 0.1, 1.0 + (i // 30) % 30 * 0.1, 0.5, 1.0, 0.05) for i in range(MAX_POINTS)]
+    maximal = NavigationGoal(f"{1:032x}", points)
+    assert NAVIGATION_GOAL.decode(encode(maximal)) == maximal
+    result = NavigationResult(f"{1:032x}", "succeeded", 1e6, 1e6, "x" * 512, [WaypointResult(1e6, 0.04)] * MAX_POINTS)
+    assert NAVIGATION_RESULT.decode(encode(result)) == result
+    response, _ = nav.submit(NavigationGoal(f"{2:032x}", points[:10], loops=1001), 0.0)
+    assert response.reason == f"10 waypoints x 1001 loops is over {MAX_POINTS} points to drive to"
+
+
+def test_a_goal_while_a_member_has_long_been_gone_is_refused_and_a_long_reason_is_cut():
+    nav = navigator()
+    nav.on_member("apf", False, 0.0)
+    response, _ = nav.submit(goal((4.0, 4.5), n=1), MEMBER_TIMEOUT_S)
+    assert response.reason == "apf gone for 10 s or more: nobody to drive the robot"
+    nav.on_member("apf", True, 11.0)
+    nav.submit(goal((4.0, 4.5), n=2), 11.0)
+    assert len(nav.end_episode("x" * 600, 12.0).result.reason) == 512

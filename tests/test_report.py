@@ -206,7 +206,7 @@ def test_the_scenario_name_the_recording_carries_wins_over_the_file_name_but_not
     info = report.run_info(rec_named, fallback="file_stem")
     assert info.scenario == "paper_obstacle" and info.profile == "paper"  # a logged profile beats the deduction
     assert report.run_info(rec_named, title="mine", fallback="file_stem").scenario == "mine"
-    assert report.run_info(rec, fallback="file_stem").scenario == "file_stem"  # a .rrd names none today
+    assert report.run_info(rec, fallback="file_stem").scenario == "file_stem"  # a recording without the name property
 
 
 def test_a_summary_line_parses_into_its_outcome():
@@ -354,7 +354,7 @@ def test_write_report_refuses_a_recording_without_robots_or_plots(recordings, tm
 # -- a real run ------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def real_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("real") / "paper_no_obstacle.rrd"
+    path = tmp_path_factory.mktemp("real") / "run.rrd"  # not the scenario's name: the recording says it
     env = os.environ | {"APFNAV_LOG": "WARNING"}
     argv = apfnav_argv("run", "paper_no_obstacle", "--lockstep", "--quiet", "--record", str(path))
     done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=180)
@@ -369,6 +369,8 @@ def test_a_real_lockstep_recording_reports_with_its_outcome(real_recording, tmp_
     done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert [Path(line).name for line in done.stdout.splitlines()] == ["trajectory.png", "errors.png", "velocities.png"]
-    info = report.run_info(report.read_recording(real_recording), fallback=real_recording.stem)
+    recording = report.read_recording(real_recording)
+    assert recording.properties == {"name": "paper_no_obstacle", "profile": "smooth"}  # what the bridge wrote
+    info = report.run_info(recording, fallback=real_recording.stem)
     assert info.scenario == "paper_no_obstacle" and info.outcome is not None and info.outcome.outcome == "reached"
-    assert info.profile == "smooth"  # the default profile's every desired pose carries a route mode
+    assert info.profile == "smooth"

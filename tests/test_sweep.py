@@ -19,6 +19,7 @@ def test_a_set_takes_the_flags_field_names_without_a_section_and_profile_sets_bo
     for written in ("q_star_m", "q-star-m", "--q-star-m", "apf.q_star_m"):
         axis = parse_set(f"{written}=0.4,0.5")
         assert (axis.sections, axis.field, axis.values) == (("planner",), "q_star_m", (0.4, 0.5))
+    assert parse_set("k_att=none,20").values == (None, 20.0)  # none: the profile's, as --k-att none
     profile = parse_set("profile=paper")
     assert profile.sections == ("planner", "controller") and profile.name == "profile"
     assert parse_set("apf.profile=paper").sections == ("planner",)

@@ -35,6 +35,8 @@ def test_a_request_is_answered_from_its_payload_and_a_served_value_ignores_it(pa
         assert client.query("t/echo", 2.0) == [b"got nothing"]
         assert client.query("t/echo", 0.5, b"ignore me") == []  # a responder's None is no reply
         assert client.query("t/value", 2.0, b"whatever") == [b"the value"]
+        server.answer("t/broken", lambda request: 1 / 0)  # a responder that raises: no reply, no exception
+        assert client.query("t/broken", 0.5, b"x") == []
     finally:
         client.close()
         server.close()

@@ -55,10 +55,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"apfnav goal: {exc}", file=sys.stderr)
         return 2
     try:
+        deadline = time.monotonic() + args.timeout_s  # one wait in all: for the router, then a subscriber
         with open_session(options) as session:
             wait_for_network(session, options, args.timeout_s)
             publisher = session.declare_publisher(keys.goal)
-            if not wait_matched([publisher], args.timeout_s):
+            if not wait_matched([publisher], max(0.0, deadline - time.monotonic())):
                 raise ConfigError(f"nobody subscribes to {keys.goal} (is a planner running?): the goal was not sent")
             publisher.put(payload)
             time.sleep(0.2)  # let it leave before the session closes

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -62,6 +63,8 @@ ANSWER_TIMEOUT_S = 10.0
 RESEND_AFTER_S = 0.25
 #: How long a timed replay waits for its keys' subscribers to be known before the first put.
 MATCH_TIMEOUT_S = 2.0
+#: How often (puts) a timed replay checks whether anyone subscribes.
+HEARD_EVERY = 200
 
 
 def schedule(
@@ -83,6 +86,7 @@ class Bus:
         self.keys = keys
         self._publishers: dict[str, Publisher] = {}
         self._map: bytes | None = None
+        self.heard_any = False  # a subscriber had one of its keys, at some check of the replay
         transport.serve(keys.obstacles, lambda: self._map)
 
     def wait_matched(self, keys: set[str], timeout_s: float) -> int:
@@ -107,13 +111,16 @@ class Bus:
 
 
 def play(bus: Bus, plan: list[tuple[float, BagMessage]], bag: Bag, stop: threading.Event, bar: ProgressBar) -> int:
-    """Put every planned message at its time; the number put."""
+    """Put every planned message at its time; the number put (``bus.heard_any`` notes, every
+    :data:`HEARD_EVERY` puts, whether a subscriber was there)."""
     started = time.perf_counter()
     for done, (due_s, message) in enumerate(plan, 1):
         delay = due_s - (time.perf_counter() - started)
         if delay > 0 and stop.wait(delay):
             return done - 1
         bus.put(remap(message.key, bag.namespace, bus.keys.namespace), message.payload)
+        if done % HEARD_EVERY == 0:
+            bus.heard_any = bus.heard_any or bus.heard
         bar.show(done, f"t={due_s:.1f} s")
     return len(plan)
 
@@ -331,7 +338,10 @@ def main(args: argparse.Namespace) -> int:
             own_router = start_router(group)
             options = dataclasses.replace(options, connect=(own_router.endpoint,))
         if lockstep is not None:
-            return _lockstep(lockstep, bag, group, options)
+            try:
+                return _lockstep(lockstep, bag, group, options)
+            except KeyboardInterrupt:  # Ctrl-C mid-comparison: the group stops its processes on the way out
+                return 128 + signal.SIGINT
         return _timed(bag, plan, args, options, own_router.endpoint if own_router else None)
 
 
@@ -367,15 +377,16 @@ def _timed(
     with open_session(options) as session:
         bus = Bus(ZenohTransport(session), Keys(options.namespace))
         keys = {remap(m.key, bag.namespace, bus.keys.namespace) for _, m in plan}
-        heard = bus.wait_matched(keys, MATCH_TIMEOUT_S) > 0
+        bus.heard_any = bus.wait_matched(keys, MATCH_TIMEOUT_S) > 0
         while not stop.is_set():
             bar = ProgressBar(len(plan))
             total += play(bus, plan, bag, stop, bar)
             bar.end()
-            heard = heard or bus.heard
+            bus.heard_any = bus.heard_any or bus.heard
             if not args.loop:
                 break
         stop.wait(0.5)  # let the last samples leave before the session closes
+        heard = bus.heard_any
     if not heard:
         where = f"a router of its own ({own_router})" if own_router else ", ".join(options.connect)
         advice = ": name the stack's router with --connect ENDPOINT" if own_router else ""

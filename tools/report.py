@@ -11,11 +11,11 @@ bridge first) and draws with matplotlib:
   report one line per robot in each panel, so its v panel is the per-robot speed panel.
 
 Every title names the scenario, the profile and the outcome, from what the recording carries
-(:func:`run_info`, :func:`profile_of`): the outcome from the run summary's event; the profile deduced
-from the route entities only the smooth profile logs; the scenario's name from a bag's scenario.toml,
-but a .rrd does not carry it today, so it is ``--title`` or the file's stem. Should the bridge log
-them (``rr.send_recording_name(name)``, ``rr.send_property("apfnav", rr.AnyValues(profile=...))``),
-they are read from there first. Figures without data are left out, never drawn empty; zones have a
+(:func:`run_info`, :func:`profile_of`): the outcome from the run summary's event; the scenario and
+the profile from the recording's properties, which the bridge writes (``rr.send_recording_name``,
+``rr.send_property("apfnav", rr.AnyValues(profile=...))``). A recording without them falls back: the
+name from a bag's scenario.toml, ``--title`` or the file's stem; the profile deduced from the route
+entities only the smooth profile logs. Figures without data are left out, never drawn empty; zones have a
 hook (:func:`draw_zones`) for when they exist.
 
 ``main`` prints the paths it wrote, one per line, on stdout; an error is one line on stderr and exit
@@ -87,10 +87,10 @@ class Recording:
     #: The last radius a timed point entity was logged with (the robot's body, a mover's), m.
     point_radii: dict[str, float] = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
-    #: The scenario's name where the file carries it (a bag's scenario.toml); None for a .rrd today.
+    #: The scenario's name from a bag's scenario.toml (None for a .rrd: its properties name it).
     scenario: str | None = None
     #: The recording's text properties (``/__properties``): ``name`` (``rr.send_recording_name``) and
-    #: ``send_property`` values such as ``profile``; none in the bridge's recordings today.
+    #: ``send_property`` values such as ``profile`` (the bridge writes both).
     properties: dict[str, str] = field(default_factory=dict)
 
 
@@ -248,8 +248,8 @@ def plot_entity(robot: str, leaf: str) -> str:
 def profile_of(rec: Recording) -> str | None:
     """The profile the run's planner used, from what the recording carries (None: it does not tell).
 
-    In this order: the recording's ``profile`` property; an event that names it (``profile smooth|paper``);
-    neither is logged today (see the module's notes for the bridge). Else it is deduced from the route
+    In this order: the recording's ``profile`` property (the bridge writes it when told the profile:
+    ``apfnav run`` tells it); an event that names it (``profile smooth|paper``). Else it is deduced from the route
     fields: only the ``smooth`` profile plans routes, and its every desired pose carries a route mode,
     which the bridge logs as ``world/subgoal`` (a point, or a Clear while the field pulls at the goal)
     and ``world/route``; any such entity means ``smooth``. Desired poses (``world/desired_pose``) with
@@ -921,7 +921,7 @@ def _one_line(text: str) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """Write the figures; print each path on stdout, one per line. 2 with one line on stderr: no such file,
-    an unreadable one, or nothing to draw in it."""
+    an unreadable one, nothing to draw in it, or an ``--out`` it cannot write."""
     if not args.recording.is_file():
         print(f"apfnav report: {args.recording}: no such file", file=sys.stderr)
         return 2
@@ -931,6 +931,9 @@ def main(args: argparse.Namespace) -> int:
     except (ImportError, ValueError) as exc:
         where = f"{args.recording}: " if isinstance(exc, NothingToDrawError) else ""
         print(f"apfnav report: {where}{_one_line(str(exc))}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # --out is a file, or a folder it may not write
+        print(f"apfnav report: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     for path in written:
         print(path, flush=True)

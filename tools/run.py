@@ -7,7 +7,8 @@ to the goal, speed) on stderr; when the sim ends the episode it reads the run
 summary the sim wrote, stops every child by PID and writes/prints the summary.
 A child that dies early, a wall-clock timeout or Ctrl-C ends the run with
 outcome ``error``. Exit status: 0 reached, 1 any other outcome, 2 bad input, 128 + N after signal N
-(130: Ctrl-C) cut the run short (the Ctrl-C that ends ``--serve`` after the run is not one).
+(130: Ctrl-C) cut the run short (a signal after the sim ended the episode, such as the Ctrl-C that
+ends ``--serve``, does not).
 """
 
 from __future__ import annotations
@@ -228,7 +229,9 @@ class Launch:
         self.keys = Keys(options.namespace)
         self.stop = threading.Event()
         self.stop_reason = ""
-        self.serving = False  # the run is over and --serve keeps the viewer up until Ctrl-C
+        #: The sim ended the episode by itself: a signal from now on (while the bridge and the recorder
+        #: flush, or ending --serve) does not cut the run short.
+        self.run_over = False
         self.started = time.perf_counter()
         self.watching = bool(args.record or args.view or args.serve)
         env = dict(os.environ)
@@ -237,7 +240,7 @@ class Launch:
         self.observer: Observer | None = None
 
     def on_signal(self, signum: int) -> None:
-        if not self.serving:
+        if not self.run_over:
             self.stop_reason = f"stopped by signal {signum}"
         self.stop.set()
 
@@ -300,6 +303,7 @@ class Launch:
                     print(line, file=sys.stderr, flush=True)
                 next_line += 1.0
             self.stop.wait(0.05)
+        self.run_over = not self.stop.is_set() and sim.exited() is not None
 
     def close_bridge(self) -> None:
         """Let the last messages reach the bridge and the recorder, keep serving when asked, then let them flush."""
@@ -311,7 +315,6 @@ class Launch:
         if not self.watching:
             return
         if self.args.serve and not self.stop.is_set():
-            self.serving = True  # from now on Ctrl-C is the way to end the serving, not an interruption
             print("apfnav run: run over; the web viewer keeps serving until Ctrl-C", file=sys.stderr, flush=True)
             while not self.stop.is_set() and self.group.get("bridge").exited() is None:
                 self.stop.wait(0.2)
@@ -378,4 +381,4 @@ def main(args: argparse.Namespace) -> int:
         write_summary(args.summary, summary)
     print(summary_to_json(summary) if args.json else format_summary(summary), flush=True)
     status = EXIT_REACHED if summary.outcome == "reached" else EXIT_OTHER
-    return status if launch.serving else signals.exit_status(status)
+    return status if launch.run_over else signals.exit_status(status)

@@ -85,7 +85,7 @@ def parse_set(text: str) -> Axis:
 def _value(text: str, field: str, raw: str, defaults: msgspec.Struct) -> object:
     """One value, converted to the field's type by msgspec and checked (finite, not negative)."""
     try:
-        value = msgspec.json.decode(raw.encode())
+        value = None if raw.lower() == "none" else msgspec.json.decode(raw.encode())  # none: as the flag takes it
     except msgspec.DecodeError:
         value = raw  # a plain word: a string field (e.g. lyapunov.planner=apf)
     if isinstance(getattr(defaults, field), str):

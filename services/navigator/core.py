@@ -9,11 +9,14 @@ pose the planner and the controller are given), sends feedback at least every
 
 - ``succeeded`` once the last waypoint (of the last loop) is reached: the controller reports the
   robot at rest within the waypoint's tolerance (``goal_reached``) and the odometry agrees — the
-  odometry check keeps a command still answering the previous waypoint from counting;
-- a ``stop`` waypoint is reached the same way, then held for its ``wait_s``; a ``through``
+  odometry check, and a command's stamp later than the target's, keep a command still answering
+  the previous waypoint from counting;
+- a ``stop`` waypoint is reached the same way, then held for its ``wait_s`` (the last one's wait is
+  not held: reaching it ends the goal); a ``through``
   waypoint is passed once the body comes within :data:`PASS_RADIUS_M` of it (or its tolerance,
   whichever is larger), without stopping;
-- ``aborted`` when the controller reports ``stalled`` or ``unreachable`` (its detail is the reason),
+- ``aborted`` when the controller reports ``stalled`` or ``unreachable`` for the current target (its
+  detail is the reason),
   or when the planner or the controller has been gone for :data:`MEMBER_TIMEOUT_S` of sim time (a
   shorter absence is counted as a recovery: the controller holds the robot meanwhile);
 - ``aborted`` by :meth:`Navigator.end_episode` when the world ends first (a collision, the time
@@ -57,6 +60,10 @@ MEMBER_TIMEOUT_S = 10.0
 NOMINAL_SPEED_MPS = 0.26
 #: The ids of ended goals the navigator remembers, so a reused id is refused.
 REMEMBERED_IDS = 1024
+#: The most points a goal may drive to, waypoints times loops (a result lists each).
+MAX_POINTS = 10_000
+#: A result's reason is ShortText.
+SHORT_TEXT = 512
 
 
 @dataclass(frozen=True)
@@ -74,6 +81,8 @@ class GoalCheck:
 
     def refusal(self, goal: NavigationGoal) -> str:
         """Why ``goal`` cannot be driven to ('' when it can)."""
+        if len(goal.waypoints) * goal.loops > MAX_POINTS:
+            return f"{len(goal.waypoints)} waypoints x {goal.loops} loops is over {MAX_POINTS} points to drive to"
         r = self.obstacles.body_radius_m
         ws = self.workspace
         for i, point in enumerate(goal.waypoints):
@@ -128,11 +137,14 @@ class ActiveGoal:
     recoveries: int = 0
     last_feedback_s: float = -math.inf
     route: RoutePlan | None = None
+    #: The odometry stamp at which the current waypoint became the target: a command answering an
+    #: odometry up to it still answers the previous target, and its verdict does not count.
+    target_since_s: float = -math.inf
 
     @classmethod
     def of(cls, goal: NavigationGoal, now_s: float) -> ActiveGoal:
-        points = list(goal.waypoints) * goal.loops
-        return cls(goal, now_s, points, [WaypointResult() for _ in points])
+        points = list(goal.waypoints) * goal.loops  # at most MAX_POINTS (GoalCheck refuses more)
+        return cls(goal, now_s, points, [WaypointResult() for _ in points], target_since_s=now_s)
 
     @property
     def point(self) -> Waypoint:
@@ -171,7 +183,7 @@ class Navigator:
     # -- goals and cancels -------------------------------------------------------------------
     def submit(self, goal: NavigationGoal, now_s: float) -> tuple[GoalResponse, Update]:
         """Accept ``goal`` (preempting the active one, which ends ``canceled``) or reject it with why."""
-        reason = self._refusal(goal)
+        reason = self._refusal(goal, now_s)
         if reason:
             return GoalResponse(goal.goal_id, accepted=False, reason=reason, stamp=now_s), Update()
         update = Update()
@@ -181,9 +193,12 @@ class Navigator:
         update.target_changed, update.target = True, self.target
         return GoalResponse(goal.goal_id, accepted=True, stamp=now_s), update
 
-    def _refusal(self, goal: NavigationGoal) -> str:
+    def _refusal(self, goal: NavigationGoal, now_s: float) -> str:
         if goal.goal_id in self._ended_ids or (self.active is not None and self.active.goal.goal_id == goal.goal_id):
             return f"goal id {goal.goal_id} was used before"
+        gone = sorted(s for s, since in self._gone_since.items() if now_s - since >= MEMBER_TIMEOUT_S)
+        if gone:
+            return f"{', '.join(gone)} gone for {MEMBER_TIMEOUT_S:g} s or more: nobody to drive the robot"
         return self.check.refusal(goal)
 
     def cancel(self, request: CancelGoal, now_s: float) -> tuple[CancelResponse, Update]:
@@ -240,6 +255,8 @@ class Navigator:
         """The controller's verdict on the current waypoint: reached (then dwell or go on), or given up."""
         active, odom = self.active, self._odom
         if active is None or odom is None or active.dwell_until_s is not None:
+            return Update()
+        if command.stamp <= active.target_since_s:  # it answers an odometry from before this target
             return Update()
         if command.state in ("stalled", "unreachable"):
             reason = f"{command.state}: {command.detail}" if command.detail else command.state
@@ -316,6 +333,7 @@ class Navigator:
         if active.last:
             return Update(target_changed=True, target=None, result=self._end("succeeded", "", now_s))
         active.index += 1
+        active.target_since_s = now_s
         active.route = None  # the route to the previous waypoint says nothing about this one
         return Update(target_changed=True, target=self.target)
 
@@ -336,6 +354,6 @@ class Navigator:
             state=state,  # type: ignore[arg-type]
             stamp=now_s,
             navigation_time_s=max(0.0, now_s - active.accepted_at_s),
-            reason=reason,
+            reason=reason[:SHORT_TEXT],
             waypoints=active.results,
         )

@@ -61,7 +61,7 @@ class Recorder:
         self._queue: queue.Queue[tuple[str, bytes, int, bool] | None] = queue.Queue()
         self._seen: set[str] = set()
         self._own_status = shell.keys.status(shell.name)
-        self.heard = 0  # samples that are not the recorder's own status
+        self.heard = False  # a sample came that is not the recorder's own status
         for key_expr in keys:
             shell.transport.subscribe(key_expr, self.on_sample)
         robot_keys = FleetKeys(shell.keys.namespace, solo=list(robots) == [SOLO])
@@ -74,7 +74,8 @@ class Recorder:
         self._worker.start()
 
     def on_sample(self, key: str, payload: bytes) -> None:
-        self.heard += key != self._own_status
+        if key != self._own_status:
+            self.heard = True
         if not any(key_matches(x, key) for x in self.exclude):
             self._queue.put((key, payload, time.time_ns(), False))
 
@@ -174,7 +175,7 @@ def main(args: argparse.Namespace) -> int:
         nonlocal silence
         if recorder is not None:
             recorder.close()
-            if recorder.heard == 0:  # asked while the session is open: did it meet anyone?
+            if not recorder.heard:  # asked while the session is open: did it meet anyone?
                 silence = heard_nothing(shell, ", ".join(args.keys) or f"{shell.keys.namespace}/**")
 
     try:

@@ -162,7 +162,7 @@ class RerunBridge:
         )
         self.lags_s: list[float] = []
         self.logged = 0
-        self.heard = 0  # messages from the bus that are not the bridge's own
+        self.heard = False  # a message came from the bus that is not the bridge's own
         self._last_states: dict[str, str] = {}
         self._summary_lock = threading.Lock()
         self._last_summary: RunSummary | None = None  # the newest one taken (by subscription or by query)
@@ -206,7 +206,7 @@ class RerunBridge:
 
     def _robot_handler(self, topic: str, convert: Callable) -> Callable[[str, object], None]:
         def handle(key: str, message: object) -> None:
-            self.heard += 1
+            self.heard = True
             name, its_topic = self.robots.split(key)
             if name in self.cores and its_topic == topic:
                 self.enqueue(lambda: self._for_robot(name, convert(self.cores[name], message)))
@@ -215,7 +215,7 @@ class RerunBridge:
 
     def _on_map(self, obstacle_map: object) -> None:
         """The world's map (a fleet's robots share it): every robot's clearance plot needs it, logged once."""
-        self.heard += 1
+        self.heard = True
         if obstacle_map == self._map:
             return
         self._map = obstacle_map
@@ -233,7 +233,7 @@ class RerunBridge:
 
     def _on_summary(self, summary: RunSummary) -> None:
         """Log a run summary once, however it came (the put, or the answer to a query for a missed one)."""
-        self.heard += 1
+        self.heard = True
         with self._summary_lock:
             self._have_summary = True
             if summary == self._last_summary:
@@ -283,7 +283,8 @@ class RerunBridge:
         self.shell.log.warning("no answer to the query for the run summary: it is not in the recording")
 
     def _on_status(self, status: Status) -> None:
-        self.heard += status.service != SERVICE
+        if status.service != SERVICE:
+            self.heard = True
         if status.service != SERVICE and self._last_states.get(status.service) != status.state:
             self._last_states[status.service] = status.state
             new_run = status.service == SIM_SERVICE and status.state in RUN_STATES
@@ -444,7 +445,7 @@ def main(args: argparse.Namespace) -> int:
 
     def before_close(shell: ServiceShell) -> None:
         nonlocal silence
-        if bridge is not None and bridge.heard == 0:  # asked while the session is open: did it meet anyone?
+        if bridge is not None and not bridge.heard:  # asked while the session is open: did it meet anyone?
             silence = heard_nothing(shell, f"{shell.keys.namespace}/**")
 
     fleet = _fleet_of(args)
