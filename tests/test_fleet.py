@@ -122,10 +122,10 @@ def test_robots_driven_into_each_other_touch_once_and_stop_and_each_lidar_sees_t
     assert b.x - a.x >= 0.44 and a.v == b.v == 0.0  # stopped at the last free pose, not inside each other
 
 
-FLEET_SUITE = [  # the twelve random robots run with the slow set (the default set keeps the shipped three)
+FLEET_SUITE = [  # the larger fleets run with the slow set (the default set keeps two of the shipped three)
     "fleet_swap2",
     "fleet_cross4",
-    "fleet_circle8",
+    pytest.param("fleet_circle8", marks=pytest.mark.slow),
     pytest.param(str(HERE / "scenarios/fleet_random12.toml"), marks=pytest.mark.slow, id="fleet_random12"),
 ]
 
