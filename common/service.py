@@ -204,7 +204,8 @@ class ServiceShell:
         self.board = StatusBoard(name)
         self.stop_event = threading.Event()
         self.endpoints: tuple[str, ...] = ()  # the routers it was told to connect to
-        self.signals = StopSignals(self.stop_event)  # installed by install_signal_handlers
+        #: The stop signals; installed by :meth:`install_signal_handlers` (until then nothing stops it).
+        self.signals = StopSignals(self.stop_event, lambda signum: self.log.info("signal %d: stopping", signum))
         self._rate_limited = RateLimitedLog(self.log)
         self._status_publisher = transport.publisher(keys.status(name), express=False)
 
@@ -221,7 +222,6 @@ class ServiceShell:
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM set the stop event (call from the main thread); ``signals.exit_status()``
         then tells the status the command ends with (128 + N after signal N)."""
-        self.signals = StopSignals(self.stop_event, lambda signum: self.log.info("signal %d: stopping", signum))
         self.signals.install()
 
     def start_status(self, period_s: float = STATUS_PERIOD_S) -> None:
@@ -484,4 +484,3 @@ def heard_nothing(shell: ServiceShell, what: str) -> str:
     """The line a listening tool (record, bridge) ends with when nothing came: nobody to hear, or nothing
     published on ``what``."""
     return alone(shell) or f"nothing was published on {what}"
-

@@ -188,13 +188,18 @@ def struct_argv(settings: msgspec.Struct, *, skip: Iterable[str] = ()) -> list[s
     return argv
 
 
+def as_field_name(written: str) -> str:
+    """A flag as the field name it spells (``--q-star-m``, ``q-star-m`` → ``q_star_m``): :func:`flag_of` backwards."""
+    return written.strip().removeprefix("--").replace("-", "_")
+
+
 def field_named(struct_type: type[msgspec.Struct], name: str) -> str | None:
     """The field of ``struct_type`` that ``name`` means, however a user writes it: the field (``q_star_m``),
     its flag (``--q-star-m``, ``q-star-m``) or a former spelling (``q_star``); None if none."""
-    wanted = name.strip().removeprefix("--").replace("-", "_")
+    wanted = as_field_name(name)
     hints = _hints(struct_type)
     for field in msgspec.structs.fields(struct_type):
         aliases = (_meta(_field_type(hints[field.name])[2], "extra") or {}).get("aliases", ())
-        if wanted == field.name or wanted in (a.removeprefix("--").replace("-", "_") for a in aliases):
+        if wanted == field.name or wanted in map(as_field_name, aliases):
             return field.name
     return None

@@ -1,8 +1,20 @@
-"""A progress bar on stderr, drawn only on a terminal (replays and sweeps)."""
+"""What the tools show a person: a progress bar on stderr, drawn only on a terminal (replays and
+sweeps), and rows of text in aligned columns (sweep's table, the scenario list, the replay's diff)."""
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
+
+
+def aligned(rows: Sequence[Sequence[str]], indent: str = "") -> list[str]:
+    """``rows`` as lines, each column padded to its widest cell and two spaces apart; the last column
+    is not padded (no line ends in spaces)."""
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
+    return [
+        (indent + "  ".join([*(cell.ljust(w) for cell, w in zip(row, widths, strict=False)), row[-1]])).rstrip()
+        for row in rows
+    ]
 
 
 class ProgressBar:

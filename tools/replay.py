@@ -51,7 +51,7 @@ from apfnav.common.zenoh_session import (
 )
 from apfnav.services.graph import add_settings_arguments, settings_from_args
 from apfnav.tools.launch import start_graph, start_router
-from apfnav.tools.progress import ProgressBar
+from apfnav.tools.progress import ProgressBar, aligned
 
 EXIT_IDENTICAL, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_NOBODY = 1  # a timed replay that reached no subscriber
@@ -86,13 +86,17 @@ class Bus:
         self.keys = keys
         self._publishers: dict[str, Publisher] = {}
         self._map: bytes | None = None
-        self.heard_any = False  # a subscriber had one of its keys, at some check of the replay
+        self._puts = 0
+        #: A subscriber had one of its keys at some check: the first wait, then every HEARD_EVERY puts.
+        self.heard_any = False
         transport.serve(keys.obstacles, lambda: self._map)
 
     def wait_matched(self, keys: set[str], timeout_s: float) -> int:
         """Declare the publishers of ``keys`` and wait until each has a subscriber, or ``timeout_s``
         (:func:`wait_matched`: keys nobody subscribes to cost the timeout once). The number that had one."""
-        return wait_matched([self._publisher(key) for key in keys], timeout_s)
+        matched = wait_matched([self._publisher(key) for key in keys], timeout_s)
+        self.heard_any = self.heard_any or matched > 0
+        return matched
 
     @property
     def heard(self) -> bool:
@@ -108,19 +112,19 @@ class Bus:
         if key == self.keys.obstacles:
             self._map = payload
         self._publisher(key).put(payload)
+        self._puts += 1
+        if self._puts % HEARD_EVERY == 0 and not self.heard_any:
+            self.heard_any = self.heard
 
 
 def play(bus: Bus, plan: list[tuple[float, BagMessage]], bag: Bag, stop: threading.Event, bar: ProgressBar) -> int:
-    """Put every planned message at its time; the number put (``bus.heard_any`` notes, every
-    :data:`HEARD_EVERY` puts, whether a subscriber was there)."""
+    """Put every planned message at its time; the number put."""
     started = time.perf_counter()
     for done, (due_s, message) in enumerate(plan, 1):
         delay = due_s - (time.perf_counter() - started)
         if delay > 0 and stop.wait(delay):
             return done - 1
         bus.put(remap(message.key, bag.namespace, bus.keys.namespace), message.payload)
-        if done % HEARD_EVERY == 0:
-            bus.heard_any = bus.heard_any or bus.heard
         bar.show(done, f"t={due_s:.1f} s")
     return len(plan)
 
@@ -152,11 +156,16 @@ class Difference:
             if self.recorded.get(name) != self.replayed.get(name)
         ]
 
+    @property
+    def headline(self) -> str:
+        return f"first difference at step {self.step} (t={self.stamp_s:.2f} s) on {self.key}"
+
+    def table(self) -> list[str]:
+        """The fields that differ, aligned under a header."""
+        return aligned([("field", "recorded", "replayed"), *self.rows()], indent="  ")
+
     def __str__(self) -> str:
-        rows = [("field", "recorded", "replayed"), *self.rows()]
-        widths = [max(len(row[i]) for row in rows) for i in range(2)]
-        table = [f"  {name:<{widths[0]}}  {old:<{widths[1]}}  {new}".rstrip() for name, old, new in rows]
-        return "\n".join([f"first difference at step {self.step} (t={self.stamp_s:.2f} s) on {self.key}", *table])
+        return "\n".join([self.headline, *self.table()])
 
 
 class AnswerCheck:
@@ -355,8 +364,8 @@ def _lockstep(lockstep: Lockstep, bag: Bag, group: ProcessGroup, options) -> int
             print(f"apfnav replay: {exc}", file=sys.stderr)
             return EXIT_DIFFERENT
     if difference is not None:
-        head, _, table = str(difference).partition("\n")
-        print(f"apfnav replay: {head}, {compared} steps identical before it\n{table}", flush=True)
+        lines = [f"apfnav replay: {difference.headline}, {compared} steps identical before it", *difference.table()]
+        print("\n".join(lines), flush=True)
         return EXIT_DIFFERENT
     print(f"apfnav replay: {compared} steps: desired poses and commands identical to the recording", flush=True)
     return EXIT_IDENTICAL
@@ -377,16 +386,15 @@ def _timed(
     with open_session(options) as session:
         bus = Bus(ZenohTransport(session), Keys(options.namespace))
         keys = {remap(m.key, bag.namespace, bus.keys.namespace) for _, m in plan}
-        bus.heard_any = bus.wait_matched(keys, MATCH_TIMEOUT_S) > 0
+        bus.wait_matched(keys, MATCH_TIMEOUT_S)
         while not stop.is_set():
             bar = ProgressBar(len(plan))
             total += play(bus, plan, bag, stop, bar)
             bar.end()
-            bus.heard_any = bus.heard_any or bus.heard
             if not args.loop:
                 break
         stop.wait(0.5)  # let the last samples leave before the session closes
-        heard = bus.heard_any
+        heard = bus.heard_any or bus.heard
     if not heard:
         where = f"a router of its own ({own_router})" if own_router else ", ".join(options.connect)
         advice = ": name the stack's router with --connect ENDPOINT" if own_router else ""

@@ -22,6 +22,7 @@ from apfnav.common.scenario import (
     load_world,
     scenario_path,
 )
+from apfnav.tools.progress import aligned
 
 
 class ScenarioLine(msgspec.Struct, frozen=True):
@@ -61,11 +62,7 @@ def table(lines: list[ScenarioLine]) -> str:
     rows += [
         (s.name, str(s.robots), str(s.obstacles), str(s.walls), str(s.movers), s.description) for s in lines
     ]
-    widths = [max(len(row[i]) for row in rows) for i in range(5)]
-    return "\n".join(
-        "  ".join([*(cell.ljust(w) for cell, w in zip(row[:5], widths, strict=True)), row[5]]).rstrip()
-        for row in rows
-    )
+    return "\n".join(aligned(rows))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -32,9 +32,10 @@ import msgspec
 from apfnav.common.keys import Keys
 from apfnav.common.messages import RunSummary
 from apfnav.common.scenario import Scenario, ScenarioError, bundled_scenario_names, load_scenario
-from apfnav.common.settings import add_obstacle_arguments, add_profile_argument, field_named
+from apfnav.common.settings import add_obstacle_arguments, add_profile_argument, as_field_name, field_named
 from apfnav.services.graph import GraphSettings
 from apfnav.services.sim.world import WorldSim
+from apfnav.tools.progress import aligned
 from apfnav.tools.run import error_summary
 
 #: ``--set`` sections → the GraphSettings field they name.
@@ -77,7 +78,7 @@ def parse_set(text: str) -> Axis:
     sections = tuple(SECTIONS[s] for s in found)
     defaults = getattr(GraphSettings(), sections[0])  # a field two sections share has one type (profile)
     values = tuple(_value(text, field, raw.strip(), defaults) for raw in values_text.split(","))
-    if written.removeprefix("--").replace("-", "_") != field:
+    if as_field_name(written) != field:  # a former spelling: taken, with a note
         print(f"apfnav sweep: --set {written} is now {field}", file=sys.stderr)
     return Axis(f"{section}.{field}" if section else field, sections, field, values)
 
@@ -243,7 +244,4 @@ def table_rows(grid: list, results: list[RunSummary], axis_names: list[str]) -> 
 def print_table(rows: list[dict[str, object]]) -> None:
     headers = list(rows[0])
     text = [[("—" if row[h] is None else str(row[h])) for h in headers] for row in rows]
-    widths = [max(len(h), *(len(r[i]) for r in text)) for i, h in enumerate(headers)]
-    print("  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)))
-    for r in text:
-        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
+    print("\n".join(aligned([headers, *text])))

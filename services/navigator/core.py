@@ -140,11 +140,20 @@ class ActiveGoal:
     #: The odometry stamp at which the current waypoint became the target: a command answering an
     #: odometry up to it still answers the previous target, and its verdict does not count.
     target_since_s: float = -math.inf
+    #: From each waypoint on, once per goal (feedback reads them every 0.2 s): the legs' length to the
+    #: last waypoint, and the dwells still to be held.
+    legs_after_m: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    dwells_after_s: np.ndarray = field(default_factory=lambda: np.zeros(1))
 
     @classmethod
     def of(cls, goal: NavigationGoal, now_s: float) -> ActiveGoal:
         points = list(goal.waypoints) * goal.loops  # at most MAX_POINTS (GoalCheck refuses more)
-        return cls(goal, now_s, points, [WaypointResult() for _ in points], target_since_s=now_s)
+        active = cls(goal, now_s, points, [WaypointResult() for _ in points], target_since_s=now_s)
+        legs = np.append(leg_lengths(points), 0.0)
+        dwells = np.array([0.0 if active.passes(i) else p.wait_s for i, p in enumerate(points[:-1])] + [0.0])
+        active.legs_after_m = np.cumsum(legs[::-1])[::-1]
+        active.dwells_after_s = np.cumsum(dwells[::-1])[::-1]
+        return active
 
     @property
     def point(self) -> Waypoint:
@@ -299,10 +308,9 @@ class Navigator:
         point = active.point
         straight = math.hypot(point.x - odom.x, point.y - odom.y)
         to_point = along_route(odom.x, odom.y, active.route) if active.route else straight
-        remaining = to_point + float(np.sum(leg_lengths(active.points[active.index :])))
+        remaining = to_point + float(active.legs_after_m[active.index])
         elapsed = max(0.0, odom.stamp - active.accepted_at_s)
         speed = active.driven_m / elapsed if elapsed >= 1.0 and active.driven_m > 0.05 else NOMINAL_SPEED_MPS
-        dwell = sum(p.wait_s for i, p in enumerate(active.points[:-1]) if i >= active.index and not active.passes(i))
         return NavigationFeedback(
             goal_id=active.goal.goal_id,
             stamp=odom.stamp,
@@ -313,7 +321,7 @@ class Navigator:
             waypoints=len(active.points),
             distance_remaining_m=remaining,
             navigation_time_s=elapsed,
-            estimated_time_remaining_s=remaining / speed + dwell,
+            estimated_time_remaining_s=remaining / speed + float(active.dwells_after_s[active.index]),
             recoveries=active.recoveries,
         )
 

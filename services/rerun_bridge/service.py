@@ -454,7 +454,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         if bridge is not None:
             bridge.close()
-            print(f"apfnav bridge: {silence and 'nothing logged: ' + silence or bridge.lag_text()}", file=sys.stderr)
+            said = bridge.lag_text() if silence is None else f"nothing logged: {silence}"
+            print(f"apfnav bridge: {said}", file=sys.stderr)
         servers.stop_all()
     return 1 if silence is not None else status
 
