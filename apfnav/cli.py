@@ -13,13 +13,14 @@ from collections.abc import Sequence
 
 #: command -> (module with add_arguments(parser) and main(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("apfnav.tools.run", "run a scenario end to end (router + sim + apf + lyapunov)"),
+    "run": ("apfnav.tools.run", "run a scenario end to end (router + sim + navigator + apf + lyapunov)"),
     "scenarios": ("apfnav.tools.scenarios", "list the shipped scenarios, or print one's file"),
     "router": ("apfnav.services.router.service", "the Zenoh router every service connects to"),
     "sim": ("apfnav.services.sim.service", "the Waffle Pi simulator (owns sim time, publishes odom)"),
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
     "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
-    "composed": ("apfnav.services.composed", "sim + apf + lyapunov in one process, every message on the bus"),
+    "navigator": ("apfnav.services.navigator.service", "owns each goal's life: accepts, drives, reports, ends"),
+    "composed": ("apfnav.services.composed", "the whole graph in one process, every message on the bus"),
     "sweep": ("apfnav.tools.sweep", "run a grid of gains over scenarios, composed, in parallel; a table or CSV"),
     "bridge": ("apfnav.services.rerun_bridge.service", "log the robot's topics to Rerun (file, viewer, web)"),
     "ros2": ("apfnav.services.ros2_bridge.service", "ROS 2 over rmw_zenoh: drive a TurtleBot3, or mirror the sim"),
@@ -29,7 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("apfnav.tools.recover", "rewrite a bag whose recorder was killed into a whole one"),
     "report": ("apfnav.tools.report", "PNG figures of a recorded run (.rrd or .mcap: trajectory, Figs. 10-11)"),
     "view": ("apfnav.tools.view", "serve a recording in the web viewer (or open it natively)"),
-    "goal": ("apfnav.tools.goal", "publish a new goal"),
+    "goal": ("apfnav.tools.goal", "send the navigator a goal (--wait: follow it), or cancel one"),
+    "mission": ("apfnav.tools.mission", "send the navigator a mission file's waypoints and follow it"),
     "certs": ("apfnav.tools.certs", "make the secure profile's CA and certificates"),
     "health": ("apfnav.tools.health", "exit 0 if a service is alive (for healthchecks)"),
     "bench": ("apfnav.tools.bench.cli", "measure latency, throughput, APF cost and navigation quality"),

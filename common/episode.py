@@ -9,9 +9,13 @@ or the run would depend on timing.
 
 from __future__ import annotations
 
+import math
+import threading
+from collections.abc import Callable
 from typing import Generic, Protocol, TypeVar
 
 from .codec import InvalidMessageError
+from .messages import Goal, Odometry
 
 
 class StampOrder:
@@ -64,3 +68,67 @@ class AnswerCache(Generic[A]):
 
     def clear(self) -> None:
         self._last = None
+
+
+class TargetPairing:
+    """Which of the navigator's targets (:class:`~apfnav.common.messages.Goal`) is in force for each
+    odometry, for the planner, the controller and the sim alike (docs/contract/navigation.md).
+
+    A target decided at odometry stamp s is in force for odometry after s; one decided later than an
+    odometry (a previous episode's) never is. In lockstep (``Goal.lockstep``) the navigator answers
+    every step, so odometry k waits until the target decided at odometry k − 1 has come (the first
+    odometry of an episode: the one decided before it, ``decided_s`` −1); in real time the newest
+    target serves. :meth:`on_odom` gives the odometry with its target when it can be answered, else
+    keeps it; :meth:`on_target` gives a kept odometry once the target it waited for has come. Each
+    pair gives the target :meth:`~apfnav.common.messages.Goal.plain` and says whether it differs from
+    the one last paired (``changed``). With ``answer``, :meth:`take_target` and :meth:`take_odom` (a
+    shell's handlers) hand each pair to it instead, outside the pairing's lock.
+    """
+
+    def __init__(self, answer: Callable[[Odometry, Goal, bool], None] | None = None) -> None:
+        self._answer = answer
+        self._lock = threading.Lock()
+        self.newest: Goal | None = None
+        self.applied: Goal | None = None
+        self._pending: Odometry | None = None
+        self._current = -math.inf  # the stamp last answered in this episode ...
+        self._previous = -math.inf  # ... and the one before it
+
+    def take_target(self, target: Goal) -> None:
+        with self._lock:
+            paired = self.on_target(target)
+        if paired is not None:
+            self._answer(*paired)  # type: ignore[misc]
+
+    def take_odom(self, odom: Odometry) -> None:
+        with self._lock:
+            paired = self.on_odom(odom)
+        if paired is not None:
+            self._answer(*paired)  # type: ignore[misc]
+
+    def on_target(self, target: Goal) -> tuple[Odometry, Goal, bool] | None:
+        self.newest = target
+        pending, self._pending = self._pending, None
+        return self.on_odom(pending) if pending is not None else None
+
+    def on_odom(self, odom: Odometry) -> tuple[Odometry, Goal, bool] | None:
+        t = odom.stamp
+        if t < self._current and t == 0.0:  # a new episode
+            self._current = self._previous = -math.inf
+        previous = self._current if t > self._current else self._previous
+        target = self.newest
+        if target is None or not self._in_force(target, t, previous):
+            self._pending = odom
+            return None
+        if t > self._current:
+            self._previous, self._current = self._current, t
+        plain = target.plain()
+        changed = plain != self.applied
+        self.applied = plain
+        return odom, plain, changed
+
+    @staticmethod
+    def _in_force(target: Goal, t: float, previous: float) -> bool:
+        if target.lockstep:
+            return previous <= target.decided_s < t
+        return target.decided_s <= t

@@ -8,6 +8,7 @@ three can never disagree about how close the robot is to something:
 (G2) segment clearance d_j = dist(p, segment_j) − r_b, with the unit normal from the nearest point
 (G3) bounds clearance = min(x − x_min, x_max − x, y − y_min, y_max − y) − r_b
 (G4) exact zero-order-hold arc step of ẋ = v cos φ, ẏ = v sin φ, φ̇ = ω
+(G5) polygon clearance = ± min_j dist(p, edge_j) − r_b, negative when p lies inside (even–odd rule)
 
 Clearances are signed: negative means the body overlaps. All of them take
 numpy arrays of obstacles and evaluate them in one pass.
@@ -110,3 +111,17 @@ def arc_step(x: float, y: float, theta: float, v: float, omega: float, dt: float
     chord = v * dt * _sinc(half)
     heading = theta + half
     return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt
+
+
+def polygon_clearance(x: float, y: float, xs: np.ndarray, ys: np.ndarray, body_radius_m: float) -> float:
+    """(G5): clearance of the body at (x, y) to the polygon with vertices (xs, ys) in order (either
+    way round): the distance to its nearest edge less r_b, negative by that distance plus r_b inside."""
+    x2, y2 = np.roll(xs, -1), np.roll(ys, -1)
+    edge, _, _ = segment_clearances(x, y, xs, ys, x2, y2, 0.0)
+    # Even–odd: the edges that straddle the horizontal through p, crossed to the right of p.
+    straddles = (ys > y) != (y2 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross_x = xs + (y - ys) * (x2 - xs) / (y2 - ys)
+    inside = bool(np.count_nonzero(straddles & (cross_x > x)) % 2)
+    nearest = float(np.min(edge))
+    return (-nearest if inside else nearest) - body_radius_m

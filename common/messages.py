@@ -30,6 +30,8 @@ Force = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12, description="N")]
 Count = Annotated[int, msgspec.Meta(ge=0)]
 ShortText = Annotated[str, msgspec.Meta(max_length=512)]
 ServiceName = Annotated[str, msgspec.Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
+#: A goal's id: a UUID's 16 bytes in hex, as action_msgs/GoalInfo carries it.
+GoalId = Annotated[str, msgspec.Meta(pattern=r"^[0-9a-f]{32}$")]
 
 
 class Odometry(msgspec.Struct, tag=True, frozen=True):
@@ -73,7 +75,8 @@ class DesiredPose(msgspec.Struct, tag=True, frozen=True):
 
 #: ``holding``: the controller stops the robot because its planner is gone (or the
 #: collision monitor vetoed the motion, with the reason in its status).
-TwistState = Literal["tracking", "goal_reached", "stalled", "unreachable", "waiting", "holding"]
+#: ``stopping``: no goal is being driven (it ended, or was canceled): the robot is brought to rest.
+TwistState = Literal["tracking", "goal_reached", "stalled", "unreachable", "waiting", "holding", "stopping"]
 
 
 class Twist(msgspec.Struct, tag=True, frozen=True):
@@ -97,13 +100,50 @@ class Twist(msgspec.Struct, tag=True, frozen=True):
     detail: ShortText = ""
 
 
+#: What a target says of its goal: ``executing`` (drive there), ``idle`` (no goal yet: wait), or how the
+#: goal ended (hold still: the controller brings the robot to rest).
+TargetStatus = Literal["idle", "executing", "succeeded", "canceled", "aborted"]
+#: The odometry stamp a target was decided at; -1: before the first odometry of an episode.
+DecisionStamp = Annotated[float, msgspec.Meta(ge=-1.0, le=1e9)]
+
+
 class Goal(msgspec.Struct, tag=True, frozen=True):
-    """Where to go; ``theta`` is an optional final heading."""
+    """Where to drive now: the navigator's target on ``<ns>/goal`` (docs/contract/navigation.md).
+
+    ``theta`` is an optional final heading. ``goal_id`` and ``waypoint`` (of ``waypoints``, loops
+    counted) name the navigation goal and the waypoint it serves; ``status`` says whether to drive
+    (``executing``), wait for a goal
+    (``idle``) or hold still because the goal ended (``reason`` says why). ``decided_s`` is the
+    odometry stamp the navigator decided it at: the target is in force for later odometry. With
+    ``lockstep`` the navigator answers every step, and the planner, the controller and the sim pair
+    odometry k with the target decided at odometry k − 1 (:class:`apfnav.common.episode.TargetPairing`).
+    """
 
     x: Metres
     y: Metres
     theta: Radians | None = None
     tolerance_m: PositiveMetres = 0.05
+    goal_id: GoalId | None = None
+    waypoint: Count = 0
+    waypoints: Count = 1
+    status: TargetStatus = "executing"
+    reason: ShortText = ""
+    decided_s: DecisionStamp = -1.0
+    lockstep: bool = False
+
+    @property
+    def last(self) -> bool:
+        """Whether it is its goal's last point."""
+        return self.waypoint + 1 >= self.waypoints
+
+    def plain(self) -> Goal:
+        """The target without when and how it was decided (what the cores compare)."""
+        return msgspec.structs.replace(self, decided_s=-1.0, lockstep=False)
+
+    @property
+    def drives(self) -> bool:
+        """Whether the robot is to drive to it (else it holds still)."""
+        return self.status == "executing"
 
 
 class Workspace(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -228,7 +268,7 @@ class Status(msgspec.Struct, tag=True, frozen=True):
     handler_us: LatencyPercentiles | None = None
 
 
-Outcome = Literal["reached", "stalled", "unreachable", "collision", "timeout", "error"]
+Outcome = Literal["reached", "stalled", "unreachable", "collision", "timeout", "error", "canceled"]
 
 
 class RunSummary(msgspec.Struct, tag=True, frozen=True):
@@ -269,6 +309,14 @@ class RunSummary(msgspec.Struct, tag=True, frozen=True):
     robots: dict[str, RunSummary] | None = None
     #: ... and the body-to-body contacts between its robots, each touching pair once.
     robot_collisions: int | None = None
+    #: The last goal's waypoints (docs/contract/navigation.md): when each was reached, how close (None: not).
+    waypoints: list[WaypointResult] | None = None
+    #: Every goal driven to in the run, in order (a preempted or canceled one too).
+    goals: list[GoalSummary] | None = None
+    #: Steps on which the body entered a keep-out zone (each entry counts once).
+    keepout_violations: int = 0
+    #: The highest speed while the body centre was inside each speed zone, m/s (0: never inside).
+    max_speed_in_zones_mps: list[float] | None = None
 
 
 def summary_to_builtins(summary: RunSummary) -> dict:
@@ -309,8 +357,6 @@ GOAL_STATUS: dict[str, int] = {
 }
 #: The states a goal ends in: its result is final.
 TERMINAL_STATES: frozenset[str] = frozenset({"succeeded", "canceled", "aborted"})
-#: A goal's id: a UUID's 16 bytes in hex, as action_msgs/GoalInfo carries it.
-GoalId = Annotated[str, msgspec.Meta(pattern=r"^[0-9a-f]{32}$")]
 #: ``stop``: halt (and dwell) at every waypoint, Nav2's FollowWaypoints; ``through``: pass through
 #: them and halt at the last, NavigateThroughPoses.
 MissionMode = Literal["stop", "through"]
@@ -392,3 +438,22 @@ class NavigationResult(msgspec.Struct, tag=True, frozen=True):
     navigation_time_s: NonNegative
     reason: ShortText = ""
     waypoints: Annotated[list[WaypointResult], msgspec.Meta(max_length=10_000)] = []
+
+
+class GoalSummary(msgspec.Struct, frozen=True):
+    """One goal driven to in a run, measured by the sim from its ground truth (docs/contract/summary.md).
+
+    ``time_to_goal_s``: sim time first within the tolerance of its last point while that point was the
+    target; ``path_ratio``: path length while it was driven / the straight legs from the pose where it
+    began through its waypoints (None unless it succeeded)."""
+
+    goal_id: GoalId | None
+    state: TargetStatus
+    began_at_s: float
+    ended_at_s: float | None = None
+    reason: str = ""
+    time_to_goal_s: float | None = None
+    final_position_error_m: float = 0.0
+    path_length_m: float = 0.0
+    path_ratio: float | None = None
+    waypoints: list[WaypointResult] = []

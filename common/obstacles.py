@@ -19,7 +19,7 @@ wiring, as an :class:`ObstacleFeed`:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -160,6 +160,7 @@ class ObstacleFeed:
         on_map: Callable[[ObstacleMap, bool], None] | None = None,
         explained_by_map_m: float | None = EXPLAINED_BY_MAP_M,
         safety: bool = False,
+        keepout_walls: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         if source not in OBSTACLE_SOURCES:
             raise ValueError(f"obstacle source {source!r} is not one of {', '.join(OBSTACLE_SOURCES)}")
@@ -167,7 +168,9 @@ class ObstacleFeed:
         self.wants_map = source != "scan"
         self.wants_scan = (source != "map" or safety) and scan_circles is not None
         self.body_radius_m = body_radius_m
-        self.static = Obstacles.none(body_radius_m)
+        #: Keep-out zones' edges (:mod:`apfnav.common.zones`): walls of every source, the scan's too.
+        self._keepout = keepout_walls
+        self.static = self._with_keepout(Obstacles.none(body_radius_m))
         self.obstacles = self.static
         #: Until the map has come, a feed that wants one has no world to plan in.
         self.ready = not self.wants_map
@@ -184,7 +187,7 @@ class ObstacleFeed:
             return
         if obstacle_map != self.map:  # the same map again changes nothing
             self.map = obstacle_map
-            self.static = Obstacles.of_map(obstacle_map, self.body_radius_m)
+            self.static = self._with_keepout(Obstacles.of_map(obstacle_map, self.body_radius_m))
             if self._on_map is not None:
                 self._on_map(obstacle_map, self.wants_scan)
         self.ready = True
@@ -207,6 +210,13 @@ class ObstacleFeed:
             self._layer = (xs, ys, radii)
             self._merge()
         return placed
+
+    def _with_keepout(self, obstacles: Obstacles) -> Obstacles:
+        if self._keepout is None:
+            return obstacles
+        pairs = zip(obstacles.walls, self._keepout, strict=True)
+        x1, y1, x2, y2 = (np.concatenate([mine, more]) for mine, more in pairs)
+        return replace(obstacles, x1=x1, y1=y1, x2=x2, y2=y2)
 
     def _merge(self) -> None:
         self.obstacles = self.static.with_circles(*self._layer)

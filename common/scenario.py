@@ -7,6 +7,7 @@ and unknown fields are refused so a typo does not silently fall back to a defaul
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import tomllib
@@ -16,7 +17,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from .messages import Goal, Metres, ObstacleMap, PositiveMetres, Radians, Workspace
+from .messages import Goal, Metres, MissionMode, NavigationGoal, ObstacleMap, PositiveMetres, Radians, Workspace
+from .messages import Waypoint as NavigationWaypoint
 from .obstacles import OBSTACLE_SOURCES, ObstacleSource
 
 #: The Waffle Pi's firmware radius, used when a scenario gives none.
@@ -98,6 +100,43 @@ class Lidar(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("lidar range_min_m must be below range_max_m")
 
 
+Point = Annotated[list[Metres], msgspec.Meta(min_length=2, max_length=2)]
+Polygon = Annotated[list[Point], msgspec.Meta(min_length=3, max_length=1000)]
+
+
+class KeepoutZone(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A polygon the body must never enter (Nav2's keepout filter): routes avoid it, the field repels
+    from its edges, a goal inside it is rejected. Not an obstacle for the sim: entering it is a
+    ``keepout_violations`` count."""
+
+    points: Polygon
+
+
+class SpeedZone(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A polygon with a speed cap (Nav2's speed filter): the controller caps v while the body centre is inside."""
+
+    points: Polygon
+    max_speed_mps: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)]
+
+
+class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How the ``[[waypoints]]`` are driven: ``stop`` at each (FollowWaypoints) or ``through`` them
+    (NavigateThroughPoses), ``loops`` times."""
+
+    mode: MissionMode = "stop"
+    loops: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 1
+
+
+class WaypointSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One waypoint of a mission: where, the heading to reach there, the dwell, its own tolerance."""
+
+    x: Metres
+    y: Metres
+    theta: Radians | None = None
+    wait_s: Annotated[float, msgspec.Meta(ge=0.0, le=86_400.0)] = 0.0
+    tolerance_m: PositiveMetres | None = None
+
+
 class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The envelope a run should meet; read by tests and benchmarks, ignored by services."""
 
@@ -107,6 +146,10 @@ class Expected(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal_tolerance_m: PositiveMetres = 0.05
     #: The planner's obstacle source the scenario is meant for; None: every one (movers need the scan).
     obstacles: ObstacleSource | None = None
+    max_keepout_violations: Annotated[int, msgspec.Meta(ge=0)] | None = None
+    max_speed_in_zone_mps: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
+    #: A mission's: how many waypoints are reached.
+    waypoints_reached: Annotated[int, msgspec.Meta(ge=0)] | None = None
 
     @property
     def modes(self) -> tuple[ObstacleSource, ...]:
@@ -134,6 +177,8 @@ class World(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     walls: list[Wall] = []
     movers: list[Mover] = []
     lidar: Lidar = Lidar()
+    keepout: list[KeepoutZone] = []
+    speed_zones: list[SpeedZone] = []
     expected: Expected | None = None
 
     def obstacle_map(self) -> ObstacleMap:
@@ -158,7 +203,21 @@ class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """One robot in a world: its start and goal. A world of one: :meth:`members` is itself, unnamed."""
 
     start: Pose2D
-    goal: GoalSpec
+    #: Left out with ``[[waypoints]]``: then it is the last waypoint.
+    goal: GoalSpec = None  # type: ignore[assignment]
+    mission: MissionSpec | None = None
+    waypoints: Annotated[list[WaypointSpec], msgspec.Meta(max_length=10_000)] = []
+
+    def __post_init__(self) -> None:
+        if self.mission is not None and not self.waypoints:
+            raise ValueError("[mission] needs [[waypoints]] - at `$.waypoints`")
+        if self.waypoints and self.goal is not None:
+            raise ValueError("give [goal] or [[waypoints]] (whose last is the goal), not both - at `$.goal`")
+        if self.goal is None:
+            if not self.waypoints:
+                raise ValueError("a scenario needs [goal] or [[waypoints]] - at `$.goal`")
+            last = self.waypoints[-1]
+            msgspec.structs.force_setattr(self, "goal", GoalSpec(last.x, last.y, last.theta, last.tolerance_m))
 
     @property
     def names(self) -> list[str]:
@@ -180,6 +239,24 @@ class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
 
     def goal_message(self) -> Goal:
         return Goal(x=self.goal.x, y=self.goal.y, theta=self.goal.theta, tolerance_m=self.goal_tolerance_m)
+
+    def navigation_goal(self, robot: str = SOLO) -> NavigationGoal:
+        """The scenario's goal for the navigator: its ``[[waypoints]]`` under ``[mission]``, or its one
+        ``[goal]``. The id is derived from the scenario's and the robot's names, so every run of it
+        sends the same goal (lockstep stays deterministic)."""
+        tolerance = self.expected.goal_tolerance_m if self.expected else 0.05
+        if self.waypoints:
+            points = [
+                NavigationWaypoint(w.x, w.y, w.theta, w.wait_s, tolerance if w.tolerance_m is None else w.tolerance_m)
+                for w in self.waypoints
+            ]
+            mission = self.mission or MissionSpec()
+            mode, loops = mission.mode, mission.loops
+        else:
+            g = self.goal
+            points, mode, loops = [NavigationWaypoint(g.x, g.y, g.theta, 0.0, self.goal_tolerance_m)], "stop", 1
+        goal_id = hashlib.blake2b(f"scenario:{self.name}:{robot}".encode(), digest_size=16).hexdigest()
+        return NavigationGoal(goal_id=goal_id, waypoints=points, mode=mode, loops=loops)  # type: ignore[arg-type]
 
     @property
     def straight_line_m(self) -> float:
@@ -263,6 +340,14 @@ def _check_geometry(scenario: Scenario) -> None:
         raise ValueError("start: the robot body does not fit inside the workspace there - at `$.start`")
     if not inside(scenario.goal.x, scenario.goal.y):
         raise ValueError("goal: the robot body does not fit inside the workspace there - at `$.goal`")
+    for i, w in enumerate(scenario.waypoints):
+        if not inside(w.x, w.y):
+            at = f"`$.waypoints[{i}]`"
+            raise ValueError(f"waypoint {i}: the robot body does not fit inside the workspace there - at {at}")
+    for what, zones in (("keepout", scenario.keepout), ("speed_zones", scenario.speed_zones)):
+        for i, zone in enumerate(zones):
+            if polygon_area(zone.points) < 1e-9:
+                raise ValueError(f"{what} {i} has no area (its points are in a line) - at `$.{what}[{i}]`")
     for i, c in enumerate(scenario.obstacles):
         if math.hypot(scenario.start.x - c.x, scenario.start.y - c.y) < c.radius + r:
             raise ValueError(f"start overlaps obstacle {i} - at `$.obstacles[{i}]`")
@@ -273,6 +358,13 @@ def _check_geometry(scenario: Scenario) -> None:
             raise ValueError(f"start overlaps wall {i} - at `$.walls[{i}]`")
     for i, mover in enumerate(scenario.movers):
         _check_mover(scenario, i, mover)
+
+
+def polygon_area(points: list[list[float]]) -> float:
+    """The shoelace area of a polygon (its points in order, either way round)."""
+    xs, ys = [p[0] for p in points], [p[1] for p in points]
+    n = len(points)
+    return abs(sum(xs[i] * ys[(i + 1) % n] - xs[(i + 1) % n] * ys[i] for i in range(n))) / 2.0
 
 
 def _segment_distance(x: float, y: float, wall: Wall) -> float:

@@ -26,7 +26,7 @@ import msgspec
 from .argtypes import positive_float, renamed
 from .codec import Codec, InvalidMessageError, RateLimitedLog, encode
 from .keys import Keys
-from .messages import Goal, LatencyPercentiles, ServiceState, Status
+from .messages import LatencyPercentiles, ServiceState, Status
 from .scenario import WAFFLE_PI_RADIUS_M, Scenario, ScenarioError, load_scenario
 from .settings import add_obstacle_arguments, add_profile_argument, add_struct_arguments
 from .signals import StopSignals
@@ -41,6 +41,7 @@ from .zenoh_session import (
     open_session,
     options_from_args,
 )
+from .zones import Zones
 
 T = TypeVar("T")
 
@@ -387,9 +388,11 @@ class ServiceSetup:
     robot_radius_m: float
     goal_tolerance_m: float
 
-    @property
-    def goal(self) -> Goal | None:
-        return self.scenario.goal_message() if self.scenario else None
+
+
+def zones_of(setup: ServiceSetup) -> Zones | None:
+    """The keep-out and speed zones of the member's scenario (None without one)."""
+    return Zones.of(setup.scenario) if setup.scenario is not None else None
 
 
 def add_scenario_argument(parser: argparse.ArgumentParser, default: str | None = None, what: str = "") -> None:

@@ -1,13 +1,14 @@
-"""``apfnav composed SCENARIO``: sim, planner and controller in one process on one Zenoh session.
+"""``apfnav composed SCENARIO``: sim, navigator, planner and controller in one process on one Zenoh session.
 
 Like ROS 2's component composition with intra-process messages: the three cores are called in
 turn by the lockstep loop of the one graph factory (:func:`~apfnav.services.graph.run_in_process`,
 so the results are those of the separate processes, bit for bit), and every message still goes
 on the bus: scans, odometry, desired poses, commands, the map (served to late joiners), the
 final odometry at rest and the run summary. The Rerun bridge, a bag recorder or a ROS 2 mirror
-sees the same keys as from a graph of separate processes, for one robot or a fleet (each robot
-under ``<ns>/<name>/``, ns ``fleet`` by default). The liveliness tokens of ``sim``, ``apf`` and
-``lyapunov`` are declared for every robot, so health checks and watchers find them. Lockstep only.
+sees the same keys as from a graph of separate processes (the navigator's targets on ``goal`` as they
+change), for one robot or a fleet (each robot
+under ``<ns>/<name>/``, ns ``fleet`` by default). The liveliness tokens of ``sim``, ``apf``,
+``lyapunov`` and ``navigator`` are declared for every robot, so health checks and watchers find them. Lockstep only.
 ``apfnav run --composed`` starts it; ``apfnav sweep`` runs many in parallel.
 """
 
@@ -21,7 +22,7 @@ from pathlib import Path
 
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
-from apfnav.common.messages import DesiredPose, Odometry, RunSummary, Twist, write_summary
+from apfnav.common.messages import DesiredPose, Goal, Odometry, RunSummary, Twist, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, SOLO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import AliveServices, CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
@@ -29,9 +30,9 @@ from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import GraphSettings, add_settings_arguments, run_in_process, settings_from_args
 
 SERVICE = "composed"
-MEMBERS = ("sim", "apf", "lyapunov")
+MEMBERS = ("sim", "apf", "lyapunov", "navigator")
 #: What the loop puts on each robot's keys.
-ROBOT_TOPICS = ("odom", "scan", "desired_pose", "cmd_vel", "route")
+ROBOT_TOPICS = ("odom", "scan", "desired_pose", "cmd_vel", "route", "goal")
 
 
 class ComposedGraph:
@@ -58,16 +59,21 @@ class ComposedGraph:
             shell.serve(keys.obstacles, obstacle_map)
         self._summary = shell.publisher(shell.keys.run_summary, express=False)
         self._alive = AliveServices(shell.transport, shell.keys)
+        self._targets: dict[str, Goal] = {}
 
     def wait_for(self, services: Iterable[str], timeout_s: float = 60.0) -> bool:
         """Until every named subscriber is alive (so it sees step 0), False after ``timeout_s`` or a stop."""
         return self._alive.wait_for(services, timeout_s, self.shell.stop_event)
 
-    def _on_step(self, name: str, odom: Odometry, desired: DesiredPose, command: Twist) -> None:
+    def _on_step(self, name: str, odom: Odometry, desired: DesiredPose | None, command: Twist, target: Goal) -> None:
         out = self._out[name]
         out["odom"].put(odom)
-        out["desired_pose"].put(desired)
+        if desired is not None:
+            out["desired_pose"].put(desired)
         out["cmd_vel"].put(command)
+        if not target.plain() == self._targets.get(name):
+            self._targets[name] = target.plain()
+            out["goal"].put(target)
 
     def run(self) -> RunSummary:
         """One episode; then every robot at rest on its ``odom`` and the summaries on ``run/summary``."""

@@ -19,7 +19,7 @@ import msgspec
 import numpy as np
 
 from apfnav.common.fleet import FleetTable
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, RunSummary, Twist
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.obstacles import ObstacleFeed, ObstacleSource
 from apfnav.common.scenario import Fleet, Scenario
 from apfnav.common.settings import (
@@ -30,13 +30,16 @@ from apfnav.common.settings import (
     profile_obstacles,
     struct_from_args,
 )
+from apfnav.common.zones import Zones
 from apfnav.services.apf.core import ApfPlanner, PlannerSettings, Planning
 from apfnav.services.lyapunov.core import CommandMatcher, ControllerSettings, monitor_feed
+from apfnav.services.navigator.core import GoalCheck, Navigator
 from apfnav.services.sim.core import SimConfig
 from apfnav.services.sim.world import WorldSim
 
-#: Sees each robot's step: its name, odometry, desired pose and command.
-StepObserver = Callable[[str, Odometry, DesiredPose, Twist], None]
+#: Sees each robot's step: its name, odometry, desired pose (None while no goal is driven), command and
+#: the navigator's target decided at it.
+StepObserver = Callable[[str, Odometry, DesiredPose | None, Twist, Goal], None]
 
 
 class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -80,27 +83,39 @@ class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 @dataclass
 class RobotLoop:
-    """One robot's planner and controller as the shells run them: the same :class:`Planning` and
-    :class:`CommandMatcher` (with its monitor's feed), wired in one process as in a lockstep graph."""
+    """One robot's navigator, planner and controller as the shells run them: the same :class:`Navigator`,
+    :class:`Planning` and :class:`CommandMatcher` (with its monitor's feed), wired in one process as in
+    a lockstep graph (docs/contract/navigation.md, "Lockstep"): odometry k is answered under the target
+    the navigator decided at step k − 1, then the navigator takes odometry k and command k."""
 
     planning: Planning
     matcher: CommandMatcher
     monitor: ObstacleFeed
+    navigator: Navigator
+    target: Goal
 
     @classmethod
     def of(
-        cls, scenario: Scenario, settings: GraphSettings, neighbours: Callable[[Odometry], np.ndarray] | None = None
+        cls,
+        scenario: Scenario,
+        settings: GraphSettings,
+        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+        robot: str = "",
     ) -> RobotLoop:
-        """``neighbours``: a fleet member's view of the others (:meth:`FleetTable.neighbours`)."""
+        """``neighbours``: a fleet member's view of the others (:meth:`FleetTable.neighbours`); ``robot``:
+        its name (the scenario's goal id is derived from it)."""
         planner = settings.planner.planner(scenario.robot_radius, scenario.goal_tolerance_m)
         controller = settings.controller.controller(scenario.robot_radius)
         source = settings.obstacle_source
-        planning = Planning(planner, source, scenario.workspace, neighbours)
-        loop = cls(planning, CommandMatcher(controller), monitor_feed(controller.monitor, source))
+        planning = Planning(planner, source, scenario.workspace, neighbours, Zones.of(scenario))
+        obstacle_map = scenario.obstacle_map()
+        navigator = Navigator(GoalCheck.of_scenario(scenario))
+        navigator.start(scenario.navigation_goal(robot))
+        loop = cls(
+            planning, CommandMatcher(controller), monitor_feed(controller.monitor, source), navigator, navigator.target
+        )
         loop.matcher.planner_alive = True  # the planner is in this process
-        goal, obstacle_map = scenario.goal_message(), scenario.obstacle_map()
-        loop.planning.on_goal(goal)
-        loop.matcher.set_goal(goal)
+        loop._apply(loop.target)
         loop.planning.on_map(obstacle_map)  # the sim's map, as the shells query it (taken where wanted)
         loop.monitor.on_map(obstacle_map)
         return loop
@@ -113,21 +128,41 @@ class RobotLoop:
     def wants_scan(self) -> bool:
         return self.planning.feed.wants_scan or self.monitor.wants_scan
 
-    def answer(self, odom: Odometry, scan: LaserScan | None) -> tuple[DesiredPose, Twist, RoutePlan | None]:
-        """Step k's scan (when the lidar fired) and odometry → the desired pose, the command and the
-        route when it changed, by the calls the shells make on those messages."""
+    def _apply(self, target: Goal) -> None:
+        self.planning.on_goal(target)
+        self.matcher.set_goal(target)
+
+    def answer(self, odom: Odometry, scan: LaserScan | None) -> tuple[DesiredPose | None, Twist, RoutePlan | None]:
+        """Step k's scan (when the lidar fired) and odometry → the desired pose (None while no goal is
+        driven), the command and the route when it changed, by the calls the shells make on those
+        messages; then the navigator's target for the next step (:attr:`target`)."""
         if scan is not None:
             self.planning.on_scan(scan)
             self.monitor.on_scan(scan)
         self.monitor.on_odom(odom)
-        self.matcher.on_odom(odom)
-        answer = self.planning.on_odom(odom)
-        if answer is None:
-            raise RuntimeError("the planner has its map and goal in process: it answers every odometry")
-        desired, plan = answer
-        command = self.matcher.on_desired(desired)
-        assert command is not None  # its odometry came first
+        command = self.matcher.on_odom(odom)
+        desired, plan = None, None
+        if command is None:
+            answer = self.planning.on_odom(odom)
+            if answer is None:
+                raise RuntimeError("the planner has its map and goal in process: it answers every odometry")
+            desired, plan = answer
+            command = self.matcher.on_desired(desired)
+            assert command is not None  # its odometry came first
+        self.navigate(odom, command, plan, desired)
         return desired, command, plan
+
+    def navigate(self, odom: Odometry, command: Twist, plan: RoutePlan | None, desired: DesiredPose | None) -> None:
+        """The navigator takes step k (the route, a stall worked round, the odometry, the command); a
+        new target is applied from the next step on."""
+        nav = self.navigator
+        if plan is not None:
+            nav.on_route(plan)
+        changed = nav.on_odom(odom).target_changed
+        changed = nav.on_command(command).target_changed or changed
+        if changed:
+            self.target = nav.target
+            self._apply(self.target)
 
 
 def run_in_process(
@@ -149,7 +184,7 @@ def run_in_process(
     sim = WorldSim(world, settings.sim)
     table = None if sim.solo else FleetTable(world.robot_radius)
     loops = {
-        name: RobotLoop.of(member, settings, None if table is None else table.neighbours(name))
+        name: RobotLoop.of(member, settings, None if table is None else table.neighbours(name), name)
         for name, member in sim.members.items()
     }
     started = time.perf_counter()
@@ -166,11 +201,11 @@ def run_in_process(
                 scan_observer(name, scan)
             desired, command, plan = loops[name].answer(odom, scan)
             if observer is not None:
-                observer(name, odom, desired, command)
+                observer(name, odom, desired, command, loops[name].target)
             if plan is not None and route_observer is not None:
                 route_observer(name, plan)
             commands[name] = command
-        sim.step(commands)
+        sim.step(commands, {name: loops[name].target for name in commands})
     return sim.summary(wall_time_s=time.perf_counter() - started, clock="lockstep", speed=0.0)
 
 

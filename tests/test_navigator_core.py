@@ -86,7 +86,7 @@ def test_cancel_ends_the_goal_and_leaves_the_robot_without_a_target():
     assert wrong.canceled == [] and "is not the active one" in wrong.reason and update.result is None
     response, update = nav.cancel(CancelGoal(f"{1:032x}"), 2.0)
     assert response.canceled == [f"{1:032x}"] and update.result.state == "canceled"
-    assert update.target_changed and update.target is None and nav.target is None
+    assert update.target_changed and update.target.status == "canceled" and not nav.target.drives
     assert nav.cancel(CancelGoal(), 3.0)[0].reason == "no goal is active"
 
 
@@ -104,7 +104,7 @@ def test_stop_waypoints_are_reached_held_for_their_wait_and_the_last_succeeds():
     assert nav.on_command(reached(5.98)).result is None and nav.on_command(reached(6.02)).result is None
     nav.on_odom(at(12.0, 3.0, 2.02, 1.57))
     done = nav.on_command(reached(12.0))
-    assert done.result.state == "succeeded" and done.target_changed and done.target is None
+    assert done.result.state == "succeeded" and done.target_changed and done.target.status == "succeeded"
     assert [w.reached_at_s for w in done.result.waypoints] == [5.0, 12.0] and done.result.navigation_time_s == 12.0
 
 
@@ -127,7 +127,7 @@ def test_a_stall_or_an_unreachable_goal_aborts_with_the_controllers_reason():
     nav.on_odom(at(8.0, 2.0, 2.0))
     update = nav.on_command(Twist(8.0, 0.0, 0.0, state="unreachable", detail="no route: the goal is walled in"))
     assert update.result.state == "aborted" and update.result.reason == "unreachable: no route: the goal is walled in"
-    assert update.target is None and nav.active is None
+    assert update.target.status == "aborted" and nav.active is None
 
 
 def test_a_member_gone_briefly_is_a_recovery_and_gone_too_long_aborts():

@@ -13,11 +13,13 @@ from apfnav.common.scenario import load_scenario
 from apfnav.common.security import router_access_control
 from apfnav.common.service import ServiceShell
 from apfnav.common.transport import LoopbackBus, key_matches
+from apfnav.common.zones import Zones
 from apfnav.services.apf.core import Planning
 from apfnav.services.apf.service import ApfService
 from apfnav.services.graph import GraphSettings, run_in_process
 from apfnav.services.lyapunov.core import CommandMatcher, Controller
 from apfnav.services.lyapunov.service import LyapunovService
+from apfnav.services.navigator.service import NavigatorService
 from apfnav.services.sim.lidar import LidarModel
 from apfnav.services.sim.service import CommandInbox, EpisodeSettings, SimService
 from tests.envelope import motion_of
@@ -32,17 +34,18 @@ def shell_on(bus, name):
 def graph_over_loopback(bus, scenario, settings=None):
     """Planner and controller shells, alive and listening, then the sim shell (which puts the map)."""
     settings = settings or GraphSettings()
-    apf_shell, lyap_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov")
-    r, tol, goal = scenario.robot_radius, scenario.goal_tolerance_m, scenario.goal_message()
-    source = settings.obstacle_source
-    ApfService(apf_shell, Planning(settings.planner.planner(r, tol), source, scenario.workspace), goal)
-    LyapunovService(lyap_shell, settings.controller.controller(r), goal, "apf", source)
-    apf_shell.start_status(period_s=3600)
-    lyap_shell.start_status(period_s=3600)
+    apf_shell, lyap_shell, nav_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov"), shell_on(bus, "navigator")
+    r, tol = scenario.robot_radius, scenario.goal_tolerance_m
+    source, zones = settings.obstacle_source, Zones.of(scenario)
+    ApfService(apf_shell, Planning(settings.planner.planner(r, tol), source, scenario.workspace, zones=zones))
+    LyapunovService(lyap_shell, settings.controller.controller(r), "apf", source)
+    NavigatorService(nav_shell, scenario, "", radius_m=r, lockstep=True)
+    for shell in (apf_shell, lyap_shell, nav_shell):
+        shell.start_status(period_s=3600)
     sim_shell = shell_on(bus, "sim")
     sim = SimService(sim_shell, scenario, settings.sim, EpisodeSettings(lockstep=True, settle_s=0.0))
     sim_shell.start_status(period_s=3600)
-    return sim, [apf_shell, lyap_shell, sim_shell]
+    return sim, [apf_shell, lyap_shell, nav_shell, sim_shell]
 
 
 @pytest.mark.parametrize(
@@ -83,13 +86,14 @@ def test_the_composed_graph_runs_the_in_process_episode_and_puts_every_message_o
     summary = ComposedGraph(shell, scenario, settings).run()
     served = bus.endpoint().query(KEYS.obstacles, 1.0)  # late joiners get the map
     shell.close()
-    assert alive == {"sim", "apf", "lyapunov"}  # watchers and health checks find the three members
+    assert alive == {"sim", "apf", "lyapunov", "navigator"}  # watchers and health checks find the members
     assert motion_of(summary) == motion_of(run_in_process(scenario, settings))
     keys = [key for key, _ in bus.log]
     steps = summary.steps
     assert keys.count(KEYS.odom) == steps + 2 and keys.count(KEYS.desired_pose) == keys.count(KEYS.cmd_vel) == steps + 1
     assert keys.count(KEYS.scan) == steps // 10 + 1 and keys.count(KEYS.run_summary) == 1
     assert keys.count(KEYS.obstacles) == 1 and len(served) == 1
+    assert keys.count(KEYS.goal) == 2  # the navigator's target as it changed: the goal, then its success
     scan_then_odom = [k for k in keys if k in (KEYS.scan, KEYS.odom)][:2]
     assert scan_then_odom == [KEYS.scan, KEYS.odom]  # a step's scan before its odometry, as the sim puts them
 
@@ -155,7 +159,7 @@ def test_status_and_liveliness_go_out_on_the_bus_and_close_withdraws_the_token()
 def test_the_planner_shell_waits_for_map_and_goal_then_answers_each_odometry():
     bus = LoopbackBus()
     shell = shell_on(bus, "apf")
-    ApfService(shell, Planning(GraphSettings().planner.planner(0.22, 0.05), "layered"), goal=None)
+    ApfService(shell, Planning(GraphSettings().planner.planner(0.22, 0.05), "layered"))
     answers = []
     bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
     pub = bus.endpoint().publisher(KEYS.odom)
@@ -164,10 +168,11 @@ def test_the_planner_shell_waits_for_map_and_goal_then_answers_each_odometry():
     scenario = load_scenario("paper_obstacle")
     bus.endpoint().publisher(KEYS.obstacles).put(encode(scenario.obstacle_map()))
     bus.endpoint().publisher(KEYS.goal).put(encode(scenario.goal_message()))
+    assert [a.stamp for a in answers] == [0.0]  # the odometry that waited for map and goal, answered
     pub.put(encode(Odometry(stamp=0.02, x=1.0, y=1.0, theta=0.0)))
-    assert [a.stamp for a in answers] == [0.02] and shell.board.state == "running"
+    assert [a.stamp for a in answers] == [0.0, 0.02] and shell.board.state == "running"
     pub.put(encode(Odometry(stamp=0.01, x=1.0, y=1.0, theta=0.0)))  # backwards: refused, counted
-    assert len(answers) == 1 and shell.board.rejected == 1
+    assert len(answers) == 2 and shell.board.rejected == 1
 
 
 # -- the sim's command inbox ---------------------------------------------------
@@ -297,7 +302,7 @@ def test_from_the_scan_the_planner_and_controller_never_read_the_map_and_the_mon
     finally:
         for shell in shells:
             shell.close()
-    apf, lyapunov, _ = (shell.transport for shell in shells)
+    apf, lyapunov = (shell.transport for shell in shells[:2])
     for transport in (apf, lyapunov):
         assert KEYS.obstacles not in transport.subscribed and KEYS.obstacles not in transport.queried
         assert KEYS.scan in transport.subscribed
@@ -324,7 +329,8 @@ def test_bad_scans_are_counted_and_dropped_and_the_planner_keeps_answering():
     bus = LoopbackBus()
     shell = shell_on(bus, "apf")
     scenario = load_scenario("corridor_walls")
-    ApfService(shell, Planning(GraphSettings().planner.planner(0.22, 0.05), "scan"), scenario.goal_message())
+    ApfService(shell, Planning(GraphSettings().planner.planner(0.22, 0.05), "scan"))
+    bus.endpoint().publisher(KEYS.goal).put(encode(scenario.goal_message()))
     answers = []
     bus.endpoint().subscribe(KEYS.desired_pose, lambda _k, payload: answers.append(Codec(DesiredPose).decode(payload)))
     scan_pub, odom_pub = bus.endpoint().publisher(KEYS.scan), bus.endpoint().publisher(KEYS.odom)
@@ -365,11 +371,12 @@ def test_a_command_is_proof_of_its_controller_s_life_before_the_token_arrives():
     """The controller's token can reach the sim after its first commands (another path through the
     network): the sim applies them, as the planner's shell counts a desired pose as proof of life."""
     bus = LoopbackBus()
-    answers = bus.endpoint().publisher(KEYS.cmd_vel)
+    answers, targets = bus.endpoint().publisher(KEYS.cmd_vel), bus.endpoint().publisher(KEYS.goal)
 
-    def answer(_key, payload):  # a controller that never declared its token
+    def answer(_key, payload):  # a controller that never declared its token (and a navigator)
         odom = Codec(Odometry).decode(payload)
         answers.put(encode(Twist(stamp=odom.stamp, v=0.2, omega=0.0, state="tracking")))
+        targets.put(encode(Goal(x=4.0, y=4.5, decided_s=odom.stamp, lockstep=True)))
 
     bus.endpoint().subscribe(KEYS.odom, answer)
     shell = shell_on(bus, "sim")

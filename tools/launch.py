@@ -37,9 +37,12 @@ def start_router(group: ProcessGroup, secure_dir: str | None = None) -> Router:
 
 
 def member_argv(name: str, scenario: str, connection: Sequence[str], settings: GraphSettings, *extra: str) -> list[str]:
-    """argv of one graph member (``sim``, ``apf``, ``lyapunov``) for ``settings``, plus ``extra`` flags."""
+    """argv of one graph member (``sim``, ``apf``, ``lyapunov``, ``navigator``) for ``settings``, plus
+    ``extra`` flags."""
     if name == "sim":
         return apfnav_argv("sim", scenario, *struct_argv(settings.sim), *extra, *connection)
+    if name == "navigator":
+        return apfnav_argv("navigator", scenario, *extra, *connection)
     source = ["--obstacles", settings.obstacle_source]
     if name == "composed":  # all three in one process (services/composed.py), one profile for both
         if settings.planner.profile != settings.controller.profile:
@@ -49,7 +52,7 @@ def member_argv(name: str, scenario: str, connection: Sequence[str], settings: G
         return apfnav_argv("composed", scenario, *own, *source, *extra, *connection)
     own = {"apf": struct_argv(settings.planner), "lyapunov": struct_argv(settings.controller)}
     if name not in own:
-        raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov, composed)")
+        raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov, navigator, composed)")
     return apfnav_argv(name, scenario, *own[name], *source, *extra, *connection)
 
 
@@ -60,11 +63,16 @@ def start_graph(
     settings: GraphSettings | None = None,
     *,
     sim_args: Sequence[str] = (),
-    members: Sequence[str] = ("apf", "lyapunov", "sim"),
+    members: Sequence[str] = ("apf", "lyapunov", "navigator", "sim"),
+    lockstep: bool | None = None,
 ) -> dict[str, ManagedProcess]:
-    """Start the members (planner and controller before the sim, which primes the graph) as processes."""
+    """Start the members (planner, controller and navigator before the sim, which primes the graph) as
+    processes. The navigator answers every step when the sim is ``--lockstep`` (``lockstep`` None: when
+    ``sim_args`` say so)."""
     settings = settings or GraphSettings()
+    lockstep = "--lockstep" in sim_args if lockstep is None else lockstep
+    extra = {"sim": tuple(sim_args), "navigator": ("--lockstep",) if lockstep else ()}
     return {
-        name: group.start(name, member_argv(name, scenario, connection, settings, *(sim_args if name == "sim" else ())))
+        name: group.start(name, member_argv(name, scenario, connection, settings, *extra.get(name, ())))
         for name in members
     }

@@ -41,6 +41,7 @@ from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Od
 from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
+from apfnav.common.zones import Zones
 from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide, window_around
 
 
@@ -253,7 +254,12 @@ class ApfPlanner:
             self._stall.restart_window(placed.stamp)
         return xs, ys, radii
 
-    def set_goal(self, goal: Goal) -> None:
+    def set_goal(self, goal: Goal | None) -> None:
+        """Drive to ``goal`` (None: no goal; odometry is left unanswered until one comes)."""
+        if goal is None:
+            self.goal = None
+            self._answers.clear()
+            return
         if self.goal != goal:
             self.goal = goal
             self._stall = StallDetector(self.config.stall_window_s, self.config.stall_progress_m, goal.tolerance_m)
@@ -477,9 +483,10 @@ def scan_reach_m(config: ApfConfig, scan_period_s: float = 0.2) -> float:
     return config.q_star_m + config.robot_radius_m + 2.0 * config.v_cap_mps * scan_period_s
 
 
-def planner_feed(planner: ApfPlanner, source: ObstacleSource) -> ObstacleFeed:
+def planner_feed(planner: ApfPlanner, source: ObstacleSource, zones: Zones | None = None) -> ObstacleFeed:
     """The planner's obstacles from ``source``: the field repels from the merged layers (O2); with the map,
-    routes are planned on its grid (layered: the scans add what the map does not list)."""
+    routes are planned on its grid (layered: the scans add what the map does not list). Keep-out zones'
+    edges are walls whatever the source."""
     return ObstacleFeed(
         source,
         planner.config.robot_radius_m,
@@ -487,6 +494,7 @@ def planner_feed(planner: ApfPlanner, source: ObstacleSource) -> ObstacleFeed:
         scan_reach_m=scan_reach_m(planner.config),
         scan_circles=planner.scan_circles,
         on_map=planner.set_map,
+        keepout_walls=zones.keepout_walls() if zones and zones.keepout else None,
     )
 
 
@@ -495,7 +503,8 @@ class Planning:
 
     The obstacle feed takes maps and scans; an odometry is answered (a desired pose, and the route
     when it changed) once the feed has its world and a goal is known, else left unanswered (None).
-    ``neighbours``: a fleet's other robots at an odometry's time ((F1)–(F3)).
+    ``neighbours``: a fleet's other robots at an odometry's time ((F1)–(F3)); ``zones``: the scenario's
+    keep-out zones, walls for the field and the routes.
     """
 
     def __init__(
@@ -504,9 +513,10 @@ class Planning:
         source: ObstacleSource,
         workspace: Workspace | None = None,
         neighbours: Callable[[Odometry], np.ndarray] | None = None,
+        zones: Zones | None = None,
     ) -> None:
         self.planner = planner
-        self.feed = planner_feed(planner, source)
+        self.feed = planner_feed(planner, source, zones)
         self._neighbours = neighbours
         planner.set_area(workspace)
 
@@ -521,7 +531,8 @@ class Planning:
         self.feed.on_scan(scan)
 
     def on_goal(self, goal: Goal) -> None:
-        self.planner.set_goal(goal)
+        """The navigator's target: drive to it, or (it holds still) plan nothing."""
+        self.planner.set_goal(goal if goal.drives else None)
 
     def on_odom(self, odom: Odometry) -> tuple[DesiredPose, RoutePlan | None] | None:
         if not self.ready:

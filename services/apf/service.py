@@ -4,11 +4,12 @@ With ``--obstacles map`` (the default) the obstacle map comes from the sim (a
 query at start, for a late joiner, then the ``<ns>/obstacles`` topic for
 updates); with ``--obstacles scan`` the planner never reads the map (it neither
 subscribes to nor queries ``<ns>/obstacles``) and takes its obstacles from
-``<ns>/scan`` alone ((S1)–(S5) of :mod:`apfnav.common.scan`). The goal from ``--scenario`` or the
-``<ns>/goal`` topic (the newest wins). Until both are known, odometry is left
-unanswered (state ``waiting``). A stall is reported in the status (state
-``stalled``) and in every desired pose from then on; so is an unreachable goal
-(state ``unreachable``, with the reason). With routes (the default profile) the
+``<ns>/scan`` alone ((S1)–(S5) of :mod:`apfnav.common.scan`). The goal is the navigator's target on
+``<ns>/goal`` (also queried at start), paired with each odometry by
+:class:`~apfnav.common.episode.TargetPairing` (in lockstep odometry k waits for the target decided at
+k − 1). Until the map and a target to drive to are known, odometry is left unanswered (state
+``waiting``). A stall is reported in the status (state ``stalled``) and in every desired pose
+from then on; so is an unreachable goal (state ``unreachable``, with the reason). With routes (the default profile) the
 route is put on ``<ns>/route`` whenever it changes; from the scan, its grid covers
 the scenario's workspace, or without one a box round robot and goal.
 """
@@ -19,9 +20,10 @@ import argparse
 import threading
 
 from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
+from apfnav.common.episode import TargetPairing
 from apfnav.common.fleet import FleetTable
 from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
-from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service
+from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service, zones_of
 from apfnav.common.settings import obstacles_of, struct_from_args
 from apfnav.services.apf.core import PlannerSettings, Planning
 from apfnav.services.fleet import FleetDispatch, RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
@@ -30,13 +32,14 @@ SERVICE = "apf"
 
 
 class ApfService:
-    def __init__(self, shell: ServiceShell, planning: Planning, goal: Goal | None) -> None:
+    def __init__(self, shell: ServiceShell, planning: Planning) -> None:
         self.shell = shell
         self.planning = planning
         self.planner = planning.planner
         self._lock = threading.Lock()
         self._stalled = False
         self._unreachable = ""
+        self._targets = TargetPairing(self._answer)
         feed, keys = planning.feed, shell.keys
         self._desired = shell.publisher(keys.desired_pose)
         self._route = shell.publisher(keys.route) if self.planner.route is not None else None
@@ -44,13 +47,12 @@ class ApfService:
             shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         if feed.wants_scan:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
-        shell.subscribe(keys.goal, GOAL, self.on_goal)
-        if goal is not None:
-            self.on_goal(goal)
-        shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
+        shell.subscribe(keys.goal, GOAL, self._targets.take_target)
+        shell.subscribe(keys.odom, ODOMETRY, self._targets.take_odom)
         self._update_state()
         if feed.wants_map:
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
+        shell.fetch(keys.goal, GOAL, self._targets.take_target)
 
     def on_scan(self, scan: LaserScan) -> None:
         with self._lock:
@@ -59,12 +61,6 @@ class ApfService:
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
             self.planning.on_map(obstacle_map)
-        self._update_state()
-
-    def on_goal(self, goal: Goal) -> None:
-        with self._lock:
-            self.planning.on_goal(goal)
-            self._stalled = False
         self._update_state()
 
     def _update_state(self) -> None:
@@ -80,9 +76,14 @@ class ApfService:
             missing = [what for what, ok in (("map", feed.ready), ("goal", self.planner.goal)) if not ok]
             self.shell.set_state("waiting", "waiting for " + " and ".join(missing))
 
-    def on_odom(self, odom: Odometry) -> None:
+    def _answer(self, odom: Odometry, target: Goal, changed: bool) -> None:
         with self._lock:
+            if changed:
+                self.planning.on_goal(target)
+                self._stalled, self._unreachable = False, ""
             answer = self.planning.on_odom(odom)
+        if changed:
+            self._update_state()
         if answer is None:
             return
         desired, plan = answer
@@ -108,7 +109,7 @@ def main(args: argparse.Namespace) -> int:
     def build(shell: ServiceShell, setup: ServiceSetup) -> ApfService:
         planner = settings.planner(setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
-        return ApfService(shell, Planning(planner, obstacles_of(args), workspace), setup.goal)
+        return ApfService(shell, Planning(planner, obstacles_of(args), workspace, zones=zones_of(setup)))
 
     return run_service(SERVICE, args, build)
 
@@ -125,7 +126,8 @@ def run_fleet_planner(args: argparse.Namespace, settings: PlannerSettings) -> in
         table, name = tables[0], shell.name
         planner = settings.planner(setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
-        return ApfService(shell, Planning(planner, obstacles_of(args), workspace, table.neighbours(name)), setup.goal)
+        planning = Planning(planner, obstacles_of(args), workspace, table.neighbours(name), zones_of(setup))
+        return ApfService(shell, planning)
 
     # Odometry newest-only: a planner behind in real time plans for where the robots are, not were.
     return run_fleet_member(SERVICE, args, build, newest_only=frozenset({"odom"}))

@@ -260,7 +260,7 @@ class Controller:
         self._aligning = False  # at rest within the tolerance, turning to the goal's heading
         self._stamps = StampOrder()
 
-    def set_goal(self, goal: Goal) -> None:
+    def set_goal(self, goal: Goal | None) -> None:
         if goal != self.goal:
             self.goal = goal
             self.new_episode()
@@ -367,9 +367,13 @@ class CommandMatcher:
         self._pending: OrderedDict[float, DesiredPose] = OrderedDict()
         self._stamps = StampOrder()
         self._answers: AnswerCache[Twist] = AnswerCache()
+        self._stop_state: TwistState = "waiting"
 
     def set_goal(self, goal: Goal) -> None:
-        self.controller.set_goal(goal)
+        """The navigator's target: track it, or (it holds still) answer every odometry with a stop:
+        ``waiting`` before any goal, ``stopping`` once one ended."""
+        self.controller.set_goal(goal if goal.drives else None)
+        self._stop_state = "waiting" if goal.status == "idle" else "stopping"
         self._answers.clear()
 
     def on_odom(self, odom: Odometry) -> Twist | None:
@@ -379,6 +383,10 @@ class CommandMatcher:
             self._odoms.clear()
             self._pending.clear()
             self._answers.clear()
+        if self.controller.goal is None:  # nothing to drive to: the planner has nothing to say
+            cached = self._answers.get(odom.stamp)
+            stop = Twist(stamp=odom.stamp, v=0.0, omega=0.0, state=self._stop_state)
+            return cached if cached is not None else self._answers.put(stop)
         self._remember(self._odoms, odom)
         desired = self._pending.pop(odom.stamp, None)
         if desired is not None:

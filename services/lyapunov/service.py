@@ -1,4 +1,8 @@
-"""The controller's Zenoh shell: desired pose + odometry in, cmd_vel out.
+"""The controller's Zenoh shell: desired pose + odometry in, cmd_vel out, under the navigator's target.
+
+The target (``<ns>/goal``) is paired with each odometry as the planner pairs it
+(:class:`~apfnav.common.episode.TargetPairing`); with no goal to drive, every odometry is answered with a
+stop (``waiting`` before any goal, ``stopping`` after one ended).
 
 A desired pose answers odometry k; the command is computed from that same
 odometry k (kept in a short buffer by stamp), so the result does not depend on
@@ -16,6 +20,7 @@ import argparse
 import threading
 
 from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
+from apfnav.common.episode import TargetPairing
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
 from apfnav.common.obstacles import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service
@@ -27,39 +32,26 @@ SERVICE = "lyapunov"
 
 
 class LyapunovService:
-    def __init__(
-        self,
-        shell: ServiceShell,
-        controller: Controller,
-        goal: Goal | None,
-        planner: str,
-        obstacles: ObstacleSource,
-    ) -> None:
+    def __init__(self, shell: ServiceShell, controller: Controller, planner: str, obstacles: ObstacleSource) -> None:
         self.shell = shell
         self.matcher = CommandMatcher(controller)
         self.planner = planner
         self._lock = threading.Lock()
+        self._targets = TargetPairing(self._answer)
         self.feed = monitor_feed(controller.monitor, obstacles)
         keys = shell.keys
         self._cmd = shell.publisher(keys.cmd_vel)
-        shell.subscribe(keys.goal, GOAL, self.on_goal)
-        if goal is not None:
-            self.on_goal(goal)
-        else:
-            shell.set_state("waiting", "waiting for a goal")
+        shell.set_state("waiting", "waiting for a goal")
+        shell.subscribe(keys.goal, GOAL, self._targets.take_target)
         if self.feed.wants_map:
             shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         if self.feed.wants_scan:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.watch_alive(self.on_alive)
-        shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
+        shell.subscribe(keys.odom, ODOMETRY, self._targets.take_odom)
         shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
-
-    def on_goal(self, goal: Goal) -> None:
-        with self._lock:
-            self.matcher.set_goal(goal)
-        self.shell.set_state("running", f"goal ({goal.x:.2f}, {goal.y:.2f})")
+        shell.fetch(keys.goal, GOAL, self._targets.take_target)
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
@@ -79,10 +71,17 @@ class LyapunovService:
         with self._lock:
             self.feed.on_scan(scan)
 
-    def on_odom(self, odom: Odometry) -> None:
+    def _answer(self, odom: Odometry, target: Goal, changed: bool) -> None:
         with self._lock:
+            if changed:
+                self.matcher.set_goal(target)
             self.feed.on_odom(odom)
             command = self.matcher.on_odom(odom)
+        if changed:
+            where = f"goal ({target.x:.2f}, {target.y:.2f})"
+            self.shell.set_state(
+                "running" if target.drives else "waiting", where if target.drives else f"goal {target.status}"
+            )
         self._publish(command)
 
     def on_desired(self, desired: DesiredPose) -> None:
@@ -108,7 +107,7 @@ def main(args: argparse.Namespace) -> int:
 
     def build(shell: ServiceShell, setup: ServiceSetup, *_fleet: object) -> LyapunovService:
         controller = settings.controller(setup.robot_radius_m)
-        return LyapunovService(shell, controller, setup.goal, settings.planner, obstacles_of(args))
+        return LyapunovService(shell, controller, settings.planner, obstacles_of(args))
 
     if names_a_fleet(args):  # one controller per robot it serves, each following its robot's planner
         return run_fleet_member(SERVICE, args, build)  # type: ignore[arg-type]

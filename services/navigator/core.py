@@ -49,6 +49,8 @@ from apfnav.common.messages import (
     Workspace,
 )
 from apfnav.common.obstacles import Obstacles
+from apfnav.common.scenario import World
+from apfnav.common.zones import Zones
 
 #: Feedback at least this often (sim time): 5 Hz, above the 2 Hz a client may rely on.
 FEEDBACK_PERIOD_S = 0.2
@@ -69,15 +71,21 @@ SHORT_TEXT = 512
 @dataclass(frozen=True)
 class GoalCheck:
     """Whether a goal can be driven to: every waypoint's body fits in the workspace and overlaps no
-    mapped obstacle (:meth:`Obstacles.overlap_at`). NaN and absurd numbers never get here (the
+    mapped obstacle (:meth:`Obstacles.overlap_at`) or keep-out zone. NaN and absurd numbers never get here (the
     decoder refuses them)."""
 
     workspace: Workspace
     obstacles: Obstacles
+    zones: Zones = Zones()
 
     @classmethod
-    def of_map(cls, obstacle_map: ObstacleMap, body_radius_m: float) -> GoalCheck:
-        return cls(obstacle_map.workspace, Obstacles.of_map(obstacle_map, body_radius_m))
+    def of_map(cls, obstacle_map: ObstacleMap, body_radius_m: float, zones: Zones | None = None) -> GoalCheck:
+        return cls(obstacle_map.workspace, Obstacles.of_map(obstacle_map, body_radius_m), zones or Zones())
+
+    @classmethod
+    def of_scenario(cls, world: World) -> GoalCheck:
+        """The scenario's workspace, mapped obstacles and keep-out zones."""
+        return cls.of_map(world.obstacle_map(), world.robot_radius, Zones.of(world))
 
     def refusal(self, goal: NavigationGoal) -> str:
         """Why ``goal`` cannot be driven to ('' when it can)."""
@@ -100,6 +108,9 @@ class GoalCheck:
             overlap = self.obstacles.overlap_at(point.x, point.y)
             if overlap > 0.0:
                 return f"{where} is inside an obstacle (the body would overlap it by {overlap:.3f} m)"
+            zone = self.zones.keepout_overlap(point.x, point.y, r)
+            if zone is not None:
+                return f"{where} is inside keep-out zone {zone} (the body must never enter it)"
         return ""
 
 
@@ -148,7 +159,8 @@ class ActiveGoal:
     @classmethod
     def of(cls, goal: NavigationGoal, now_s: float) -> ActiveGoal:
         points = list(goal.waypoints) * goal.loops  # at most MAX_POINTS (GoalCheck refuses more)
-        active = cls(goal, now_s, points, [WaypointResult() for _ in points], target_since_s=now_s)
+        # Before the first odometry (now −1) the goal is in force from odometry 0 on.
+        active = cls(goal, max(now_s, 0.0), points, [WaypointResult() for _ in points], target_since_s=now_s)
         legs = np.append(leg_lengths(points), 0.0)
         dwells = np.array([0.0 if active.passes(i) else p.wait_s for i, p in enumerate(points[:-1])] + [0.0])
         active.legs_after_m = np.cumsum(legs[::-1])[::-1]
@@ -170,8 +182,7 @@ class ActiveGoal:
 
 @dataclass
 class Update:
-    """What one input changed: a new target (``target_changed``: then ``target``, None meaning hold
-    still), feedback due, a goal's end."""
+    """What one input changed: a new target (``target_changed``: then ``target``), feedback due, a goal's end."""
 
     target_changed: bool = False
     target: Goal | None = None
@@ -183,24 +194,41 @@ class Update:
 class Navigator:
     """Goals in, targets, feedback and results out (see the module docstring)."""
 
-    check: GoalCheck
+    #: None until there is a map to check goals against (every goal is refused meanwhile).
+    check: GoalCheck | None
     active: ActiveGoal | None = None
     _ended_ids: list[str] = field(default_factory=list)
     _odom: Odometry | None = None
     _gone_since: dict[str, float] = field(default_factory=dict)
+    #: The last goal ended: its point at the end, its result, the waypoint's index (the target says so).
+    _last: tuple[Waypoint, NavigationResult, int] | None = None
 
     # -- goals and cancels -------------------------------------------------------------------
     def submit(self, goal: NavigationGoal, now_s: float) -> tuple[GoalResponse, Update]:
-        """Accept ``goal`` (preempting the active one, which ends ``canceled``) or reject it with why."""
+        """Accept ``goal`` (preempting the active one, which ends ``canceled``) or reject it with why.
+        ``now_s``: the newest odometry's stamp (−1 before the first: the goal is in force from it)."""
         reason = self._refusal(goal, now_s)
+        stamp = max(now_s, 0.0)
         if reason:
-            return GoalResponse(goal.goal_id, accepted=False, reason=reason, stamp=now_s), Update()
+            return GoalResponse(goal.goal_id, accepted=False, reason=reason, stamp=stamp), Update()
         update = Update()
         if self.active is not None:
             update.result = self._end("canceled", f"preempted by goal {goal.goal_id}", now_s)
         self.active = ActiveGoal.of(goal, now_s)
         update.target_changed, update.target = True, self.target
-        return GoalResponse(goal.goal_id, accepted=True, stamp=now_s), update
+        return GoalResponse(goal.goal_id, accepted=True, stamp=stamp), update
+
+    def start(self, goal: NavigationGoal, now_s: float = -1.0) -> GoalResponse:
+        """The scenario's own goal, at the start of an episode: submitted like any other, but refused it
+        leaves nothing to drive, so it ends at once ``aborted`` as unreachable (the target says why)."""
+        response, _ = self.submit(goal, now_s)
+        if not response.accepted:
+            point = goal.waypoints[-1]
+            result = NavigationResult(
+                goal.goal_id, "aborted", max(now_s, 0.0), 0.0, f"unreachable: {response.reason}"[:SHORT_TEXT]
+            )
+            self._last = (point, result, len(goal.waypoints) * goal.loops - 1)
+        return response
 
     def _refusal(self, goal: NavigationGoal, now_s: float) -> str:
         if goal.goal_id in self._ended_ids or (self.active is not None and self.active.goal.goal_id == goal.goal_id):
@@ -208,6 +236,8 @@ class Navigator:
         gone = sorted(s for s, since in self._gone_since.items() if now_s - since >= MEMBER_TIMEOUT_S)
         if gone:
             return f"{', '.join(gone)} gone for {MEMBER_TIMEOUT_S:g} s or more: nobody to drive the robot"
+        if self.check is None:
+            return "no map yet: the sim's map has not come, so no goal can be checked"
         return self.check.refusal(goal)
 
     def cancel(self, request: CancelGoal, now_s: float) -> tuple[CancelResponse, Update]:
@@ -218,22 +248,47 @@ class Navigator:
             which = "no goal is active" if active is None else f"goal {request.goal_id} is not the active one"
             return CancelResponse(reason=which), Update()
         result = self._end("canceled", "canceled", now_s)
-        return CancelResponse(canceled=[result.goal_id]), Update(target_changed=True, target=None, result=result)
+        return CancelResponse(canceled=[result.goal_id]), Update(target_changed=True, target=self.target, result=result)
 
     def end_episode(self, reason: str, now_s: float) -> Update:
         """The world ended first (a collision, the time limit): the active goal is aborted with ``reason``."""
         if self.active is None:
             return Update()
-        return Update(target_changed=True, target=None, result=self._end("aborted", reason, now_s))
+        result = self._end("aborted", reason, now_s)
+        return Update(target_changed=True, target=self.target, result=result)
 
     @property
-    def target(self) -> Goal | None:
-        """The pose the planner and the controller drive to now (None: no goal, hold still)."""
-        if self.active is None:
-            return None
-        point = self.active.point
-        passing = self.active.passes(self.active.index)
-        return Goal(x=point.x, y=point.y, theta=None if passing else point.theta, tolerance_m=point.tolerance_m)
+    def target(self) -> Goal:
+        """The pose the planner and the controller drive to now: the active goal's current waypoint
+        (``executing``), or, with none active, where the last goal ended and how (the robot holds
+        still), or ``idle`` before any goal."""
+        active = self.active
+        if active is not None:
+            point = active.point
+            passing = active.passes(active.index)
+            return Goal(
+                x=point.x,
+                y=point.y,
+                theta=None if passing else point.theta,
+                tolerance_m=point.tolerance_m,
+                goal_id=active.goal.goal_id,
+                waypoint=active.index,
+                waypoints=len(active.points),
+            )
+        if self._last is not None:
+            point, result, index = self._last
+            return Goal(
+                x=point.x,
+                y=point.y,
+                tolerance_m=point.tolerance_m,
+                goal_id=result.goal_id,
+                waypoint=index,
+                waypoints=len(result.waypoints),
+                status=result.state,  # type: ignore[arg-type]
+                reason=result.reason,
+            )
+        odom = self._odom
+        return Goal(x=odom.x if odom else 0.0, y=odom.y if odom else 0.0, status="idle")
 
     # -- what the graph reports ------------------------------------------------------------------
     def on_odom(self, odom: Odometry) -> Update:
@@ -269,7 +324,8 @@ class Navigator:
             return Update()
         if command.state in ("stalled", "unreachable"):
             reason = f"{command.state}: {command.detail}" if command.detail else command.state
-            return Update(target_changed=True, target=None, result=self._end("aborted", reason, odom.stamp))
+            result = self._end("aborted", reason, odom.stamp)
+            return Update(target_changed=True, target=self.target, result=result)
         point = active.point
         at_point = math.hypot(odom.x - point.x, odom.y - point.y) <= point.tolerance_m + 1e-9
         if command.state != "goal_reached" or not at_point or active.passes(active.index):
@@ -339,7 +395,8 @@ class Navigator:
         assert active is not None
         active.dwell_until_s = None
         if active.last:
-            return Update(target_changed=True, target=None, result=self._end("succeeded", "", now_s))
+            result = self._end("succeeded", "", now_s)
+            return Update(target_changed=True, target=self.target, result=result)
         active.index += 1
         active.target_since_s = now_s
         active.route = None  # the route to the previous waypoint says nothing about this one
@@ -350,18 +407,21 @@ class Navigator:
         if not gone:
             return None
         reason = f"{', '.join(sorted(gone))} gone for {MEMBER_TIMEOUT_S:g} s"
-        return Update(target_changed=True, target=None, result=self._end("aborted", reason, now_s))
+        result = self._end("aborted", reason, now_s)
+        return Update(target_changed=True, target=self.target, result=result)
 
     def _end(self, state: str, reason: str, now_s: float) -> NavigationResult:
         active = self.active
         assert active is not None
         self.active = None
         self._ended_ids = [*self._ended_ids[-(REMEMBERED_IDS - 1) :], active.goal.goal_id]
-        return NavigationResult(
+        result = NavigationResult(
             goal_id=active.goal.goal_id,
             state=state,  # type: ignore[arg-type]
-            stamp=now_s,
+            stamp=max(now_s, 0.0),
             navigation_time_s=max(0.0, now_s - active.accepted_at_s),
             reason=reason[:SHORT_TEXT],
             waypoints=active.results,
         )
+        self._last = (active.point, result, active.index)
+        return result

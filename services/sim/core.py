@@ -20,12 +20,13 @@ import msgspec
 import numpy as np
 
 from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
-from apfnav.common.messages import LaserScan, Odometry, Outcome, RunSummary, Twist
+from apfnav.common.messages import Goal, GoalSummary, LaserScan, Odometry, Outcome, RunSummary, Twist, WaypointResult
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.scenario import Scenario
 from apfnav.common.settings import Positive
 from apfnav.common.stats import percentiles_us, stop_turning
 from apfnav.common.world import MoverPaths
+from apfnav.common.zones import ZoneWatch
 from apfnav.services.sim.lidar import LidarModel
 
 
@@ -245,16 +246,116 @@ class WaffleSim:
         return self.commit(proposal, proposal.clearances.touched() is not None)
 
 
+#: The end of a goal, as the run's outcome and detail (a succeeded goal ends the run ``reached``).
+REACHED_DETAIL = "controller reports the robot at rest within the goal tolerance"
+STALLED_DETAIL = "planner reports a local minimum (no progress)"
+#: A canceled goal's run ends once the controller has brought the robot to rest (below these).
+AT_REST_MPS = 1e-3
+AT_REST_RAD_S = 1e-3
+
+
+def outcome_of(target: Goal) -> tuple[Outcome, str]:
+    """The run's outcome and detail when ``target`` says its goal ended."""
+    if target.status == "succeeded":
+        return "reached", REACHED_DETAIL
+    if target.status == "canceled":
+        return "canceled", target.reason or "canceled"
+    head, _, detail = target.reason.partition(": ")
+    if head == "stalled":
+        return "stalled", STALLED_DETAIL
+    if head == "unreachable":
+        return "unreachable", detail or "planner reports the goal unreachable"
+    return "error", target.reason or "aborted"
+
+
+@dataclass
+class GoalTrack:
+    """One goal driven to, measured from the ground truth: its waypoints as the targets showed them."""
+
+    goal_id: str | None
+    began_at_s: float
+    start_xy: tuple[float, float]
+    points: list[Goal] = field(default_factory=list)
+    reached_at_s: list[float | None] = field(default_factory=list)
+    errors_m: list[float] = field(default_factory=list)
+    path_length_m: float = 0.0
+    time_to_goal_s: float | None = None
+    state: str = "executing"
+    ended_at_s: float | None = None
+    reason: str = ""
+
+    @property
+    def target(self) -> Goal:
+        return self.points[-1]
+
+    def show(self, target: Goal, stamp: float) -> None:
+        """The target now: a new waypoint is appended (the one before it was passed, if not reached)."""
+        if self.points and target.waypoint == self.target.waypoint:
+            self.points[-1] = target
+            return
+        if self.points and self.reached_at_s[-1] is None:
+            self.reached_at_s[-1] = stamp  # passed through without coming within its tolerance
+        self.points.append(target)
+        self.reached_at_s.append(None)
+        self.errors_m.append(math.inf)
+
+    def step(self, x: float, y: float, step_m: float, stamp: float) -> None:
+        self.path_length_m += step_m
+        target = self.target
+        error = math.hypot(x - target.x, y - target.y)
+        self.errors_m[-1] = min(self.errors_m[-1], error)
+        if error <= target.tolerance_m:
+            if self.reached_at_s[-1] is None:
+                self.reached_at_s[-1] = stamp
+            if target.last and self.time_to_goal_s is None:
+                self.time_to_goal_s = stamp
+
+    def end(self, state: str, reason: str, stamp: float) -> None:
+        if self.ended_at_s is None:
+            self.state, self.reason, self.ended_at_s = state, reason, stamp
+            if state == "succeeded" and self.reached_at_s and self.reached_at_s[-1] is None:
+                self.reached_at_s[-1] = stamp
+
+    def straight_m(self) -> float:
+        """The straight legs from where it began through its waypoints."""
+        xy = [self.start_xy, *((p.x, p.y) for p in self.points)]
+        return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(xy, xy[1:], strict=False))
+
+    def summary(self, x: float, y: float) -> GoalSummary:
+        straight = self.straight_m()
+        waypoints = [
+            WaypointResult(reached_at_s=None if t is None else round(t, 6), error_m=None if t is None else e)
+            for t, e in zip(self.reached_at_s, self.errors_m, strict=True)
+        ]
+        return GoalSummary(
+            goal_id=self.goal_id,
+            state=self.state,  # type: ignore[arg-type]
+            began_at_s=round(max(self.began_at_s, 0.0), 6),
+            ended_at_s=None if self.ended_at_s is None else round(self.ended_at_s, 6),
+            reason=self.reason,
+            time_to_goal_s=None if self.time_to_goal_s is None else round(self.time_to_goal_s, 6),
+            final_position_error_m=math.hypot(x - self.target.x, y - self.target.y),
+            path_length_m=self.path_length_m,
+            path_ratio=self.path_length_m / straight if self.state == "succeeded" and straight > 0 else None,
+            waypoints=waypoints,
+        )
+
+
 @dataclass
 class RunRecorder:
-    """Accumulates the run summary of docs/contract/summary.md from the sim's ground truth, step by step."""
+    """Accumulates the run summary of docs/contract/summary.md from the sim's ground truth, step by step.
+
+    The navigator's targets (:meth:`record_target`) say which goal is driven and when it ends: the
+    metrics of the goal (time to goal, final error, path ratio, each waypoint's time and error) follow
+    the goals actually driven to, and the run ends when the last one ends (:func:`outcome_of`; a
+    canceled one once the robot is at rest). Until a target comes the scenario's goal is measured.
+    """
 
     scenario: Scenario
     goal_tolerance_m: float
     period_s: float = 0.02
     path_length_m: float = 0.0
     min_clearance_m: float = math.inf
-    time_to_goal_s: float | None = None
     stalls: int = 0
     latencies_s: list[float] = field(default_factory=list)
     #: Seconds spent nearly still (|v| < ``dwell_speed_mps``) away from the goal.
@@ -269,37 +370,73 @@ class RunRecorder:
     _stop_turning: bool = False
     outcome: Outcome | None = None
     detail: str = ""
+    goals: list[GoalTrack] = field(default_factory=list)
+    zones: ZoneWatch | None = None
+    _canceled: tuple[Outcome, str] | None = None
+
+    def __post_init__(self) -> None:
+        if self.zones is None:
+            self.zones = ZoneWatch.of(self.scenario)
+
+    @property
+    def target(self) -> tuple[float, float, float]:
+        """The point driven to now (x, y, tolerance): the current target's, or the scenario's goal."""
+        if self.goals:
+            t = self.goals[-1].target
+            return t.x, t.y, t.tolerance_m
+        return self.scenario.goal.x, self.scenario.goal.y, self.goal_tolerance_m
+
+    @property
+    def time_to_goal_s(self) -> float | None:
+        return self.goals[-1].time_to_goal_s if self.goals else None
 
     def goal_distance(self, x: float, y: float) -> float:
-        return math.hypot(x - self.scenario.goal.x, y - self.scenario.goal.y)
+        gx, gy, _ = self.target
+        return math.hypot(x - gx, y - gy)
+
+    def record_target(self, target: Goal, stamp: float, x: float, y: float) -> None:
+        """The navigator's target in force from now: a new goal (the previous one, if still open, was
+        preempted), its next waypoint, or its end (which ends the run)."""
+        if self.outcome is not None or target.status == "idle" or target.goal_id is None and not target.drives:
+            return
+        track = self.goals[-1] if self.goals else None
+        if track is None or target.goal_id != track.goal_id:
+            if track is not None:
+                track.end("canceled", f"preempted by goal {target.goal_id}", stamp)
+            track = GoalTrack(target.goal_id, stamp, (x, y))
+            self.goals.append(track)
+        track.show(target, stamp)
+        if target.drives:
+            return
+        track.end(target.status, target.reason, stamp)
+        outcome, detail = outcome_of(target)
+        if outcome == "stalled":
+            self.stalls += 1
+        if outcome == "canceled":
+            self._canceled = (outcome, detail)  # ends once the robot is at rest
+        else:
+            self.finish(outcome, detail)
 
     def record_step(self, before: RobotState, after: RobotState, result: StepResult, stamp: float) -> None:
-        self.path_length_m += math.hypot(after.x - before.x, after.y - before.y)
+        step_m = math.hypot(after.x - before.x, after.y - before.y)
+        self.path_length_m += step_m
         self.min_clearance_m = min(self.min_clearance_m, result.clearances.obstacles)
         self.total_abs_dv_mps += abs(after.v - before.v)
         self.total_abs_domega_rad_s += abs(after.omega - before.omega)
+        _, _, tolerance = self.target
         distance = self.goal_distance(after.x, after.y)
         turning = stop_turning(after.v, after.omega, distance)
         self.stop_turn_events += turning and not self._stop_turning  # each entry into the state once
         self._stop_turning = turning
-        if distance > self.goal_tolerance_m and abs(after.v) < self.dwell_speed_mps:
+        if distance > tolerance and abs(after.v) < self.dwell_speed_mps:
             self.dwell_time_s += self.period_s
-        if self.time_to_goal_s is None and distance <= self.goal_tolerance_m:
-            self.time_to_goal_s = stamp
+        if self.goals:
+            self.goals[-1].step(after.x, after.y, step_m, stamp)
+        self.zones.step(after.x, after.y, after.v)  # type: ignore[union-attr]
         if result.collided and self.outcome is None:
             self.finish("collision", f"body touched {result.clearances.touched()}")
-
-    def record_command(self, command: Twist) -> None:
-        """Let the controller's state end the run (reached or stalled)."""
-        if self.outcome is not None:
-            return
-        if command.state == "goal_reached":
-            self.finish("reached", "controller reports the robot at rest within the goal tolerance")
-        elif command.state == "stalled":
-            self.stalls += 1
-            self.finish("stalled", "planner reports a local minimum (no progress)")
-        elif command.state == "unreachable":
-            self.finish("unreachable", command.detail or "planner reports the goal unreachable")
+        if self._canceled is not None and abs(after.v) < AT_REST_MPS and abs(after.omega) < AT_REST_RAD_S:
+            self.finish(*self._canceled)
 
     def finish(self, outcome: Outcome, detail: str) -> None:
         if self.outcome is None:
@@ -318,6 +455,8 @@ class RunRecorder:
         pacing_lateness_s: list[float] | None = None,
     ) -> RunSummary:
         st = sim.state
+        goals = [track.summary(st.x, st.y) for track in self.goals]
+        last = goals[-1] if goals else None
         return RunSummary(
             scenario=self.scenario.name,
             outcome=self.outcome or "error",
@@ -345,9 +484,9 @@ class RunRecorder:
             detail=self.detail,
             stop_turn_events=self.stop_turn_events,
             mean_abs_angular_accel_rad_s2=self.total_abs_domega_rad_s / sim.stamp if sim.stamp > 0 else 0.0,
-            path_ratio=self._path_ratio(),
+            path_ratio=last.path_ratio if last is not None else None,
+            waypoints=last.waypoints if last is not None else None,
+            goals=goals or None,
+            keepout_violations=self.zones.keepout_violations,  # type: ignore[union-attr]
+            max_speed_in_zones_mps=self.zones.max_speeds(),  # type: ignore[union-attr]
         )
-
-    def _path_ratio(self) -> float | None:
-        straight = self.scenario.straight_line_m
-        return self.path_length_m / straight if self.outcome == "reached" and straight > 0 else None

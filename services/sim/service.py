@@ -4,8 +4,8 @@ Clock modes (docs/contract/time.md):
 
 - real time: one step per ``period / speed`` on absolute monotonic deadlines;
   the newest valid cmd_vel is applied at each step (the firmware's behaviour).
-- lockstep: publish odom k, wait for the cmd_vel answering k (re-sending odom k
-  after ``--lockstep-timeout-s`` of wall time), apply it, step. Deterministic.
+- lockstep: publish odom k, wait for the cmd_vel answering k and the navigator's target decided at
+  k (re-sending odom k after ``--lockstep-timeout-s`` of wall time), apply them, step. Deterministic.
 
 One service for a world of one and for a fleet: a one-robot scenario's robot has the
 namespace's own keys (``robot/odom``), a fleet's robots ``<ns>/<name>/…`` (default ns
@@ -19,8 +19,8 @@ that have not), then steps the world.
 
 Before the clock starts the sim primes the graph: it re-sends odom 0 until every robot's
 cmd_vel answers it, so sim time is not spent while the other processes start. The episode
-ends when every robot's run is over (reached or stalled, from its controller's command state;
-a collision), on a fleet deadlock, or at the time limit; the summary is put on
+ends when every robot's run is over (its navigator's target says its goal ended: reached, stalled,
+unreachable, canceled once at rest; a collision), on a fleet deadlock, or at the time limit; the summary is put on
 ``<ns>/run/summary`` (a fleet's robots' own on ``<ns>/<name>/run/summary``) and written to
 ``--summary``. Exit status 0 if reached.
 """
@@ -31,6 +31,7 @@ import argparse
 import sys
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,10 +39,10 @@ import msgspec
 
 from apfnav.common.argtypes import add_clock_arguments, float_in, positive_float
 from apfnav.common.clock import RealTimePacer
-from apfnav.common.codec import TWIST, InvalidMessageError, encode
+from apfnav.common.codec import GOAL, TWIST, InvalidMessageError, encode
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
-from apfnav.common.messages import RunSummary, Twist, summary_to_json, write_summary
+from apfnav.common.messages import Goal, RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.settings import add_struct_arguments, struct_from_args
@@ -123,6 +124,43 @@ class CommandInbox:
             return command
 
 
+class TargetInbox:
+    """The navigator's targets (``goal``) as they arrive, for the stepping thread: in lockstep the one
+    decided at a given step (:meth:`wait_for`), in real time the newest not yet taken."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._by_step: OrderedDict[float, Goal] = OrderedDict()
+        self._latest: Goal | None = None
+        self._taken: Goal | None = None
+
+    def offer(self, target: Goal) -> None:
+        with self._cond:
+            self._latest = target
+            self._by_step[target.decided_s] = target
+            while len(self._by_step) > 64:
+                self._by_step.popitem(last=False)
+            self._cond.notify_all()
+
+    def take_latest(self) -> Goal | None:
+        with self._cond:
+            latest = self._latest
+            if latest is None or latest.plain() == self._taken:
+                return None
+            self._taken = latest.plain()
+            return latest
+
+    def wait_for(self, stamp: float, timeout_s: float) -> Goal | None:
+        deadline = time.perf_counter() + timeout_s
+        with self._cond:
+            while stamp not in self._by_step:
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+            return self._by_step[stamp]
+
+
 @dataclass(frozen=True)
 class EpisodeSettings:
     """How the sim service runs its episode: the clock, and whom it waits for."""
@@ -163,6 +201,7 @@ class SimService:
         self.keys = FleetKeys(shell.keys.namespace, solo=self.sim.solo)
         self.names = self.sim.names
         self.inboxes = {name: CommandInbox() for name in self.names}
+        self.targets = {name: TargetInbox() for name in self.names}
         self.lockstep_timeouts = 0
         self._odom: dict[str, CountingPublisher] = {}
         self._scan: dict[str, CountingPublisher] = {}
@@ -184,6 +223,8 @@ class SimService:
         self._summary_payload: bytes | None = None
         shell.transport.serve(shell.keys.run_summary, lambda: self._summary_payload)
         shell.subscribe(self.keys.every("cmd_vel"), TWIST, self._on_command, keyed=True)
+        shell.subscribe(self.keys.every("goal"), GOAL, self._on_target, keyed=True)
+        self._step_targets: dict[str, Goal] = {}
         self._controllers: set[str] = set()
         self._gone: set[str] = set()  # robots whose controller's token was seen going down (until it is back)
         self._alive: set[str] = set()
@@ -205,6 +246,12 @@ class SimService:
             with self._alive_lock:
                 if name not in self._gone:
                     self._controllers.add(name)  # type: ignore[arg-type]
+
+    def _on_target(self, key: str, target: Goal) -> None:
+        name, topic = self.keys.split(key)
+        inbox = self.targets.get(name) if name is not None and topic == "goal" else None
+        if inbox is not None:
+            inbox.offer(target)
 
     def _on_controller(self, key: str, alive: bool) -> None:
         name = self.keys.robot_of(key)
@@ -246,9 +293,18 @@ class SimService:
 
     # -- the episode -----------------------------------------------------------
     def _await(self, stamp: float, names: list[str], timeout_s: float) -> dict[str, Twist | None]:
-        """Lockstep: each named robot's command answering ``stamp`` (None for those not in within the timeout)."""
+        """Lockstep: each named robot's command answering ``stamp`` (None for those not in within the
+        timeout), and its navigator's target decided at ``stamp`` (kept in :attr:`_step_targets`; a robot
+        without one is late too)."""
         deadline = time.perf_counter() + timeout_s
-        return {n: self.inboxes[n].wait_for(stamp, max(0.0, deadline - time.perf_counter())) for n in names}
+        answers = {n: self.inboxes[n].wait_for(stamp, max(0.0, deadline - time.perf_counter())) for n in names}
+        for n in names:
+            target = self.targets[n].wait_for(stamp, max(0.0, deadline - time.perf_counter()))
+            if target is None:
+                answers[n] = None
+            else:
+                self._step_targets[n] = target
+        return answers
 
     def _lockstep_answers(self) -> dict[str, Twist | None]:
         """Every running robot's answer to the current odometry, re-sending the odometry of the late."""
@@ -259,10 +315,17 @@ class SimService:
             if not late:
                 break
             self.lockstep_timeouts += 1
-            self.shell.log.warning("no cmd_vel of %s for odom %.2f: re-sending", ", ".join(late[:5]), stamp)
+            self.shell.log.warning("no cmd_vel or goal of %s for odom %.2f: re-sending", ", ".join(late[:5]), stamp)
             self._publish(late)
             answers.update(self._await(stamp, late, self.episode.lockstep_timeout_s))
         return answers
+
+    def _taken_targets(self) -> dict[str, Goal]:
+        """The targets decided at this step (lockstep), or the newest that came since the last step."""
+        if self.episode.lockstep:
+            taken, self._step_targets = self._step_targets, {}
+            return taken
+        return {name: t for name, inbox in self.targets.items() if (t := inbox.take_latest()) is not None}
 
     def prime(self) -> dict[str, Twist | None] | None:
         """Settle, wait for ``--wait-for`` services, re-send odometry 0 until every robot is answered."""
@@ -283,7 +346,10 @@ class SimService:
             if not late:
                 return answers
             self._publish(late)
-            answers.update(self._await(0.0, late, 0.2))
+            if episode.lockstep:
+                answers.update(self._await(0.0, late, 0.2))
+            else:
+                answers.update({n: self.inboxes[n].wait_for(0.0, 0.2) for n in late})
         return None
 
     def run(self) -> RunSummary:
@@ -300,7 +366,7 @@ class SimService:
             started = time.perf_counter()
             pacer = None if self.episode.lockstep else RealTimePacer(sim.config.period_s, self.episode.speed)
             while not shell.stop_event.is_set():
-                sim.step(self._commands(commands))
+                sim.step(self._commands(commands), self._taken_targets())
                 if sim.outcome is not None:
                     break
                 self._publish()

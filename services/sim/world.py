@@ -5,8 +5,9 @@ robots are named. Each robot is a :class:`~apfnav.services.sim.core.WaffleSim` o
 scenario with a :class:`~apfnav.services.sim.core.RunRecorder`; :class:`WorldSim` steps them together.
 One step:
 
-1. each robot's command (if any) is offered to its recorder (which may end that robot's run:
-   reached, stalled, unreachable) and taken as the command in force;
+1. each robot's navigator target decided at this step (if any) is offered to its recorder (a goal
+   that ended ends that robot's run: reached, stalled, unreachable, canceled once at rest), and its
+   command (if any) is taken as the command in force;
 2. every robot still running proposes its next pose; a robot whose run is over holds still, and stays
    in the world as an obstacle;
 3. proposals are checked against each other (body to body, simultaneously: nobody moves first) and
@@ -30,7 +31,7 @@ from dataclasses import dataclass, replace
 import msgspec
 import numpy as np
 
-from apfnav.common.messages import LaserScan, Odometry, RunSummary, Twist
+from apfnav.common.messages import Goal, LaserScan, Odometry, RunSummary, Twist
 from apfnav.common.scenario import SOLO, Fleet, Scenario
 from apfnav.common.stats import percentiles_us
 from apfnav.services.sim.core import Proposal, RunRecorder, SimConfig, WaffleSim
@@ -128,21 +129,23 @@ class WorldSim:
         outcomes = [self.recorders[name].outcome for name in self.names]
         if all(o == "reached" for o in outcomes):
             return "reached"
-        for worst in ("collision", "error", "unreachable", "stalled", "timeout"):
+        for worst in ("collision", "error", "unreachable", "stalled", "timeout", "canceled"):
             if worst in outcomes:
                 return worst
         return "timeout"
 
     # -- stepping ------------------------------------------------------------
-    def step(self, commands: dict[str, Twist | None]) -> None:
-        """One period of the whole fleet under ``commands`` (a robot without one keeps its command in force)."""
+    def step(self, commands: dict[str, Twist | None], targets: dict[str, Goal] | None = None) -> None:
+        """One period of the whole fleet under ``commands`` (a robot without one keeps its command in
+        force) and the navigators' ``targets`` decided at this step (a goal that ended ends its run)."""
+        for name, target in (targets or {}).items():
+            if name in self.recorders:
+                state = self.robots[name].state
+                self.recorders[name].record_target(target, self.stamp, state.x, state.y)
         for name in self.running:
             command = commands.get(name)
             if command is not None:
-                recorder = self.recorders[name]
-                recorder.record_command(command)
-                if recorder.outcome is None:
-                    self.robots[name].accept_command(command)
+                self.robots[name].accept_command(command)
         running = self.running
         if not running:  # the commands ended every run: nothing is left to step
             self._name_deadlock()
@@ -289,6 +292,7 @@ class WorldSim:
         arrivals = [s.time_to_goal_s for s in each]
         clearances = [s.min_clearance_m for s in each if s.min_clearance_m is not None]
         outcome = self.outcome or "error"
+        zoned = [s.max_speed_in_zones_mps for s in each if s.max_speed_in_zones_mps]
         details = [f"{n}: {s.outcome}" for n, s in robots.items() if s.outcome != "reached"]
         detail = self.outcome_detail or ("every robot reached its goal" if outcome == "reached" else "; ".join(details))
         return msgspec.structs.replace(
@@ -311,6 +315,10 @@ class WorldSim:
             path_ratio=None,
             robots=robots,
             robot_collisions=self.robot_collisions,
+            waypoints=None,
+            goals=None,
+            keepout_violations=sum(s.keepout_violations for s in each),
+            max_speed_in_zones_mps=[max(z) for z in zip(*zoned, strict=True)] if zoned else None,
         )
 
 
