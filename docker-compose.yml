@@ -1,4 +1,4 @@
-# apfnav: router + sim + apf + lyapunov + Rerun bridge, one image.
+# apfnav: router + sim + navigator + apf + lyapunov + Rerun bridge, one image.
 #   docker compose up            (or: podman-compose up)
 # The services find the router by name (APFNAV_ROUTER) and run as Zenoh
 # clients, so every sample goes through the router: containers cannot reach
@@ -52,6 +52,18 @@ services:
       timeout: 10s
       retries: 10
 
+  navigator:
+    <<: *apfnav
+    command: ["navigator", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client"]
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "apfnav", "health", "navigator"]
+      interval: 5s
+      timeout: 10s
+      retries: 10
+
   bridge:
     <<: *apfnav
     command: ["bridge", "${APFNAV_SCENARIO:-paper_obstacle}", "--mode", "client",
@@ -77,6 +89,8 @@ services:
       apf:
         condition: service_healthy
       lyapunov:
+        condition: service_healthy
+      navigator:
         condition: service_healthy
       bridge:
         condition: service_healthy

@@ -1,7 +1,7 @@
 """The secure profile: mutual TLS between every process and the router, and access control.
 
 ``apfnav certs DIR`` makes a private CA and one certificate per identity
-(common name = the service: ``router``, ``sim``, ``apf``, ``lyapunov``,
+(common name = the service: ``router``, ``sim``, ``apf``, ``lyapunov``, ``navigator``,
 ``rerun_bridge``, ``operator``) with OpenSSL. With ``--secure DIR`` a process
 presents ``DIR/<identity>.pem`` and trusts only ``DIR/ca.pem``; the router
 also enforces :func:`router_access_control`: deny by default, every
@@ -18,7 +18,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-IDENTITIES = ("router", "sim", "apf", "lyapunov", "rerun_bridge", "operator")
+IDENTITIES = ("router", "sim", "apf", "lyapunov", "navigator", "rerun_bridge", "operator")
 
 
 class SecurityError(ValueError):
@@ -87,21 +87,21 @@ def router_access_control(namespace: str) -> dict:
             put_rule("sim-state", [f"{ns}/odom", f"{ns}/scan", f"{ns}/obstacles", f"{ns}/run/summary"]),
             put_rule("planner-output", [f"{ns}/desired_pose", f"{ns}/route"]),
             put_rule("controller-output", [f"{ns}/cmd_vel"]),
-            put_rule("operator-goal", [f"{ns}/goal"]),
+            put_rule("navigator-output", [f"{ns}/goal", f"{ns}/navigate/feedback", f"{ns}/navigate/result"]),
         ],
         "subjects": [
             {"id": "authenticated"},  # no constraint: with mTLS, anyone holding a certificate of our CA
             {"id": "sim", "cert_common_names": ["sim"]},
             {"id": "apf", "cert_common_names": ["apf"]},
             {"id": "lyapunov", "cert_common_names": ["lyapunov"]},
-            {"id": "operator", "cert_common_names": ["operator"]},
+            {"id": "navigator", "cert_common_names": ["navigator"]},
         ],
         "policies": [
             {"rules": ["observe", "deliver", "report-status"], "subjects": ["authenticated"]},
             {"rules": ["sim-state"], "subjects": ["sim"]},
             {"rules": ["planner-output"], "subjects": ["apf"]},
             {"rules": ["controller-output"], "subjects": ["lyapunov"]},
-            {"rules": ["operator-goal"], "subjects": ["operator"]},
+            {"rules": ["navigator-output"], "subjects": ["navigator"]},
         ],
     }
 

@@ -17,6 +17,10 @@ import numpy as np
 from .geometry import polygon_clearance
 from .scenario import World
 
+#: A speed zone's cap holds this far outside it too: the half second a Waffle Pi at full speed takes to
+#: get there, so it is slow on entering, not just after.
+SPEED_ZONE_REACH_M = 0.15
+
 
 @dataclass(frozen=True)
 class Zones:
@@ -59,9 +63,13 @@ class Zones:
                 return i
         return None
 
-    def speed_cap(self, x: float, y: float) -> float | None:
-        """The lowest cap of the speed zones containing (x, y), m/s (None: no zone)."""
-        caps = [cap for (xs, ys), cap in zip(self.speed, self.caps_mps, strict=True) if self.contains(xs, ys, x, y)]
+    def speed_cap(self, x: float, y: float, reach_m: float = 0.0) -> float | None:
+        """The lowest cap of the speed zones within ``reach_m`` of (x, y) (inside: 0), m/s (None: no zone)."""
+        caps = [
+            cap
+            for (xs, ys), cap in zip(self.speed, self.caps_mps, strict=True)
+            if polygon_clearance(x, y, xs, ys, 0.0) < reach_m
+        ]
         return min(caps) if caps else None
 
     def speeds_inside(self, x: float, y: float) -> list[bool]:

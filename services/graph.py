@@ -105,9 +105,10 @@ class RobotLoop:
         """``neighbours``: a fleet member's view of the others (:meth:`FleetTable.neighbours`); ``robot``:
         its name (the scenario's goal id is derived from it)."""
         planner = settings.planner.planner(scenario.robot_radius, scenario.goal_tolerance_m)
-        controller = settings.controller.controller(scenario.robot_radius)
+        zones = Zones.of(scenario)
+        controller = settings.controller.controller(scenario.robot_radius, zones)
         source = settings.obstacle_source
-        planning = Planning(planner, source, scenario.workspace, neighbours, Zones.of(scenario))
+        planning = Planning(planner, source, scenario.workspace, neighbours, zones)
         obstacle_map = scenario.obstacle_map()
         navigator = Navigator(GoalCheck.of_scenario(scenario))
         navigator.start(scenario.navigation_goal(robot))

@@ -45,8 +45,18 @@ def envelope_violations(summary: RunSummary, scenario: Scenario, profile: str = 
             problems.append(f"final error {summary.final_position_error_m} > {expected.goal_tolerance_m}")
     elif expected.max_time_s is not None and summary.sim_time_s > expected.max_time_s:
         problems.append(f"{outcome} reported at {summary.sim_time_s} s > {expected.max_time_s}")
-    if expected.min_clearance_m is not None and (
-        summary.min_clearance_m is None or summary.min_clearance_m < expected.min_clearance_m
-    ):
-        problems.append(f"clearance {summary.min_clearance_m} < {expected.min_clearance_m}")
+    # No clearance (None): nothing was ever near, which meets any clearance.
+    if expected.min_clearance_m is not None and summary.min_clearance_m is not None:
+        if summary.min_clearance_m < expected.min_clearance_m:
+            problems.append(f"clearance {summary.min_clearance_m} < {expected.min_clearance_m}")
+    if expected.max_keepout_violations is not None and summary.keepout_violations > expected.max_keepout_violations:
+        problems.append(f"{summary.keepout_violations} keep-out violations > {expected.max_keepout_violations}")
+    if expected.max_speed_in_zone_mps is not None:
+        fastest = max(summary.max_speed_in_zones_mps or [0.0])
+        if fastest > expected.max_speed_in_zone_mps:
+            problems.append(f"speed in a zone {fastest} > {expected.max_speed_in_zone_mps}")
+    if expected.waypoints_reached is not None:
+        reached = sum(w.reached_at_s is not None for w in summary.waypoints or [])
+        if reached < expected.waypoints_reached:
+            problems.append(f"{reached} waypoints reached < {expected.waypoints_reached}")
     return problems

@@ -18,8 +18,8 @@ SUITE_MODES = [(name, mode) for name in bundled_scenario_names() for mode in loa
 ORIGINAL_FIVE = ["paper_no_obstacle", "paper_obstacle", "goal_near_obstacle", "narrow_gap", "u_trap"]
 
 
-#: Where the suite needs a route (a trap, a door, no way through) the paper's field cannot do it.
-NEEDS_A_ROUTE = {"u_trap", "room_door"}
+#: Where the suite needs a route (a trap, a door, a keep-out zone across the line) the paper's field cannot do it.
+NEEDS_A_ROUTE = {"u_trap", "room_door", "keepout_detour"}
 #: Not a public scenario (../shared has none without a route): apfnav's own, beside the tests.
 NO_ROUTE = str(Path(__file__).parent / "scenarios" / "wall_gap_too_narrow.toml")
 PAPER_GOLDEN = json.loads((Path(__file__).parent / "golden" / "paper_profile_summaries.json").read_text())

@@ -38,7 +38,7 @@ def graph_over_loopback(bus, scenario, settings=None):
     r, tol = scenario.robot_radius, scenario.goal_tolerance_m
     source, zones = settings.obstacle_source, Zones.of(scenario)
     ApfService(apf_shell, Planning(settings.planner.planner(r, tol), source, scenario.workspace, zones=zones))
-    LyapunovService(lyap_shell, settings.controller.controller(r), "apf", source)
+    LyapunovService(lyap_shell, settings.controller.controller(r, zones), "apf", source)
     NavigatorService(nav_shell, scenario, "", radius_m=r, lockstep=True)
     for shell in (apf_shell, lyap_shell, nav_shell):
         shell.start_status(period_s=3600)
@@ -262,7 +262,8 @@ def test_access_control_lets_each_identity_put_only_on_its_own_keys():
 
     assert may_put("lyapunov", "fleet/r1/cmd_vel") and not may_put("apf", "fleet/r1/cmd_vel")
     assert may_put("sim", "fleet/r1/odom") and not may_put("operator", "fleet/r1/odom")
-    assert may_put("operator", "fleet/r1/goal") and not may_put("lyapunov", "fleet/r1/goal")
+    assert may_put("navigator", "fleet/r1/goal") and not may_put("operator", "fleet/r1/goal")
+    assert may_put("navigator", "fleet/r1/navigate/result") and not may_put("lyapunov", "fleet/r1/goal")
     assert may_put("apf", "fleet/r1/status/apf")
     assert not may_put("sim", "robot/odom")  # another namespace: nobody
     subjects = {s["id"]: s.get("cert_common_names") for s in acl["subjects"]}

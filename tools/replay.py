@@ -31,7 +31,7 @@ import msgspec
 
 from apfnav.common.argtypes import float_in, renamed
 from apfnav.common.bag import Bag, BagError, BagMessage, read_bag, remap, select
-from apfnav.common.codec import DESIRED_POSE, ODOMETRY, TWIST, InvalidMessageError, codec_for_key
+from apfnav.common.codec import DESIRED_POSE, GOAL, ODOMETRY, TWIST, InvalidMessageError, codec_for_key, encode
 from apfnav.common.keys import Keys
 from apfnav.common.processes import ProcessGroup
 from apfnav.common.scenario import ScenarioError, parse_world
@@ -76,6 +76,16 @@ def schedule(
     origin_ns = messages[0].log_time_ns + round(start_offset_s * 1e9)
     kept = [m for m in messages if m.log_time_ns >= origin_ns]
     return [((m.log_time_ns - origin_ns) / 1e9 / rate if rate > 0 else 0.0, m) for m in kept]
+
+
+#: What a regression replay feeds the fresh planner and controller, in recorded order.
+STEP_TOPICS = ("goal", "scan", "odom")
+
+
+def as_real_time(message: BagMessage) -> BagMessage:
+    """A recorded target as a real-time one: in force from its decision on, no step waiting for it."""
+    target = msgspec.structs.replace(GOAL.decode(message.payload), lockstep=False)
+    return dataclasses.replace(message, payload=encode(target))
 
 
 class Bus:
@@ -145,6 +155,7 @@ class Difference:
     def rows(self) -> list[tuple[str, str, str]]:
         """(field, recorded, replayed) for each field that differs; one row for a missing or invalid message."""
         if isinstance(self.recorded, str) or isinstance(self.replayed, str):
+
             def whole(shown: Shown) -> str:
                 return shown if isinstance(shown, str) else ", ".join(f"{k}={v}" for k, v in shown.items())
 
@@ -239,7 +250,7 @@ class Answers:
 class Lockstep:
     """One regression replay: a fresh planner and controller, fed a step at a time."""
 
-    INPUTS = ("goal", "obstacles")
+    INPUTS = ("obstacles",)
 
     def __init__(self, bag: Bag, args: argparse.Namespace) -> None:
         if bag.scenario_toml is None:
@@ -258,10 +269,12 @@ class Lockstep:
         self.namespace = bag.namespace or "robot"
 
     def inputs(self) -> tuple[list[BagMessage], list[BagMessage]]:
-        """(goal and map messages, then scans and odometry in recorded order)."""
+        """(map messages, then the navigator's targets, scans and odometry in recorded order). A target is
+        put as real time's (its ``lockstep`` off): each comes before the odometry it was in force for,
+        in the bag's order, and no navigator answers the replayed steps."""
         topic = lambda m: m.key.removeprefix(self.namespace + "/")  # noqa: E731
         first = [m for m in self.bag.messages if topic(m) in self.INPUTS]
-        steps = [m for m in self.bag.messages if topic(m) in ("scan", "odom")]
+        steps = [as_real_time(m) if topic(m) == "goal" else m for m in self.bag.messages if topic(m) in STEP_TOPICS]
         return first, steps
 
     def run(self, group: ProcessGroup, options, scenario: Path) -> tuple[int, Difference | None]:  # noqa: ANN001

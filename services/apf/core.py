@@ -516,6 +516,8 @@ class Planning:
         zones: Zones | None = None,
     ) -> None:
         self.planner = planner
+        if zones is not None and zones.keepout and planner.route is not None:
+            planner.route.keepout = zones.keepout_walls()  # before any grid: routes never cross them
         self.feed = planner_feed(planner, source, zones)
         self._neighbours = neighbours
         planner.set_area(workspace)

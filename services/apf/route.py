@@ -376,18 +376,29 @@ class RouteGuide:
         self._along_m = 0.0
         #: (x, y, clearance) of the last straight line to the goal measured on this clearance grid.
         self._line_from: tuple[float, float, float] | None = None
+        #: Keep-out zones' edges (x1, y1, x2, y2): walls of every grid, a scan grid's static layer.
+        self.keepout: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # -- inputs ------------------------------------------------------------------
     def set_map(self, obstacle_map: ObstacleMap, *, learn_from_scans: bool = False) -> None:
         """The map's grid; ``learn_from_scans`` (layered): the scans then add what the map does not list."""
         res = self.config.resolution_m
-        self.grid = ScanGrid.over_map(obstacle_map, res) if learn_from_scans else Grid.from_map(obstacle_map, res)
+        grid = ScanGrid.over_map(obstacle_map, res) if learn_from_scans else Grid.from_map(obstacle_map, res)
+        self.grid = self._with_keepout(grid)
         self._dirty = True
 
     def set_window(self, workspace: Workspace) -> None:
-        """Scan mode: the window the scans are gathered over (the grid starts empty)."""
-        self.grid = ScanGrid.over(workspace, self.config.resolution_m)
+        """Scan mode: the window the scans are gathered over (the grid starts empty but for keep-out zones)."""
+        self.grid = self._with_keepout(ScanGrid.over(workspace, self.config.resolution_m))
         self._dirty = True
+
+    def _with_keepout(self, grid: Grid) -> Grid:
+        """``grid`` with the keep-out edges occupied (in a scan grid, for good: whatever the scans say)."""
+        if self.keepout is not None:
+            grid.mark_walls(*self.keepout)
+            if isinstance(grid, ScanGrid):
+                grid.static = grid.occupied.copy() if grid.static is None else grid.static | grid.occupied
+        return grid
 
     def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
         """A scan for a grid that learns from scans (``exclude``: see :meth:`ScanGrid.add_scan`)."""

@@ -38,6 +38,7 @@ from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twi
 from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
+from apfnav.common.zones import SPEED_ZONE_REACH_M, Zones
 
 
 class LyapunovConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -250,11 +251,18 @@ class Controller:
     States: ``waiting`` (no goal), ``tracking``, ``goal_reached`` (latched: the
     robot was at rest within the tolerance, and aligned when the goal has a
     heading), ``stalled`` (the planner reported a local minimum).
+
+    ``zones``: in a speed zone (or within :data:`~apfnav.common.zones.SPEED_ZONE_REACH_M` of one) v_max
+    is the zone's cap, through the same saturation (L5), so V̇ ≤ 0 still holds.
     """
 
-    def __init__(self, config: LyapunovConfig | None = None, monitor: CollisionMonitor | None = None) -> None:
+    def __init__(
+        self, config: LyapunovConfig | None = None, monitor: CollisionMonitor | None = None, zones: Zones | None = None
+    ) -> None:
         self.config = config or LyapunovConfig()
         self.monitor = monitor or CollisionMonitor(stop_distance_m=0.0)
+        self.zones = zones if zones is not None and zones.speed else None
+        self._capped: dict[float, LyapunovConfig] = {}
         self.goal: Goal | None = None
         self.state: TwistState = "waiting"
         self._aligning = False  # at rest within the tolerance, turning to the goal's heading
@@ -273,6 +281,10 @@ class Controller:
     def command(self, odom: Odometry, desired: DesiredPose) -> Twist:
         """The Twist answering ``odom`` (whose stamp ``desired`` answers too)."""
         cfg = self.config
+        if self.zones is not None and (cap := self.zones.speed_cap(odom.x, odom.y, SPEED_ZONE_REACH_M)) is not None:
+            if cap not in self._capped:
+                self._capped[cap] = msgspec.structs.replace(cfg, v_max_mps=min(cfg.v_max_mps, cap))
+            cfg = self._capped[cap]
         previous = self._stamps.newest
         if self._stamps.observe(odom.stamp):
             previous = None
@@ -450,6 +462,6 @@ class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True
         k1 = base.k1 if self.k1 is None else self.k1
         return msgspec.structs.replace(base, k1=k1, k2=base.k2 if self.k2 is None else self.k2)
 
-    def controller(self, robot_radius_m: float) -> Controller:
+    def controller(self, robot_radius_m: float, zones: Zones | None = None) -> Controller:
         monitor = CollisionMonitor(stop_distance_m=self.stop_distance_m, robot_radius_m=robot_radius_m)
-        return Controller(self.lyapunov_config(), monitor)
+        return Controller(self.lyapunov_config(), monitor, zones)

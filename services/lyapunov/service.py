@@ -23,7 +23,7 @@ from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.episode import TargetPairing
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
 from apfnav.common.obstacles import ObstacleSource
-from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service
+from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service, zones_of
 from apfnav.common.settings import obstacles_of, struct_from_args
 from apfnav.services.fleet import add_fleet_arguments, names_a_fleet, run_fleet_member
 from apfnav.services.lyapunov.core import CommandMatcher, Controller, ControllerSettings, monitor_feed
@@ -106,7 +106,7 @@ def main(args: argparse.Namespace) -> int:
     settings = struct_from_args(ControllerSettings, args, profile=args.profile)
 
     def build(shell: ServiceShell, setup: ServiceSetup, *_fleet: object) -> LyapunovService:
-        controller = settings.controller(setup.robot_radius_m)
+        controller = settings.controller(setup.robot_radius_m, zones_of(setup))
         return LyapunovService(shell, controller, settings.planner, obstacles_of(args))
 
     if names_a_fleet(args):  # one controller per robot it serves, each following its robot's planner

@@ -44,7 +44,7 @@ MIRROR = os.environ.get("APFNAV_DEBIAN_MIRROR", "http://deb.debian.org/debian")
 BASE_IMAGE = "localhost/apfnav-base"
 IMAGE = "localhost/apfnav:latest"  # the compose file's `apfnav:latest`
 COMPOSE = REPO / "docker-compose.yml"
-LONG_LIVED = ["router", "apf", "lyapunov", "bridge"]
+LONG_LIVED = ["router", "apf", "lyapunov", "navigator", "bridge"]
 ROUTER_PORT = 7447  # published on 127.0.0.1 by the compose file
 SBIN_PATH = os.pathsep.join([os.environ.get("PATH", ""), "/usr/local/sbin", "/usr/sbin", "/sbin"])
 

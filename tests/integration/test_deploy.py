@@ -31,7 +31,7 @@ def test_compose_file_validates_and_wires_every_service_to_the_router():
     check = subprocess.run(["docker-compose", "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True)
     assert check.returncode == 0, check.stderr
     services = compose_config()["services"]
-    assert set(services) == {"router", "sim", "apf", "lyapunov", "bridge", "ros2", "recorder"}
+    assert set(services) == {"router", "sim", "apf", "lyapunov", "navigator", "bridge", "ros2", "recorder"}
     assert services["ros2"]["profiles"] == ["ros2"]  # off unless asked for
     assert services["recorder"]["profiles"] == ["bag"]
     assert services["recorder"]["command"][:2] == ["record", "/recordings/run.mcap"]  # into the volume
@@ -45,7 +45,7 @@ def test_compose_file_validates_and_wires_every_service_to_the_router():
         if name != "sim":
             assert service["healthcheck"]["test"][:3] == ["CMD", "apfnav", "health"]
     assert all(str(port).startswith("127.0.0.1:") for port in services["router"]["ports"])  # loopback only
-    assert set(services["sim"]["depends_on"]) == {"apf", "lyapunov", "bridge"}
+    assert set(services["sim"]["depends_on"]) == {"apf", "lyapunov", "navigator", "bridge"}
 
 
 class Namespaces:

@@ -26,7 +26,7 @@ SPEED = "3"
 
 def start_graph_without_sim(processes, endpoint, *, mode="peer"):
     connection = ["--connect", endpoint, "--mode", mode]
-    start_graph(processes, SCENARIO, connection, members=("apf", "lyapunov"))
+    start_graph(processes, SCENARIO, connection, members=("apf", "lyapunov", "navigator"))
     return connection
 
 

@@ -66,6 +66,7 @@ def test_killing_one_of_two_planner_shards_stops_only_its_robots_and_a_restart_b
     processes.start("apf1", shard[1])
     processes.start("apf2", shard[2])
     processes.start("lyapunov", apfnav_argv("lyapunov", "fleet_cross4", *connection))
+    processes.start("navigator", apfnav_argv("navigator", "fleet_cross4", *connection))
     path = tmp_path / "summary.json"
     argv = apfnav_argv("sim", "fleet_cross4", "--speed", "2", "--summary", str(path), *connection)
     sim = processes.start("sim", argv)

@@ -5,6 +5,7 @@ port), or a real router with nobody subscribed.
 """
 
 import json
+import re
 import signal
 import subprocess
 import time
@@ -40,22 +41,25 @@ def test_health_without_a_router_names_the_router_it_tried(dead):
     )
 
 
-def test_goal_without_a_router_or_without_a_planner_is_not_sent(dead, router):
+def test_goal_without_a_router_or_without_a_navigator_says_so(dead, router):
     alone = apfnav("goal", "1", "2", "--connect", dead, "--timeout-s", "1")
     assert alone.returncode == 1 and one_line(alone.stderr).startswith(f"apfnav goal: no router at {dead} ")
     unheard = apfnav("goal", "1", "2", "--connect", router, "--timeout-s", "1")
     assert unheard.returncode == 1 and unheard.stdout == ""
     assert one_line(unheard.stderr) == (
-        "apfnav goal: nobody subscribes to robot/goal (is a planner running?): the goal was not sent"
+        "apfnav goal: no navigator answered on robot/navigate/goal (is apfnav navigator running?)"
     )
 
 
 @pytest.mark.slow
-def test_goal_with_a_planner_is_put(router, processes):
-    processes.start("apf", apfnav_argv("apf", "paper_obstacle", "--connect", router))
+def test_goal_with_a_navigator_is_accepted_or_rejected_with_why(router, processes):
+    processes.start("navigator", apfnav_argv("navigator", "paper_obstacle", "--no-mission", "--connect", router))
     done = apfnav("goal", "1", "2", "--connect", router, "--timeout-s", "20")
     assert done.returncode == 0, done.stderr
-    assert done.stdout == "goal (1.0, 2.0) put on robot/goal\n"
+    assert re.fullmatch(r"goal [0-9a-f]{32} accepted\n", done.stdout)
+    inside = apfnav("goal", "2.5", "2.75", "--connect", router, "--timeout-s", "20")
+    assert inside.returncode == 1 and inside.stdout == ""
+    assert one_line(inside.stderr).startswith("apfnav goal: goal rejected: (2.5, 2.75) is inside an obstacle")
 
 
 @pytest.mark.slow

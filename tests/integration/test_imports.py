@@ -36,7 +36,9 @@ def test_a_planner_that_planned_a_whole_run_imported_no_sim_controller_or_launch
     try:
         summary_path = tmp_path / "summary.json"
         sim_args = ("--lockstep", "--summary", str(summary_path))
-        graph = start_graph(processes, "room_door", connection, sim_args=sim_args, members=("lyapunov", "sim"))
+        graph = start_graph(
+            processes, "room_door", connection, sim_args=sim_args, members=("lyapunov", "navigator", "sim")
+        )
         assert graph["sim"].popen.wait(timeout=120) == 0
         assert summary_from_json(summary_path.read_bytes()).outcome == "reached"  # it planned every step, routes too
         planner.send_signal(signal.SIGTERM)

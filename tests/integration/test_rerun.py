@@ -118,7 +118,7 @@ def test_late_bridge_gets_the_map_and_a_dying_bridge_disturbs_nothing(router, pr
     with GraphWatcher.open(router) as watcher:
         on_bus: list[float] = []  # every command's stamp, as this session saw it: what the bridge had to log
         watcher.transport.subscribe(Keys().cmd_vel, lambda _key, payload: on_bus.append(TWIST.decode(payload).stamp))
-        start_graph(processes, "paper_obstacle", common, members=("apf", "lyapunov"))
+        start_graph(processes, "paper_obstacle", common, members=("apf", "lyapunov", "navigator"))
         doomed = processes.start("doomed", apfnav_argv("bridge", "--save", str(tmp_path / "doomed.rrd"), *common))
         watcher.wait_until(lambda w: "rerun_bridge" in w.alive, what="the doomed bridge up")
         sim_args = ("--speed", "1", "--summary", str(summary_path))

@@ -64,7 +64,9 @@ def start_robot(processes, router, mode, record=None, wire="rmw_zenoh"):
     processes.start("standin", apfnav_argv("standin", str(SCENARIO), "--wire", wire, *recording, *connection))
     map_args = [str(SCENARIO)] if mode == "map" else []
     processes.start("ros2", apfnav_argv("ros2", "--role", "robot", "--wire", wire, *map_args, *connection))
-    start_graph(processes, str(SCENARIO), connection, GraphSettings(obstacles=mode), members=("apf", "lyapunov"))
+    start_graph(
+        processes, str(SCENARIO), connection, GraphSettings(obstacles=mode), members=("apf", "lyapunov", "navigator")
+    )
 
 
 def clearance(odom, scenario):

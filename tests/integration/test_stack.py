@@ -152,10 +152,11 @@ def test_launcher_uses_an_existing_router_with_client_sessions(env, router):
 
 
 def test_each_service_by_hand_against_one_router(env, router, processes, tmp_path):
-    """What the README tells a user to do in four terminals, with both entry points."""
+    """What the README tells a user to do in five terminals, with both entry points."""
     common = ["--connect", router]
     processes.start("apf", [sys.executable, "-m", "services.apf", "narrow_gap", *common])
     processes.start("lyapunov", [sys.executable, "-m", "apfnav", "lyapunov", "narrow_gap", *common])
+    processes.start("navigator", [sys.executable, "-m", "apfnav", "navigator", "narrow_gap", "--lockstep", *common])
     summary_path = tmp_path / "summary.json"
     for episode in range(2):  # a second sim run against the same long-lived services starts afresh
         sim = subprocess.run(

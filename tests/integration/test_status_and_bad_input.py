@@ -28,7 +28,9 @@ GARBAGE = [
 
 
 def test_services_report_status_and_liveliness_and_survive_garbage(env, router, processes, tmp_path):
-    start_graph(processes, "paper_no_obstacle", ["--connect", router], members=("apf", "lyapunov"))
+    start_graph(
+        processes, "paper_no_obstacle", ["--connect", router], members=("apf", "lyapunov", "navigator"), lockstep=True
+    )
     with GraphWatcher.open(router, mode="client") as watcher:
         session = watcher.transport.session
         watcher.wait_until(lambda w: {"apf", "lyapunov"} <= w.alive, what="apf and lyapunov alive")

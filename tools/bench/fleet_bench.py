@@ -95,6 +95,8 @@ def _run_fleet(
             name = "apf" if shards == 1 else f"apf {k}/{shards}"
             members[name] = group.start(name, apfnav_argv("apf", str(path), *shard, *connection))
         members["lyapunov"] = group.start("lyapunov", apfnav_argv("lyapunov", str(path), *connection))
+        lockstep = ["--lockstep"] if "--lockstep" in sim_args else []
+        members["navigator"] = group.start("navigator", apfnav_argv("navigator", str(path), *lockstep, *connection))
         summary_path = Path(tmp) / "summary.json"
         argv = apfnav_argv("sim", str(path), *sim_args, "--summary", str(summary_path), *connection)
         members["sim"] = group.start("sim", argv)
