@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import threading
+import time
 import uuid
 
 import msgspec
@@ -127,11 +128,17 @@ class Navigation:
         return 1
 
     def _ask(self, session: object, key: str, payload: bytes) -> bytes | None:
-        replies = session.get(key, payload=payload, timeout=self.timeout_s)  # type: ignore[attr-defined]
-        for reply in replies:
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-        return None
+        """The navigator's reply, asking again until ``--timeout-s`` (it may be starting: no queryable yet)."""
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            replies = session.get(key, payload=payload, timeout=max(0.1, min(remaining, 2.0)))  # type: ignore[attr-defined]
+            for reply in replies:
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+            if deadline - time.monotonic() <= 0.1:
+                return None
+            time.sleep(0.1)
 
     def send(self, goal: NavigationGoal) -> int:
         self._goal_id = goal.goal_id

@@ -121,8 +121,20 @@ class BridgeCore:
         ]
 
     def on_goal(self, goal: Goal) -> list[LogItem]:
-        self._goal = goal
-        label = f"goal ({goal.x:.2f}, {goal.y:.2f})"
+        """The navigator's target, when it changes (in lockstep it is put every step): the point driven
+        to, and an event; a goal that ended is an event alone."""
+        target = goal.plain()
+        if target == self._goal:
+            return []
+        self._goal = target
+        if target.status == "idle":
+            return []
+        if not target.drives:
+            why = f": {target.reason}" if target.reason else ""
+            level = "INFO" if target.status == "succeeded" else "WARN"
+            return [LogItem("events", rr.TextLog(f"goal {target.status}{why}", level=level), time_s=self._last_stamp)]
+        of = f" (waypoint {target.waypoint + 1} of {target.waypoints})" if target.waypoints > 1 else ""
+        label = f"goal ({goal.x:.2f}, {goal.y:.2f}){of}"
         return [
             LogItem(
                 "world/goal",

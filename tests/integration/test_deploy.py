@@ -127,14 +127,15 @@ def test_paper_scenario_across_four_hosts_through_one_router(hosts, processes, t
     summary_path = tmp_path / "summary.json"
     sim_args = ("--speed", "5", "--summary", str(summary_path))
 
-    def on(host: str) -> list[str]:
+    def on(host: str, member: str | None = None) -> list[str]:
         # Each peer listens on its own host's address, so gossip can link the peers directly.
         connection = ["--connect", router, "--listen", f"tcp/{hosts.address[host]}:0"]
         extra = sim_args if host == "sim" else ()
-        return hosts.argv(host, member_argv(host, "paper_obstacle", connection, GraphSettings(), *extra))
+        return hosts.argv(host, member_argv(member or host, "paper_obstacle", connection, GraphSettings(), *extra))
 
     processes.start("apf", on("apf"))
     processes.start("lyapunov", on("lyapunov"))
+    processes.start("navigator", on("lyapunov", "navigator"))  # beside the controller
     sim = processes.start("sim", on("sim"))
     assert sim.popen.wait(timeout=120) == 0
     summary = summary_from_json(summary_path.read_bytes())
@@ -179,6 +180,7 @@ def test_a_fleet_with_its_planner_split_over_two_hosts_and_the_sim_on_a_third(fl
     for k in (1, 2):
         processes.start(f"apf{k}", on(f"shard{k}", "apf", "fleet_cross4", "--shard", f"{k}/2"))
     processes.start("lyapunov", on("sim", "lyapunov", "fleet_cross4"))
+    processes.start("navigator", on("sim", "navigator", "fleet_cross4", "--lockstep"))
     summary_path = tmp_path / "summary.json"
     sim = processes.start("sim", on("sim", "sim", "fleet_cross4", "--lockstep", "--summary", str(summary_path)))
     assert sim.popen.wait(timeout=180) == 0
