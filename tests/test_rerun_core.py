@@ -27,3 +27,25 @@ def test_a_scan_re_sent_with_its_odometry_is_logged_once_and_a_new_episode_logs_
     assert len(scan_rows(core.on_scan(later))) == 1
     core.on_odom(odom)  # sim time back to 0: a new episode, whose first scan is news
     assert len(scan_rows(core.on_scan(scan))) == 1
+
+
+def test_the_target_is_logged_when_it_changes_and_zones_waypoints_feedback_and_layout_are_drawn():
+    import rerun.blueprint as rrb
+
+    from apfnav.common.messages import Goal, NavigationFeedback
+    from apfnav.services.rerun_bridge.core import blueprint, scenario_items
+
+    core = BridgeCore(0.22)
+    first = Goal(x=5.0, y=1.0, goal_id="a" * 32, waypoints=4, decided_s=0.0, lockstep=True)
+    assert [i.entity_path for i in core.on_goal(first)] == ["world/goal", "events"]
+    assert core.on_goal(Goal(x=5.0, y=1.0, goal_id="a" * 32, waypoints=4, decided_s=0.02, lockstep=True)) == []
+    ended = core.on_goal(Goal(x=1.0, y=1.0, goal_id="a" * 32, waypoint=3, waypoints=4, status="succeeded"))
+    assert [i.entity_path for i in ended] == ["events"]  # a goal's end is an event, not a new point
+    paths = [i.entity_path for i in scenario_items(load_scenario("mission_square"))]
+    assert paths == ["world/waypoints"]
+    assert [i.entity_path for i in scenario_items(load_scenario("speed_zone"))] == ["world/speed_zones/0"]
+    assert all(i.static for i in scenario_items(load_scenario("keepout_detour")))
+    feedback = NavigationFeedback("a" * 32, 1.0, 0.0, 0.0, 0.0, 0, 4, 3.5, 1.0, estimated_time_remaining_s=14.0)
+    plots = [i.entity_path for i in core.on_feedback(feedback)]
+    assert plots == ["plots/navigation/distance_remaining", "plots/navigation/time_remaining"]
+    assert isinstance(blueprint(), rrb.Blueprint)

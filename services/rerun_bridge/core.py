@@ -16,7 +16,12 @@ a contract others rely on (README "Watching it in Rerun"):
 - ``plots/quality/clearance`` (body to the map's nearest circle or wall, when the map is known),
   ``plots/quality/angular_accel`` (|Δω|/Δt), ``plots/quality/linear_accel`` (|Δv|/Δt),
   ``plots/quality/stop_turn`` (1 while stopped turning on the spot away from the goal)
-- ``events`` (goal reached, stall, collision, services up/down)
+- ``events`` (goal reached, stall, collision, services up/down, a goal's end)
+- ``world/keepout/<i>``, ``world/speed_zones/<i>`` (the scenario's zones, static), ``world/waypoints``
+  (the scenario's mission, static; ``world/goal`` is the one driven to now)
+- ``plots/navigation/distance_remaining``, ``plots/navigation/time_remaining`` (the navigator's feedback)
+
+:func:`blueprint` lays them out: the world large, the plots grouped beside it.
 
 Times are sim seconds from the message stamps, on the ``sim_time`` timeline.
 """
@@ -29,11 +34,23 @@ from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from apfnav.common.episode import StampOrder
-from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, RunSummary, Twist
+from apfnav.common.messages import (
+    DesiredPose,
+    Goal,
+    LaserScan,
+    NavigationFeedback,
+    ObstacleMap,
+    Odometry,
+    RoutePlan,
+    RunSummary,
+    Twist,
+)
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.scan import scan_points
+from apfnav.common.scenario import Scenario
 from apfnav.common.stats import stop_turning
 from apfnav.common.world import MoverPaths
 
@@ -47,6 +64,8 @@ ROBOT_COLOR = (40, 120, 220)
 OBSTACLE_COLOR = (200, 60, 60)
 GOAL_COLOR = (40, 180, 80)
 WALL_COLOR = (90, 90, 90)
+KEEPOUT_COLOR = (220, 50, 50)
+SPEED_ZONE_COLOR = (230, 160, 30)
 MOVER_COLOR = (230, 140, 20)
 ROUTE_COLOR = (150, 60, 200)
 
@@ -109,7 +128,10 @@ class BridgeCore:
                     [
                         [[x1, y1], [x2, y2]]
                         for x1, y1, x2, y2 in zip(
-                            obstacle_map.wall_x1, obstacle_map.wall_y1, obstacle_map.wall_x2, obstacle_map.wall_y2,
+                            obstacle_map.wall_x1,
+                            obstacle_map.wall_y1,
+                            obstacle_map.wall_x2,
+                            obstacle_map.wall_y2,
                             strict=True,
                         )
                     ],
@@ -119,6 +141,15 @@ class BridgeCore:
                 static=True,
             ),
         ]
+
+    def on_feedback(self, feedback: NavigationFeedback) -> list[LogItem]:
+        """The navigator's feedback as two plots: distance and estimated time remaining."""
+        t = feedback.stamp
+        items = [LogItem("plots/navigation/distance_remaining", rr.Scalars([feedback.distance_remaining_m]), time_s=t)]
+        if feedback.estimated_time_remaining_s is not None:
+            remaining = rr.Scalars([feedback.estimated_time_remaining_s])
+            items.append(LogItem("plots/navigation/time_remaining", remaining, time_s=t))
+        return items
 
     def on_goal(self, goal: Goal) -> list[LogItem]:
         """The navigator's target, when it changes (in lockstep it is put every step): the point driven
@@ -286,3 +317,61 @@ class BridgeCore:
         return [
             LogItem("events", rr.TextLog(f"{service}: {state} {detail}".strip(), level="INFO"), time_s=self._last_stamp)
         ]
+
+
+def scenario_items(scenario: Scenario) -> list[LogItem]:
+    """What a scenario shows beyond its map, static: keep-out zones, speed zones, the mission's waypoints."""
+    items = []
+    for i, zone in enumerate(scenario.keepout):
+        ring = [*zone.points, zone.points[0]]
+        items.append(
+            LogItem(
+                f"world/keepout/{i}",
+                rr.LineStrips2D([ring], radii=[0.02], colors=[KEEPOUT_COLOR], labels=["keep-out"]),
+                static=True,
+            )
+        )
+    for i, zone in enumerate(scenario.speed_zones):
+        ring, label = [*zone.points, zone.points[0]], f"<= {zone.max_speed_mps:g} m/s"
+        items.append(
+            LogItem(
+                f"world/speed_zones/{i}",
+                rr.LineStrips2D([ring], radii=[0.015], colors=[SPEED_ZONE_COLOR], labels=[label]),
+                static=True,
+            )
+        )
+    if scenario.waypoints:
+        points = [[w.x, w.y] for w in scenario.waypoints]
+        labels = [f"{k + 1}" for k in range(len(points))]
+        items.append(
+            LogItem(
+                "world/waypoints", rr.Points2D(points, radii=[0.05], colors=[GOAL_COLOR], labels=labels), static=True
+            )
+        )
+    return items
+
+
+def blueprint() -> rrb.Blueprint:
+    """The layout every recording and live view is sent with: the world view large on the left, the
+    plots beside it in tabs (navigation, control, quality), the events under them."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="/world", name="world"),
+            rrb.Vertical(
+                rrb.Tabs(
+                    rrb.TimeSeriesView(origin="/plots/navigation", name="navigation"),
+                    rrb.TimeSeriesView(origin="/plots", contents=["/plots/v", "/plots/omega"], name="speeds"),
+                    rrb.TimeSeriesView(
+                        origin="/plots",
+                        contents=["/plots/d", "/plots/alpha", "/plots/psi", "/plots/lyapunov_V"],
+                        name="control",
+                    ),
+                    rrb.TimeSeriesView(origin="/plots/quality", name="quality"),
+                ),
+                rrb.TextLogView(origin="/events", name="events"),
+                row_shares=[3, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )

@@ -41,6 +41,7 @@ import rerun as rr
 from apfnav.common.codec import (
     DESIRED_POSE,
     GOAL,
+    NAVIGATION_FEEDBACK,
     OBSTACLE_MAP,
     ODOMETRY,
     ROUTE,
@@ -63,7 +64,7 @@ from apfnav.common.transport import LoopbackBus, LoopbackTransport
 from apfnav.common.world import MoverPaths
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.fleet import fleet_namespace
-from apfnav.services.rerun_bridge.core import TIMELINE, BridgeCore, LogItem
+from apfnav.services.rerun_bridge.core import TIMELINE, BridgeCore, LogItem, blueprint, scenario_items
 
 SERVICE = "rerun_bridge"
 APPLICATION_ID = "apfnav"
@@ -182,6 +183,8 @@ class RerunBridge:
             if member is not None:
                 goal = member.goal_message()
                 bridge.enqueue(lambda n=name, g=goal: bridge._for_robot(n, bridge.cores[n].on_goal(g)))
+        if world is not None and world.solo:  # zones and a mission (a fleet's zones are the world's too)
+            bridge.enqueue(lambda: bridge._for_robot(SOLO, scenario_items(world)))  # type: ignore[arg-type]
         return bridge
 
     def _subscribe(self) -> None:
@@ -193,6 +196,7 @@ class RerunBridge:
             "desired_pose": (DESIRED_POSE, BridgeCore.on_desired),
             "route": (ROUTE, BridgeCore.on_route),
             "cmd_vel": (TWIST, BridgeCore.on_command),
+            "navigate/feedback": (NAVIGATION_FEEDBACK, BridgeCore.on_feedback),
         }
         if not robots.solo:  # each robot's own summary; a world of one's is the world's (below)
             handlers["run/summary"] = (RUN_SUMMARY, BridgeCore.on_summary)
@@ -390,8 +394,10 @@ def open_sinks(args: argparse.Namespace, servers: ProcessGroup) -> list[object]:
 
 
 def describe_recording(scenario: str | None, profile: str | None) -> None:
-    """Name the recording after its scenario and store the profile as a property, so a report titles
-    its figures with them (``apfnav report``)."""
+    """Send the layout (:func:`~apfnav.services.rerun_bridge.core.blueprint`), name the recording after
+    its scenario and store the profile as a property, so a report titles its figures with them
+    (``apfnav report``)."""
+    rr.send_blueprint(blueprint())
     if scenario is not None:
         rr.send_recording_name(scenario)
     if profile is not None:
