@@ -66,6 +66,8 @@ def test_a_reused_goal_id_is_rejected():
     nav = navigator()
     nav.submit(goal((4.0, 4.5), n=7), 0.0)
     assert nav.submit(goal((3.0, 4.5), n=7), 1.0)[0].reason == f"goal id {7:032x} was used before"
+    again, update = nav.submit(goal((4.0, 4.5), n=7), 1.5)  # the same goal asked again: a lost reply
+    assert again.accepted and update.result is None and not update.target_changed
     nav.cancel(CancelGoal(), 2.0)
     assert not nav.submit(goal((3.0, 4.5), n=7), 3.0)[0].accepted  # an ended goal's id too
 

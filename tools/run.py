@@ -27,10 +27,17 @@ from pathlib import Path
 import msgspec
 
 from apfnav.common.argtypes import add_clock_arguments, positive_float, renamed
-from apfnav.common.codec import ODOMETRY, InvalidMessageError
+from apfnav.common.codec import NAVIGATION_FEEDBACK, ODOMETRY, InvalidMessageError
 from apfnav.common.fleet import FleetKeys
-from apfnav.common.keys import Keys
-from apfnav.common.messages import Odometry, RunSummary, summary_from_json, summary_to_json, write_summary
+from apfnav.common.keys import Keys, NavigateKeys
+from apfnav.common.messages import (
+    NavigationFeedback,
+    Odometry,
+    RunSummary,
+    summary_from_json,
+    summary_to_json,
+    write_summary,
+)
 from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
 from apfnav.common.scenario import DEFAULT_SCENARIO, SOLO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices, add_scenario_argument
@@ -48,6 +55,7 @@ from apfnav.common.zenoh_session import (
 from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import add_settings_arguments, settings_from_args
 from apfnav.services.sim.world import WorldSim
+from apfnav.tools.goal import progress_line
 from apfnav.tools.launch import member_argv, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
@@ -130,6 +138,8 @@ class Observer:
         robots = FleetKeys(keys.namespace, solo=self.solo)
         self.robots = {name: LatestOdometry(transport, robots.robot(name)) for name in scenario.names}
         self._members = scenario.members()  # each robot's goal and tolerance, for the progress line
+        # A robot's navigator feedback (5 Hz): the distance left along the route, the waypoint.
+        self._feedback = transport.subscribe_latest(NavigateKeys(keys.namespace).feedback) if self.solo else None
 
     @property
     def latest(self) -> Odometry | None:
@@ -143,11 +153,21 @@ class Observer:
         odom = self.latest
         if odom is None:
             return None
+        speeds = f"v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
+        feedback = self._latest_feedback()
+        if feedback is not None:
+            return f"t={odom.stamp:7.2f}s  {progress_line(feedback).strip()}  {speeds}"
         distance = math.hypot(odom.x - scenario.goal.x, odom.y - scenario.goal.y)
-        return (
-            f"t={odom.stamp:7.2f}s  distance to goal {distance:6.3f} m  "
-            f"v={odom.v:+.3f} m/s  omega={odom.omega:+.2f} rad/s"
-        )
+        return f"t={odom.stamp:7.2f}s  distance to goal {distance:6.3f} m  {speeds}"
+
+    def _latest_feedback(self) -> NavigationFeedback | None:
+        payload = self._feedback() if self._feedback is not None else None
+        if payload is not None:
+            try:
+                self._last_feedback = NAVIGATION_FEEDBACK.decode(payload)
+            except InvalidMessageError:
+                pass
+        return getattr(self, "_last_feedback", None)
 
     def _fleet_line(self, fleet: Fleet) -> str | None:
         """Robots within their goal tolerance of all, and the one farthest from its goal."""

@@ -207,8 +207,10 @@ class Navigator:
     def submit(self, goal: NavigationGoal, now_s: float) -> tuple[GoalResponse, Update]:
         """Accept ``goal`` (preempting the active one, which ends ``canceled``) or reject it with why.
         ``now_s``: the newest odometry's stamp (−1 before the first: the goal is in force from it)."""
-        reason = self._refusal(goal, now_s)
         stamp = max(now_s, 0.0)
+        if self.active is not None and self.active.goal == goal:  # asked again (a reply was lost): the same answer
+            return GoalResponse(goal.goal_id, accepted=True, stamp=stamp), Update()
+        reason = self._refusal(goal, now_s)
         if reason:
             return GoalResponse(goal.goal_id, accepted=False, reason=reason, stamp=stamp), Update()
         update = Update()
