@@ -374,3 +374,17 @@ def test_a_real_lockstep_recording_reports_with_its_outcome(real_recording, tmp_
     info = report.run_info(recording, fallback=real_recording.stem)
     assert info.scenario == "paper_no_obstacle" and info.outcome is not None and info.outcome.outcome == "reached"
     assert info.profile == "smooth"
+
+
+def test_keep_out_and_speed_zones_are_filled_under_the_paths(tmp_path):
+    from apfnav.common.scenario import load_scenario
+    from apfnav.services.rerun_bridge.core import scenario_items
+
+    zones = [*scenario_items(load_scenario("keepout_detour")), *scenario_items(load_scenario("speed_zone"))]
+    rec = report.read_recording(write_rrd(tmp_path / "zones.rrd", robot_run(BridgeCore(0.22)) + zones))
+    fig = _figures(rec)["trajectory"]
+    labels = _legend_labels(fig.axes[0])
+    assert "keep-out zone" in labels and "speed zone" in labels
+    filled = [p for p in fig.axes[0].patches if type(p).__name__ == "Polygon"]
+    assert len(filled) == 2 and all(p.get_zorder() < 1 for p in filled)  # under the paths
+    plt.close(fig)

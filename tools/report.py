@@ -15,8 +15,8 @@ Every title names the scenario, the profile and the outcome, from what the recor
 the profile from the recording's properties, which the bridge writes (``rr.send_recording_name``,
 ``rr.send_property("apfnav", rr.AnyValues(profile=...))``). A recording without them falls back: the
 name from a bag's scenario.toml, ``--title`` or the file's stem; the profile deduced from the route
-entities only the smooth profile logs. Figures without data are left out, never drawn empty; zones have a
-hook (:func:`draw_zones`) for when they exist.
+entities only the smooth profile logs. Figures without data are left out, never drawn empty; keep-out and speed
+zones are filled under the paths (:func:`draw_zones`).
 
 ``main`` prints the paths it wrote, one per line, on stdout; an error is one line on stderr and exit
 status 2, also for a recording with nothing to draw (no figure is then written).
@@ -355,10 +355,27 @@ def _robot_label(robot: str, info: RunInfo) -> str:
     return f"{robot} ({own.text()})" if own is not None else robot
 
 
+#: How each kind of zone the bridge logs is filled: (entity prefix, face, edge, legend label).
+ZONE_STYLES = (
+    ("world/keepout/", "#f2b8b5", "#c0392b", "keep-out zone"),
+    ("world/speed_zones/", "#fde3a7", "#d68910", "speed zone"),
+)
+
+
 def draw_zones(ax: Axes, rec: Recording) -> list:
-    """Hook: zones (speed or keep-out areas) do not exist yet. When the bridge logs them (e.g. as
-    ``world/zones`` polygons), draw them here under the paths and return their legend handles."""
-    return []
+    """The scenario's keep-out and speed zones (``world/keepout/<i>``, ``world/speed_zones/<i>``, closed
+    line strips), filled under the paths; one legend handle per kind drawn."""
+    from matplotlib.patches import Patch, Polygon
+
+    handles = []
+    for prefix, face, edge, label in ZONE_STYLES:
+        rings = [ring for entity, strips in sorted(rec.strips.items()) if entity.startswith(prefix) for ring in strips]
+        for ring in rings:
+            if len(ring) >= 3:
+                ax.add_patch(Polygon(ring[:, :2], closed=True, facecolor=face, edgecolor=edge, alpha=0.6, zorder=0.5))
+        if rings:
+            handles.append(Patch(facecolor=face, edgecolor=edge, alpha=0.6, label=label))
+    return handles
 
 
 def _walls(rec: Recording) -> list[np.ndarray]:
