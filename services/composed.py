@@ -21,13 +21,14 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from apfnav.common.fleet import FleetKeys
-from apfnav.common.keys import Keys
+from apfnav.common.keys import Keys, NavigateKeys
 from apfnav.common.messages import DesiredPose, Goal, Odometry, RunSummary, Twist, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, SOLO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import AliveServices, CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import GraphSettings, add_settings_arguments, run_in_process, settings_from_args
+from apfnav.services.navigator.core import Update
 
 SERVICE = "composed"
 MEMBERS = ("sim", "apf", "lyapunov", "navigator")
@@ -54,6 +55,10 @@ class ComposedGraph:
         for name in names:
             keys = self.keys.robot(name)
             self._out[name] = {topic: publisher(getattr(keys, topic)) for topic in ROBOT_TOPICS}
+            navigate = NavigateKeys(keys.namespace)
+            self._out[name] |= {
+                f"navigate/{part}": publisher(getattr(navigate, part)) for part in ("feedback", "result")
+            }
             if not self.keys.solo:  # a world of one's summary is its robot's
                 self._out[name]["run_summary"] = shell.publisher(keys.run_summary, express=False)
             shell.serve(keys.obstacles, obstacle_map)
@@ -75,6 +80,12 @@ class ComposedGraph:
             self._targets[name] = target.plain()
             out["goal"].put(target)
 
+    def _on_navigation(self, name: str, update: Update) -> None:
+        if update.feedback is not None:
+            self._out[name]["navigate/feedback"].put(update.feedback)
+        if update.result is not None:
+            self._out[name]["navigate/result"].put(update.result)
+
     def run(self) -> RunSummary:
         """One episode; then every robot at rest on its ``odom`` and the summaries on ``run/summary``."""
         for name in self.world.names:
@@ -87,6 +98,7 @@ class ComposedGraph:
             observer=self._on_step,
             scan_observer=lambda name, scan: self._out[name]["scan"].put(scan),
             route_observer=lambda name, plan: self._out[name]["route"].put(plan),
+            navigation_observer=self._on_navigation,
         )
         for name, own in (summary.robots or {SOLO: summary}).items():
             self._out[name]["odom"].put(Odometry(own.sim_time_s, own.final_x, own.final_y, own.final_heading_rad))

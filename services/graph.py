@@ -33,7 +33,7 @@ from apfnav.common.settings import (
 from apfnav.common.zones import Zones
 from apfnav.services.apf.core import ApfPlanner, PlannerSettings, Planning
 from apfnav.services.lyapunov.core import CommandMatcher, ControllerSettings, monitor_feed
-from apfnav.services.navigator.core import GoalCheck, Navigator
+from apfnav.services.navigator.core import GoalCheck, Navigator, Update
 from apfnav.services.sim.core import SimConfig
 from apfnav.services.sim.world import WorldSim
 
@@ -93,6 +93,8 @@ class RobotLoop:
     monitor: ObstacleFeed
     navigator: Navigator
     target: Goal
+    #: Sees the navigator's feedback and results as they come (the composed graph puts them on the bus).
+    on_news: Callable[[Update], None] | None = None
 
     @classmethod
     def of(
@@ -159,9 +161,12 @@ class RobotLoop:
         nav = self.navigator
         if plan is not None:
             nav.on_route(plan)
-        changed = nav.on_odom(odom).target_changed
-        changed = nav.on_command(command).target_changed or changed
-        if changed:
+        updates = (nav.on_odom(odom), nav.on_command(command))
+        if self.on_news is not None:
+            for update in updates:
+                if update.feedback is not None or update.result is not None:
+                    self.on_news(update)
+        if any(update.target_changed for update in updates):
             self.target = nav.target
             self._apply(self.target)
 
@@ -172,6 +177,7 @@ def run_in_process(
     observer: StepObserver | None = None,
     scan_observer: Callable[[str, LaserScan], None] | None = None,
     route_observer: Callable[[str, RoutePlan], None] | None = None,
+    navigation_observer: Callable[[str, Update], None] | None = None,
 ) -> RunSummary:
     """A world's whole loop in one process, with the lockstep graph's semantics and no transport.
 
@@ -179,7 +185,8 @@ def run_in_process(
     pose → its controller's command, by the shells' own objects (:class:`RobotLoop`); a fleet's robots
     see the others through a :class:`FleetTable` as the planner processes do (their odometry of step
     k − 1, carried forward); then the world steps together. The observers see every robot's messages
-    by name (a one-robot scenario's robot is unnamed, ``""``), scans before the step's odometry.
+    by name (a one-robot scenario's robot is unnamed, ``""``), scans before the step's odometry, and
+    ``navigation_observer`` each navigator's feedback and results.
     """
     settings = settings or GraphSettings()
     sim = WorldSim(world, settings.sim)
@@ -188,6 +195,9 @@ def run_in_process(
         name: RobotLoop.of(member, settings, None if table is None else table.neighbours(name), name)
         for name, member in sim.members.items()
     }
+    if navigation_observer is not None:
+        for name, loop in loops.items():
+            loop.on_news = lambda update, n=name: navigation_observer(n, update)  # type: ignore[misc]
     started = time.perf_counter()
     while sim.outcome is None:
         odoms = sim.odometry()

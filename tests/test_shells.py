@@ -94,6 +94,9 @@ def test_the_composed_graph_runs_the_in_process_episode_and_puts_every_message_o
     assert keys.count(KEYS.scan) == steps // 10 + 1 and keys.count(KEYS.run_summary) == 1
     assert keys.count(KEYS.obstacles) == 1 and len(served) == 1
     assert keys.count(KEYS.goal) == 2  # the navigator's target as it changed: the goal, then its success
+    # The navigator's feedback at 5 Hz of sim time, and its one result.
+    assert keys.count("robot/navigate/result") == 1
+    assert keys.count("robot/navigate/feedback") >= int(summary.sim_time_s / 0.2) - 1
     scan_then_odom = [k for k in keys if k in (KEYS.scan, KEYS.odom)][:2]
     assert scan_then_odom == [KEYS.scan, KEYS.odom]  # a step's scan before its odometry, as the sim puts them
 
