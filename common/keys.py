@@ -68,11 +68,6 @@ class Keys:
     def run_summary(self) -> str:
         return f"{self.namespace}/run/summary"
 
-    @property
-    def lockstep_clock(self) -> str:
-        """A liveliness token the sim declares while it runs lockstep (the navigator answers every step then)."""
-        return f"{self.namespace}/clock/lockstep"
-
     def status(self, service: str) -> str:
         return f"{self.namespace}/status/{service}"
 

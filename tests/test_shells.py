@@ -31,7 +31,7 @@ def shell_on(bus, name):
     return ServiceShell(name, bus.endpoint(), KEYS)
 
 
-def graph_over_loopback(bus, scenario, settings=None, *, navigator_told=True):
+def graph_over_loopback(bus, scenario, settings=None):
     """Planner and controller shells, alive and listening, then the sim shell (which puts the map)."""
     settings = settings or GraphSettings()
     apf_shell, lyap_shell, nav_shell = shell_on(bus, "apf"), shell_on(bus, "lyapunov"), shell_on(bus, "navigator")
@@ -39,7 +39,7 @@ def graph_over_loopback(bus, scenario, settings=None, *, navigator_told=True):
     source, zones = settings.obstacle_source, Zones.of(scenario)
     ApfService(apf_shell, Planning(settings.planner.planner(r, tol), source, scenario.workspace, zones=zones))
     LyapunovService(lyap_shell, settings.controller.controller(r, zones), "apf", source)
-    NavigatorService(nav_shell, scenario, "", radius_m=r, lockstep=navigator_told)
+    NavigatorService(nav_shell, scenario, "", radius_m=r, lockstep=True)
     for shell in (apf_shell, lyap_shell, nav_shell):
         shell.start_status(period_s=3600)
     sim_shell = shell_on(bus, "sim")
@@ -71,18 +71,6 @@ def test_the_real_shells_over_the_fake_transport_run_the_in_process_episode_exac
     for shell in shells:
         times = shell.board.snapshot().handler_us
         assert times is not None and 0.0 < times.p50 <= times.p99 <= times.max, shell.name
-
-
-def test_a_navigator_not_told_learns_lockstep_from_the_sim_s_token_and_the_run_is_the_same():
-    scenario, bus = load_scenario("mission_square"), LoopbackBus()
-    sim, shells = graph_over_loopback(bus, scenario, navigator_told=False)
-    try:
-        summary = sim.run_episode()
-    finally:
-        for shell in shells:
-            shell.close()
-    assert motion_of(summary) == motion_of(run_in_process(scenario, GraphSettings()))
-    assert summary.lockstep_timeouts <= 1  # at most odometry 0 again, if the token came after it
 
 
 @pytest.mark.parametrize(

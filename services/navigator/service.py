@@ -11,8 +11,7 @@ and the liveliness of the planner and the controller; the decisions are the pure
 With a scenario the navigator starts each episode by driving its goal or mission (``--no-mission``:
 it waits for goals), and checks goals against its map and keep-out zones; without one it checks them
 against the sim's map (``<ns>/obstacles``). In real time a target is put when it changes (and again
-every half second, for whoever joined late); in lockstep (the sim's ``<ns>/clock/lockstep`` token is
-up, or ``--lockstep`` forces it) the navigator answers every step:
+every half second, for whoever joined late); with ``--lockstep`` the navigator answers every step:
 the odometry and the command of stamp k, taken in that order, give the target put with
 ``decided_s`` k, which the sim waits for before its next odometry, as it waits for the command.
 """
@@ -64,7 +63,7 @@ class NavigatorService:
         robot: str,
         *,
         radius_m: float,
-        lockstep: bool = False,
+        lockstep: bool,
         mission: bool = True,
         members: tuple[str, str] = ("apf", "lyapunov"),
     ) -> None:
@@ -72,7 +71,6 @@ class NavigatorService:
         self.scenario = scenario
         self.robot = robot
         self.radius_m = radius_m
-        self.forced_lockstep = lockstep
         self.lockstep = lockstep
         self.mission = mission and scenario is not None
         self.members = members
@@ -100,7 +98,6 @@ class NavigatorService:
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         shell.subscribe(keys.route, ROUTE, self.on_route)
         shell.watch_alive(self.on_alive)
-        shell.transport.watch_tokens(keys.lockstep_clock, self.on_clock)
         shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
         shell.subscribe(keys.cmd_vel, TWIST, self.on_command)
         self._put_target()
@@ -174,11 +171,6 @@ class NavigatorService:
     def on_route(self, route: RoutePlan) -> None:
         with self._lock:
             self.navigator.on_route(route)
-
-    def on_clock(self, _key: str, lockstep: bool) -> None:
-        """The sim says it runs lockstep (its token up) or no longer does."""
-        with self._lock:
-            self.lockstep = lockstep or self.forced_lockstep
 
     def on_alive(self, service: str, alive: bool) -> None:
         if service not in self.members:
@@ -275,9 +267,7 @@ def _remember(buffer: OrderedDict, stamp: float, message: object) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument(
-        "--lockstep",
-        action="store_true",
-        help="answer every step from the start (without it: while the sim says it runs lockstep)",
+        "--lockstep", action="store_true", help="answer every step (the sim runs --lockstep and waits for it)"
     )
     parser.add_argument(
         "--no-mission", dest="mission", action="store_false", help="do not drive the scenario's goal: wait for goals"

@@ -234,9 +234,6 @@ class SimService:
         if not self.sim.solo:  # each robot's own token too, so a one-robot tool at --ns fleet/r1 finds its sim
             for name in self.names:
                 shell.transport.declare_token(self.keys.robot(name).alive(SERVICE))
-        if episode.lockstep:  # each robot's navigator answers every step while this token is up
-            for name in self.names:
-                shell.transport.declare_token(self.keys.robot(name).lockstep_clock)
 
     # -- inputs --------------------------------------------------------------
     def _on_command(self, key: str, command: Twist) -> None:

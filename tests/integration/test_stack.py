@@ -156,8 +156,7 @@ def test_each_service_by_hand_against_one_router(env, router, processes, tmp_pat
     common = ["--connect", router]
     processes.start("apf", [sys.executable, "-m", "services.apf", "narrow_gap", *common])
     processes.start("lyapunov", [sys.executable, "-m", "apfnav", "lyapunov", "narrow_gap", *common])
-    # No --lockstep: the navigator answers every step once the sim's lockstep token says so.
-    processes.start("navigator", [sys.executable, "-m", "services.navigator", "narrow_gap", *common])
+    processes.start("navigator", [sys.executable, "-m", "apfnav", "navigator", "narrow_gap", "--lockstep", *common])
     summary_path = tmp_path / "summary.json"
     for episode in range(2):  # a second sim run against the same long-lived services starts afresh
         sim = subprocess.run(
