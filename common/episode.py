@@ -113,8 +113,9 @@ class TargetPairing:
 
     def on_odom(self, odom: Odometry) -> tuple[Odometry, Goal, bool] | None:
         t = odom.stamp
-        if t < self._current and t == 0.0:  # a new episode
+        if t < self._current and t == 0.0:  # a new episode: an odometry kept from the last one is dropped
             self._current = self._previous = -math.inf
+            self._pending = None
         previous = self._current if t > self._current else self._previous
         target = self.newest
         if target is None or not self._in_force(target, t, previous):

@@ -7,6 +7,7 @@ import pytest
 from apfnav.common.messages import (
     GOAL_STATUS,
     CancelGoal,
+    Goal,
     NavigationGoal,
     Odometry,
     RoutePlan,
@@ -215,3 +216,22 @@ def test_a_goal_while_a_member_has_long_been_gone_is_refused_and_a_long_reason_i
     nav.on_member("apf", True, 11.0)
     nav.submit(goal((4.0, 4.5), n=2), 11.0)
     assert len(nav.end_episode("x" * 600, 12.0).result.reason) == 512
+
+
+def test_an_odometry_kept_from_the_last_episode_is_never_answered_in_the_next():
+    """The last episode's final odometry (the sim re-puts it at rest) waits for a target that never
+    comes; once the next episode begins it must not be answered under that episode's targets."""
+    from apfnav.common.episode import TargetPairing
+
+    pairing = TargetPairing()
+    step = lambda decided, status="executing": Goal(x=1.0, y=1.0, status=status, decided_s=decided, lockstep=True)  # noqa: E731
+    assert pairing.on_target(step(-1.0)) is None
+    assert pairing.on_odom(Odometry(0.0, 0.0, 0.0, 0.0)) is not None
+    assert pairing.on_target(step(0.0)) is None
+    assert pairing.on_odom(Odometry(0.02, 0.0, 0.0, 0.0)) is not None
+    assert pairing.on_target(step(0.02, "succeeded")) is None
+    assert pairing.on_odom(Odometry(0.02, 0.0, 0.0, 0.0)) is None  # the final odometry at rest: kept
+    assert pairing.on_target(step(-1.0)) is None  # the next episode's first target ...
+    released = pairing.on_odom(Odometry(0.0, 0.0, 0.0, 0.0))  # ... and its odometry 0
+    assert released is not None and released[0].stamp == 0.0
+    assert pairing.on_target(step(0.0)) is None  # the last episode's final odometry is gone
