@@ -28,21 +28,21 @@ def navigation_row(scenario: Scenario, summary: RunSummary, profile: str = "smoo
     """One scenario's navigation-quality row from its run summary (a run of ``profile``)."""
     expected = scenario.expected.outcome_for(profile) if scenario.expected else "reached"
     reached = summary.outcome == "reached"
-    straight = scenario.straight_line_m
     return {
         "scenario": scenario.name,
         "outcome": summary.outcome,
         "as_expected": summary.outcome == expected,
         "time_to_goal_s": summary.time_to_goal_s,
         "path_length_m": round(summary.path_length_m, 3),
-        "path_ratio": round(summary.path_length_m / straight, 3) if reached else None,
+        # The summary's own ratio: over the goal's legs (a mission back to its start has no straight line).
+        "path_ratio": round(summary.path_ratio, 3) if reached and summary.path_ratio is not None else None,
         "min_clearance_m": None if summary.min_clearance_m is None else round(summary.min_clearance_m, 3),
         "final_error_m": round(summary.final_position_error_m, 4),
         "dwell_s": summary.dwell_time_s,
         "mean_abs_accel_mps2": round(summary.mean_abs_accel_mps2, 4),
         "mean_abs_dω_dt": round(summary.mean_abs_angular_accel_rad_s2, 4),
         "stop_turns": summary.stop_turn_events,
-        "barn_score": round(barn_score(reached, summary.time_to_goal_s, straight), 3),
+        "barn_score": round(barn_score(reached, summary.time_to_goal_s, scenario.straight_line_m), 3),
         "collisions": summary.collisions,
         "stalls": summary.stalls,
     }
