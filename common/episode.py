@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Generic, Protocol, TypeVar
 
@@ -50,6 +51,7 @@ class Stamped(Protocol):
 
 
 A = TypeVar("A", bound=Stamped)
+T = TypeVar("T")
 
 
 class AnswerCache(Generic[A]):
@@ -68,6 +70,13 @@ class AnswerCache(Generic[A]):
 
     def clear(self) -> None:
         self._last = None
+
+
+def remember(buffer: OrderedDict[float, T], stamp: float, message: T, limit: int) -> None:
+    """Keep ``message`` under ``stamp`` in a buffer of the ``limit`` newest (the oldest go first)."""
+    buffer[stamp] = message
+    while len(buffer) > limit:
+        buffer.popitem(last=False)
 
 
 class TargetPairing:

@@ -76,7 +76,7 @@ class ComposedGraph:
         if desired is not None:
             out["desired_pose"].put(desired)
         out["cmd_vel"].put(command)
-        if not target.plain() == self._targets.get(name):
+        if target.plain() != self._targets.get(name):
             self._targets[name] = target.plain()
             out["goal"].put(target)
 

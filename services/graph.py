@@ -152,12 +152,12 @@ class RobotLoop:
             desired, plan = answer
             command = self.matcher.on_desired(desired)
             assert command is not None  # its odometry came first
-        self.navigate(odom, command, plan, desired)
+        self.navigate(odom, command, plan)
         return desired, command, plan
 
-    def navigate(self, odom: Odometry, command: Twist, plan: RoutePlan | None, desired: DesiredPose | None) -> None:
-        """The navigator takes step k (the route, a stall worked round, the odometry, the command); a
-        new target is applied from the next step on."""
+    def navigate(self, odom: Odometry, command: Twist, plan: RoutePlan | None) -> None:
+        """The navigator takes step k (the route, the odometry, the command); a new target is applied
+        from the next step on."""
         nav = self.navigator
         if plan is not None:
             nav.on_route(plan)

@@ -95,8 +95,7 @@ def main(args: argparse.Namespace) -> int:
         if args.cancel is not None:
             if args.x is not None:
                 raise ValueError("--cancel takes no X Y")
-            cancel = CancelGoal(goal_id=args.cancel or None)
-            encode(msgspec.convert(msgspec.to_builtins(cancel), CancelGoal))  # a bad id is refused here
+            cancel = msgspec.convert({"goal_id": args.cancel or None}, CancelGoal)  # a bad id is refused here
             return Navigation(options, keys, args).cancel(cancel)
         if args.x is None or args.y is None:
             raise ValueError("give the goal's X Y (or --cancel)")

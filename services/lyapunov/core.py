@@ -31,7 +31,7 @@ from typing import Annotated
 import msgspec
 import numpy as np
 
-from apfnav.common.episode import AnswerCache, StampOrder
+from apfnav.common.episode import AnswerCache, StampOrder, remember
 from apfnav.common.field import at_rest, check_goal, heading_error, period_from_stamps
 from apfnav.common.geometry import approaching_bounds, arc_step, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState
@@ -399,7 +399,7 @@ class CommandMatcher:
             cached = self._answers.get(odom.stamp)
             stop = Twist(stamp=odom.stamp, v=0.0, omega=0.0, state=self._stop_state)
             return cached if cached is not None else self._answers.put(stop)
-        self._remember(self._odoms, odom)
+        remember(self._odoms, odom.stamp, odom, self._buffer)
         desired = self._pending.pop(odom.stamp, None)
         if desired is not None:
             return self._answer(odom, desired)
@@ -409,14 +409,9 @@ class CommandMatcher:
         self.planner_alive = True  # a desired pose is proof of life, even before its token is seen
         odom = self._odoms.get(desired.stamp)
         if odom is None:
-            self._remember(self._pending, desired)
+            remember(self._pending, desired.stamp, desired, self._buffer)
             return None
         return self._answer(odom, desired)
-
-    def _remember(self, buffer: OrderedDict, message: Odometry | DesiredPose) -> None:
-        buffer[message.stamp] = message
-        while len(buffer) > self._buffer:
-            buffer.popitem(last=False)
 
     def _answer(self, odom: Odometry, desired: DesiredPose) -> Twist:
         cached = self._answers.get(odom.stamp)

@@ -36,7 +36,7 @@ from apfnav.common.codec import (
     InvalidMessageError,
     encode,
 )
-from apfnav.common.episode import StampOrder
+from apfnav.common.episode import StampOrder, remember
 from apfnav.common.keys import NavigateKeys
 from apfnav.common.messages import Goal, ObstacleMap, Odometry, RoutePlan, Twist
 from apfnav.common.scenario import Scenario
@@ -49,7 +49,7 @@ from apfnav.services.navigator.core import GoalCheck, Navigator, Update
 SERVICE = "navigator"
 #: How often (wall time) the current target is put again, for members that joined late.
 REPUBLISH_PERIOD_S = 0.5
-#: Odometry kept to pair with its command in lockstep.
+#: Odometry and commands kept to pair by stamp in lockstep, and the answers given to recent steps.
 PAIR_BUFFER = 64
 
 
@@ -80,7 +80,7 @@ class NavigatorService:
         self._stamps = StampOrder()
         self._odoms: OrderedDict[float, Odometry] = OrderedDict()
         self._commands: OrderedDict[float, Twist] = OrderedDict()
-        self._answered: dict[float, Goal] = {}  # lockstep: the target answering each recent stamp
+        self._answered: OrderedDict[float, Goal] = OrderedDict()  # lockstep: the target answering each step
         self._newest = -1.0  # the newest odometry's stamp ...
         self._previous = -1.0  # ... and the one before it
         keys, nav = shell.keys, NavigateKeys(shell.keys.namespace)
@@ -114,7 +114,7 @@ class NavigatorService:
         return navigator
 
     def _stamped(self, target: Goal, decided_s: float) -> Goal:
-        return Goal(**{**_fields(target), "decided_s": decided_s, "lockstep": self.lockstep})
+        return msgspec.structs.replace(target, decided_s=decided_s, lockstep=self.lockstep)
 
     def on_obstacles(self, obstacle_map: ObstacleMap) -> None:
         with self._lock:
@@ -137,7 +137,7 @@ class NavigatorService:
             if not self.lockstep:
                 self._apply(self.navigator.on_odom(odom), odom.stamp)
                 return
-            _remember(self._odoms, odom.stamp, odom)
+            remember(self._odoms, odom.stamp, odom, PAIR_BUFFER)
             command = self._commands.pop(odom.stamp, None)
             if command is not None:
                 self._step(odom, command)
@@ -149,7 +149,7 @@ class NavigatorService:
                 return
             odom = self._odoms.get(command.stamp)
             if odom is None:
-                _remember(self._commands, command.stamp, command)
+                remember(self._commands, command.stamp, command, PAIR_BUFFER)
                 return
             self._step(odom, command)
 
@@ -162,9 +162,7 @@ class NavigatorService:
             self._publish(update)
             self._publish(self.navigator.on_command(command))
             answered = self._stamped(self.navigator.target, odom.stamp)
-            self._answered[odom.stamp] = answered
-            for old in [s for s in self._answered if s < odom.stamp - 1.0]:
-                del self._answered[old]
+            remember(self._answered, odom.stamp, answered, PAIR_BUFFER)
         self._target = answered
         self._put_target()
 
@@ -252,16 +250,6 @@ class NavigatorService:
             self.shell.set_state(
                 "waiting", "waiting for a goal" if target.status == "idle" else f"last goal {target.status}"
             )
-
-
-def _fields(message: Goal) -> dict:
-    return {name: getattr(message, name) for name in message.__struct_fields__}
-
-
-def _remember(buffer: OrderedDict, stamp: float, message: object) -> None:
-    buffer[stamp] = message
-    while len(buffer) > PAIR_BUFFER:
-        buffer.popitem(last=False)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -40,6 +40,7 @@ import msgspec
 from apfnav.common.argtypes import add_clock_arguments, float_in, positive_float
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import GOAL, TWIST, InvalidMessageError, encode
+from apfnav.common.episode import remember
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Goal, RunSummary, Twist, summary_to_json, write_summary
@@ -124,6 +125,10 @@ class CommandInbox:
             return command
 
 
+#: The navigator's recent targets kept by the step they answer.
+TARGETS_KEPT = 64
+
+
 class TargetInbox:
     """The navigator's targets (``goal``) as they arrive, for the stepping thread: in lockstep the one
     decided at a given step (:meth:`wait_for`), in real time the newest not yet taken."""
@@ -137,9 +142,7 @@ class TargetInbox:
     def offer(self, target: Goal) -> None:
         with self._cond:
             self._latest = target
-            self._by_step[target.decided_s] = target
-            while len(self._by_step) > 64:
-                self._by_step.popitem(last=False)
+            remember(self._by_step, target.decided_s, target, TARGETS_KEPT)
             self._cond.notify_all()
 
     def take_latest(self) -> Goal | None:
