@@ -69,6 +69,10 @@ def world_namespace(world: Scenario | Fleet, namespace: str) -> str:
     return namespace if world.solo else fleet_namespace(namespace)
 
 
+#: Topics every robot's keys carry the same value of (the one world's map): fetched once per process.
+WORLD_TOPICS = frozenset({"obstacles"})
+
+
 class FleetDispatch:
     """The process's shared subscriptions: one per topic, handed to the robots by their key."""
 
@@ -148,23 +152,26 @@ class FleetDispatch:
             self._observers[topic].append(observer)  # type: ignore[arg-type]
 
     def fetch(self, topic: str, codec: Codec[T], name: str, handler: Callable[[T], None]) -> None:
-        """One query for the whole fleet (the world is one): the first answer goes to every robot that asks."""
+        """A late joiner's query. A world topic (:data:`WORLD_TOPICS`: the world is one) is queried once
+        for the whole fleet and its first answer goes to every robot that asks; any other topic (a
+        robot's target) is queried for that robot alone."""
+        slot = topic if topic in WORLD_TOPICS else f"{name}/{topic}"
         with self._lock:
-            if topic in self._fetched:
-                value = self._fetched[topic]
+            if slot in self._fetched:
+                value = self._fetched[slot]
             else:
-                first = topic not in self._fetch_waiting
-                self._fetch_waiting.setdefault(topic, []).append(handler)  # type: ignore[arg-type]
+                first = slot not in self._fetch_waiting
+                self._fetch_waiting.setdefault(slot, []).append(handler)  # type: ignore[arg-type]
                 if first:
-                    self.shell.fetch(self.keys.robot(name).namespace + "/" + topic, codec, self._fetch_done(topic))
+                    self.shell.fetch(self.keys.robot(name).namespace + "/" + topic, codec, self._fetch_done(slot))
                 return
         handler(value)  # type: ignore[arg-type]
 
-    def _fetch_done(self, topic: str) -> Callable[[object], None]:
+    def _fetch_done(self, slot: str) -> Callable[[object], None]:
         def done(value: object) -> None:
             with self._lock:
-                self._fetched[topic] = value
-                waiting = self._fetch_waiting.pop(topic, [])
+                self._fetched[slot] = value
+                waiting = self._fetch_waiting.pop(slot, [])
             for handler in waiting:
                 handler(value)
 

@@ -151,3 +151,54 @@ def test_two_robots_that_cannot_pass_in_a_corridor_end_as_a_fleet_deadlock():
     summary = run_in_process(swap(corridor))
     assert summary.outcome == "stalled" and summary.detail.startswith("fleet deadlock")
     assert summary.robot_collisions == 0
+
+
+def test_a_fleet_process_fetches_each_robot_s_target_for_that_robot_and_the_world_s_map_once():
+    import threading
+
+    from apfnav.common.codec import GOAL, encode
+    from apfnav.common.messages import Goal
+    from apfnav.common.service import ServiceShell
+    from apfnav.common.transport import LoopbackBus
+    from apfnav.services.fleet import FleetDispatch, RobotShell
+
+    bus, keys = LoopbackBus(), FleetKeys("fleet")
+    server = bus.endpoint()
+    for name, x in (("r1", 5.0), ("r2", 1.0)):
+        server.serve(keys.robot(name).goal, lambda x=x: encode(Goal(x=x, y=1.5)))
+    asked: list[str] = []
+    for name in ("r1", "r2"):
+        server.serve(keys.robot(name).obstacles, lambda name=name: asked.append(name) or b"map")
+    shell = ServiceShell("apf", bus.endpoint(), keys.robot("r1"))
+    dispatch = FleetDispatch(shell, keys, "apf")
+    got: dict[str, float] = {}
+    done = threading.Event()
+
+    def take(name: str):
+        def handler(goal: Goal) -> None:
+            got[name] = goal.x
+            if len(got) == 2:
+                done.set()
+
+        return handler
+
+    class Raw:
+        @staticmethod
+        def decode(payload: bytes) -> bytes:
+            return payload
+
+    maps: list[bytes] = []
+    try:
+        for name in ("r1", "r2"):  # fetched while the first answer is still in flight, and after it came
+            RobotShell(dispatch, name).fetch(keys.robot(name).goal, GOAL, take(name))
+        assert done.wait(5.0)
+        RobotShell(dispatch, "r1").fetch(keys.robot("r1").obstacles, Raw, maps.append)
+        for _ in range(50):
+            if maps:
+                break
+            threading.Event().wait(0.05)
+        RobotShell(dispatch, "r2").fetch(keys.robot("r2").obstacles, Raw, maps.append)
+    finally:
+        shell.close()
+    assert got == {"r1": 5.0, "r2": 1.0}
+    assert maps == [b"map", b"map"] and asked == ["r1"]
