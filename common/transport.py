@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Protocol
 
 import zenoh
+import zenoh.ext
 
 PayloadHandler = Callable[[str, bytes], None]
 #: (key, payload, attachment or None): for wires that carry metadata in the attachment (rmw_zenoh).
@@ -34,6 +35,21 @@ def answered(key: str, respond: Responder, request: bytes | None) -> bytes | Non
         return None
 
 
+class Request(Protocol):
+    """One query held by a request server (:meth:`Transport.answer_requests`): replied to now or
+    later, then finished (the querier's get completes)."""
+
+    payload: bytes | None
+    attachment: bytes | None
+
+    def reply(self, payload: bytes, attachment: bytes | None = None) -> None: ...
+
+    def finish(self) -> None: ...
+
+
+RequestHandler = Callable[[Request], None]
+
+
 class Publisher(Protocol):
     def put(self, payload: bytes, *, attachment: bytes | None = None) -> None: ...
 
@@ -42,6 +58,11 @@ class Transport(Protocol):
     """The network as a service shell sees it: bytes in, bytes out, tokens."""
 
     def publisher(self, key: str, *, express: bool = True, block_when_congested: bool = False) -> Publisher: ...
+
+    def cached_publisher(self, key: str, depth: int = 1) -> Publisher:
+        """A transient-local publisher (reliable, blocking): an advanced subscriber that joins late gets
+        its last ``depth`` samples from the publisher's cache (ROS 2's latched topics)."""
+        ...
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None: ...
 
@@ -60,6 +81,12 @@ class Transport(Protocol):
         """Answer each query on ``key`` with ``respond(its payload)`` (None: no reply): a request's reply."""
         ...
 
+    def answer_requests(self, key: str, handler: RequestHandler) -> None:
+        """A complete queryable on ``key``: ``handler`` gets each query (payload and attachment), replies
+        to it when it can, and finishes it; a ROS 2 service server (rmw_zenoh's clients ask complete
+        queryables only, and get_result waits for a goal's end)."""
+        ...
+
     def query(self, key: str, timeout_s: float, payload: bytes | None = None) -> list[bytes]:
         """The replies to a query on ``key`` (carrying ``payload``, if any) within ``timeout_s``."""
         ...
@@ -73,6 +100,28 @@ class Transport(Protocol):
     def watch_tokens(self, key_expr: str, handler: TokenHandler) -> None: ...
 
     def close(self) -> None: ...
+
+
+class _ZenohRequest:
+    """A held Zenoh query: the query stays open (its get waiting) until :meth:`finish`."""
+
+    def __init__(self, key: str, query: zenoh.Query) -> None:
+        self.key = key
+        self._query: zenoh.Query | None = query
+        self.payload = query.payload.to_bytes() if query.payload is not None else None
+        self.attachment = query.attachment.to_bytes() if query.attachment is not None else None
+        self._lock = threading.Lock()
+
+    def reply(self, payload: bytes, attachment: bytes | None = None) -> None:
+        with self._lock:
+            if self._query is not None:
+                self._query.reply(self.key, payload, attachment=attachment)
+
+    def finish(self) -> None:
+        with self._lock:
+            query, self._query = self._query, None
+        if query is not None:
+            query.drop()
 
 
 class ZenohTransport:
@@ -92,6 +141,18 @@ class ZenohTransport:
         congestion = zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(
             key, express=express, priority=zenoh.Priority.INTERACTIVE_HIGH, congestion_control=congestion
+        )
+        self._keep(pub)
+        return pub
+
+    def cached_publisher(self, key: str, depth: int = 1) -> Publisher:
+        pub = zenoh.ext.declare_advanced_publisher(
+            self.session,
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            cache=zenoh.ext.CacheConfig(max_samples=depth),
+            publisher_detection=True,
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=1.0),
         )
         self._keep(pub)
         return pub
@@ -133,6 +194,17 @@ class ZenohTransport:
 
         self._keep(self.session.declare_queryable(key, _on_query))
 
+    def answer_requests(self, key: str, handler: RequestHandler) -> None:
+        def _on_query(query: zenoh.Query) -> None:
+            request = _ZenohRequest(key, query)
+            try:
+                handler(request)
+            except Exception:
+                logging.getLogger("apfnav.transport").exception("answering a request on %s failed", key)
+                request.finish()
+
+        self._keep(self.session.declare_queryable(key, _on_query, complete=True))
+
     def query(self, key: str, timeout_s: float, payload: bytes | None = None) -> list[bytes]:
         replies = self.session.get(key, timeout=timeout_s, payload=payload)
         return [reply.ok.payload.to_bytes() for reply in replies if reply.ok]
@@ -170,6 +242,21 @@ def key_matches(key_expr: str, key: str) -> bool:
     return match(key_expr.split("/"), key.split("/"))
 
 
+class _LoopbackRequest:
+    def __init__(self, payload: bytes | None) -> None:
+        self.payload = payload
+        self.attachment: bytes | None = None
+        self.replies: list[bytes] = []
+        self.finished = threading.Event()
+
+    def reply(self, payload: bytes, attachment: bytes | None = None) -> None:
+        if not self.finished.is_set():
+            self.replies.append(payload)
+
+    def finish(self) -> None:
+        self.finished.set()
+
+
 class LoopbackBus:
     """An in-memory network shared by :class:`LoopbackTransport` endpoints (one per service)."""
 
@@ -177,6 +264,7 @@ class LoopbackBus:
         self._lock = threading.RLock()
         self._subscribers: list[tuple[str, AttachedHandler]] = []
         self._queryables: list[tuple[str, Responder]] = []
+        self._requests: list[tuple[str, RequestHandler]] = []
         self._tokens: dict[str, int] = {}
         self._watchers: list[tuple[str, TokenHandler]] = []
         self.log: list[tuple[str, bytes]] = []  # every put, in order: what a test asserts on
@@ -231,6 +319,9 @@ class LoopbackTransport:
 
         return _Publisher()
 
+    def cached_publisher(self, key: str, depth: int = 1) -> Publisher:
+        return self.publisher(key, block_when_congested=True)
+
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
         self.subscribe_attached(key_expr, lambda key, payload, _attachment: handler(key, payload))
 
@@ -258,11 +349,21 @@ class LoopbackTransport:
     def answer(self, key: str, respond: Responder) -> None:
         self._declare(self.bus._queryables, (key, respond))
 
+    def answer_requests(self, key: str, handler: RequestHandler) -> None:
+        self._declare(self.bus._requests, (key, handler))
+
     def query(self, key: str, timeout_s: float, payload: bytes | None = None) -> list[bytes]:
         self.queried.append(key)
         with self.bus._lock:
             responders = [respond for expr, respond in self.bus._queryables if key_matches(expr, key)]
-        return [reply for respond in responders if (reply := answered(key, respond, payload)) is not None]
+            servers = [handler for expr, handler in self.bus._requests if key_matches(expr, key)]
+        replies = [reply for respond in responders if (reply := answered(key, respond, payload)) is not None]
+        for handler in servers:  # each holds the query until it finishes it (or the timeout)
+            request = _LoopbackRequest(payload)
+            handler(request)
+            request.finished.wait(timeout_s)
+            replies.extend(request.replies)
+        return replies
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(key)

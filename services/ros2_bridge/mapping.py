@@ -144,8 +144,12 @@ def twist_from_ros(message: Any, stamp_s: float) -> Twist:
     return Twist(stamp=stamp_s, v=twist.linear.x, omega=twist.angular.z)
 
 
+def pose_stamped(x: float, y: float, theta: float, stamp_s: float, frame_id: str) -> Any:
+    return _t(POSE_STAMPED)(header=_header(stamp_s, frame_id), pose=_pose(x, y, theta))
+
+
 def pose_to_ros(desired: DesiredPose) -> Any:
-    return _t(POSE_STAMPED)(header=_header(desired.stamp, "odom"), pose=_pose(desired.x, desired.y, desired.theta))
+    return pose_stamped(desired.x, desired.y, desired.theta, desired.stamp, "odom")
 
 
 def route_to_ros(plan: RoutePlan) -> Any:

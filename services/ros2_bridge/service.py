@@ -33,9 +33,12 @@ from apfnav.common.argtypes import renamed
 from apfnav.common.codec import DESIRED_POSE, ODOMETRY, ROUTE, SCAN, TWIST, InvalidMessageError, encode
 from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, RoutePlan, Twist
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
+from apfnav.common.transport import Request
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.fleet import RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
 from apfnav.services.ros2_bridge import mapping
+from apfnav.services.ros2_bridge.actions import ActionEntity
+from apfnav.services.ros2_bridge.navigate import serve_navigation
 from apfnav.services.ros2_bridge.wire import (
     QOS_RELIABLE_10,
     QOS_SENSOR_DATA,
@@ -56,6 +59,8 @@ DOMAIN_ENV = "ROS_DOMAIN_ID"
 
 
 Wire = Literal["rmw_zenoh", "ros2dds"]
+#: A service server's reply to one request (its response message), given once.
+ServiceReply = Callable[[object], None]
 
 
 class RosNode:
@@ -103,19 +108,31 @@ class RosNode:
         return path, data_key(self.domain, path, ros_type), token
 
     def publisher(
-        self, topic: str, ros_type: str, qos: str = QOS_RELIABLE_10, *, every_sample: bool = False
+        self,
+        topic: str,
+        ros_type: str,
+        qos: str = QOS_RELIABLE_10,
+        *,
+        every_sample: bool = False,
+        transient_local: bool = False,
     ) -> Callable[[object, float], None]:
         """A put(message, source time s) for ``topic`` (relative to the node's namespace).
 
         rmw_zenoh drops a sample when the link is congested (KEEP_LAST), and a dropped put still used
         its sequence number, so subscribers see a gap; ``every_sample`` blocks for room instead.
+        ``transient_local`` (``qos`` should say so too): a late subscriber gets the last sample from
+        the publisher's cache, as from rmw_zenoh's (docs/ros2-wire.md, "Transient local").
         """
         _, key, token = self._endpoint("MP", topic, ros_type, qos)
         wire = None
         if token is not None:
             self.shell.transport.declare_token(token)
             wire = PublisherWire(token)
-        publisher = self.shell.transport.publisher(key, block_when_congested=every_sample)
+        transport = self.shell.transport
+        if transient_local:
+            publisher = transport.cached_publisher(key)
+        else:
+            publisher = transport.publisher(key, block_when_congested=every_sample)
 
         def put(message: object, source_time_s: float) -> None:
             payload = serialize(message, ros_type)
@@ -148,6 +165,42 @@ class RosNode:
                 self.shell.board.error(f"{path}: {exc}", rejected=True)
 
         self.shell.transport.subscribe_attached(key, on_sample)
+        if token is not None:
+            self.shell.transport.declare_token(token)
+
+
+    def service_server(
+        self, name: str, entity: ActionEntity, handler: Callable[[object, ServiceReply], None]
+    ) -> None:
+        """A ROS 2 service server on ``name`` (relative to the node's namespace), rmw_zenoh's way: a
+        query without a valid attachment, empty, or not the request type is counted and never answered;
+        ``handler(request, reply)`` may call ``reply(response)`` at once or later (get_result), once.
+        Each reply echoes the query's sequence number and client GID, with the server's clock."""
+        _, key, token = self._endpoint(entity.kind, name, entity.ros_type, entity.qos)
+        request_type, response_type = entity.request_type, entity.response_type
+        assert request_type is not None and response_type is not None
+
+        def on_request(request: Request) -> None:
+            self.shell.board.count(received=1)
+            try:
+                if not request.payload:
+                    raise WireError("an empty request (rmw_zenoh drops it)")
+                asked = Attachment.decode(request.attachment)
+                message = deserialize(request.payload, request_type)
+            except WireError as exc:
+                self.shell.board.error(f"{name}: {exc}", rejected=True)
+                request.finish()
+                return
+
+            def reply(response: object) -> None:
+                attachment = Attachment(asked.sequence, time.time_ns(), asked.gid).encode()
+                request.reply(serialize(response, response_type), attachment)
+                request.finish()
+                self.shell.board.count(published=1)
+
+            handler(message, reply)
+
+        self.shell.transport.answer_requests(key, on_request)
         if token is not None:
             self.shell.transport.declare_token(token)
 
@@ -376,7 +429,10 @@ def main(args: argparse.Namespace) -> int:
         def build_robot(shell: RobotShell, _setup: ServiceSetup, _dispatch: object) -> MirrorBridge:
             where = ros_namespace(args.ros_ns, shell.name)
             node = RosNode(shell, int(args.domain), where, wire=args.wire, ids=ids)  # type: ignore[arg-type]
-            return MirrorBridge(shell, node, topics, stamped)  # type: ignore[arg-type]
+            bridge = MirrorBridge(shell, node, topics, stamped)  # type: ignore[arg-type]
+            if args.wire == "rmw_zenoh":
+                serve_navigation(shell, node)  # type: ignore[arg-type]
+            return bridge
 
         return run_fleet_member(SERVICE, args, build_robot)  # type: ignore[arg-type]
 
@@ -385,6 +441,8 @@ def main(args: argparse.Namespace) -> int:
     def build(shell: ServiceShell, setup: ServiceSetup) -> object:
         nonlocal robot
         node = RosNode(shell, int(args.domain), namespace, wire=args.wire, dds_prefix=args.dds_prefix)
+        if args.wire == "rmw_zenoh":
+            serve_navigation(shell, node)
         if args.role == "mirror":
             return MirrorBridge(shell, node, topics, stamped)
         obstacle_map = setup.scenario.obstacle_map() if setup.scenario else None
