@@ -152,7 +152,7 @@ class ZenohTransport:
             congestion_control=zenoh.CongestionControl.BLOCK,
             cache=zenoh.ext.CacheConfig(max_samples=depth),
             publisher_detection=True,
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=1.0),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5),  # as rmw_zenoh
         )
         self._keep(pub)
         return pub

@@ -7,6 +7,7 @@
 | Twist | geometry_msgs/msg/TwistStamped (or Twist) | ``base_link`` |
 | DesiredPose | geometry_msgs/msg/PoseStamped | ``odom`` |
 | RoutePlan | nav_msgs/msg/Path (topic ``plan``, as Nav2 names its global plan) | ``odom``; each pose faces the next |
+| ObstacleMap | nav_msgs/msg/OccupancyGrid (topic ``map``, the route grid (P1)) | ``odom`` |
 | (sim time) | rosgraph_msgs/msg/Clock, tf2_msgs/msg/TFMessage | ``odom`` → ``base_footprint`` |
 
 Sim time maps to ROS time as seconds + nanoseconds from 0. A real robot's
@@ -31,6 +32,7 @@ TWIST = "geometry_msgs/msg/Twist"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
 CLOCK = "rosgraph_msgs/msg/Clock"
+OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 
@@ -162,6 +164,21 @@ def route_to_ros(plan: RoutePlan) -> Any:
         yaw = math.atan2(ys[j] - ys[k], xs[j] - xs[k]) if j != k else 0.0
         poses.append(_t(POSE_STAMPED)(header=_header(plan.stamp, "odom"), pose=_pose(xs[i], ys[i], yaw)))
     return _t(PATH)(header=_header(plan.stamp, "odom"), poses=poses)
+
+
+def occupancy_grid_to_ros(occupied: np.ndarray, x0: float, y0: float, resolution_m: float, stamp_s: float) -> Any:
+    """nav_msgs/OccupancyGrid in ``odom`` of a boolean grid (row i along y from ``y0``, column j
+    along x from ``x0``): 100 occupied, 0 free, row-major from the origin cell as map servers give it."""
+    rows, cols = occupied.shape
+    info = _t("nav_msgs/msg/MapMetaData")(
+        map_load_time=ros_time(stamp_s),
+        resolution=resolution_m,
+        width=cols,
+        height=rows,
+        origin=_pose(x0, y0, 0.0),
+    )
+    data = np.where(occupied, 100, 0).astype(np.int8).ravel()
+    return _t(OCCUPANCY_GRID)(header=_header(stamp_s, "odom"), info=info, data=data)
 
 
 def clock_to_ros(stamp_s: float) -> Any:

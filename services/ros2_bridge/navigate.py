@@ -171,7 +171,7 @@ class ActionServer:
             goal = self.goals.goals.get(uuid)
             if goal is None or goal.status != actions.EXECUTING:
                 return
-        message = actions.feedback_message(self.action_type, uuid, feedback, "map")
+        message = actions.feedback_message(self.action_type, uuid, feedback, "odom")
         self._feedback(message, time.time())
 
     def on_result(self, result: NavigationResult) -> None:

@@ -30,11 +30,21 @@ from collections.abc import Callable, Iterator
 from typing import Literal
 
 from apfnav.common.argtypes import renamed
-from apfnav.common.codec import DESIRED_POSE, ODOMETRY, ROUTE, SCAN, TWIST, InvalidMessageError, encode
+from apfnav.common.codec import (
+    DESIRED_POSE,
+    OBSTACLE_MAP,
+    ODOMETRY,
+    ROUTE,
+    SCAN,
+    TWIST,
+    InvalidMessageError,
+    encode,
+)
 from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, RoutePlan, Twist
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.transport import Request
 from apfnav.common.zenoh_session import add_connection_args
+from apfnav.services.apf.route import Grid, RouteConfig
 from apfnav.services.fleet import RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
 from apfnav.services.ros2_bridge import mapping
 from apfnav.services.ros2_bridge.actions import ActionEntity
@@ -251,6 +261,31 @@ class MirrorBridge:
         self._plan(mapping.route_to_ros(plan), time.time())
 
 
+#: Map servers' QoS: reliable, transient-local, keep-last 1 (a late RViz gets the map).
+QOS_MAP = ":1:,1:,:,:,,"
+
+
+class MapMirror:
+    """The world's map as the planner's route grid (P1) on ``map`` (nav_msgs/OccupancyGrid,
+    transient-local), once the obstacle map is known (the sim's, or the robot role's scenario)."""
+
+    def __init__(self, shell: ServiceShell, node: RosNode) -> None:
+        self._map = node.publisher("map", mapping.OCCUPANCY_GRID, QOS_MAP, transient_local=True)
+        self._last: ObstacleMap | None = None
+        self._lock = threading.Lock()
+        shell.subscribe(shell.keys.obstacles, OBSTACLE_MAP, self.on_map)
+        shell.fetch(shell.keys.obstacles, OBSTACLE_MAP, self.on_map)
+
+    def on_map(self, obstacle_map: ObstacleMap) -> None:
+        with self._lock:
+            if obstacle_map == self._last:
+                return  # the subscription and the query both brought it
+            self._last = obstacle_map
+        grid = Grid.from_map(obstacle_map, RouteConfig().resolution_m)
+        message = mapping.occupancy_grid_to_ros(grid.occupied, grid.x0, grid.y0, grid.resolution_m, 0.0)
+        self._map(message, time.time())
+
+
 #: Commands older than this are never sent, and without a command for this long the robot gets a stop
 #: (TurtleBot3's firmware stops after 500 ms without cmd_vel).
 COMMAND_TIMEOUT_S = 0.5
@@ -432,6 +467,7 @@ def main(args: argparse.Namespace) -> int:
             bridge = MirrorBridge(shell, node, topics, stamped)  # type: ignore[arg-type]
             if args.wire == "rmw_zenoh":
                 serve_navigation(shell, node)  # type: ignore[arg-type]
+            MapMirror(shell, node)  # type: ignore[arg-type]
             return bridge
 
         return run_fleet_member(SERVICE, args, build_robot)  # type: ignore[arg-type]
@@ -444,10 +480,13 @@ def main(args: argparse.Namespace) -> int:
         if args.wire == "rmw_zenoh":
             serve_navigation(shell, node)
         if args.role == "mirror":
-            return MirrorBridge(shell, node, topics, stamped)
-        obstacle_map = setup.scenario.obstacle_map() if setup.scenario else None
-        robot = RobotBridge(shell, node, topics, stamped, args.controller, obstacle_map, args.scan_offset_x_m)
-        return robot
+            bridge: object = MirrorBridge(shell, node, topics, stamped)
+        else:
+            obstacle_map = setup.scenario.obstacle_map() if setup.scenario else None
+            robot = RobotBridge(shell, node, topics, stamped, args.controller, obstacle_map, args.scan_offset_x_m)
+            bridge = robot
+        MapMirror(shell, node)
+        return bridge
 
     def on_shutdown(_shell: ServiceShell) -> None:
         if robot is not None:

@@ -16,6 +16,7 @@ import time
 
 import pytest
 import zenoh
+import zenoh.ext
 
 from apfnav.common.processes import apfnav_argv
 from apfnav.tools.launch import start_graph
@@ -49,6 +50,9 @@ SEND_GOAL, CANCEL, GET_RESULT, FEEDBACK, STATUS = (
     f"0/navigate_to_pose/_action/{part}/{WIRE_TYPE[part]}/{HASH[part]}" for part in WIRE_TYPE
 )
 POSE_TYPE = "geometry_msgs::msg::dds_::PoseStamped_"
+MAP = (
+    "0/map/nav_msgs::msg::dds_::OccupancyGrid_/RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7"
+)
 GOAL_POSE = f"0/goal_pose/{POSE_TYPE}/{HASH['goal_pose']}"
 SUCCEEDED, CANCELED = 4, 5
 
@@ -178,6 +182,8 @@ class Nav2Client:
 
 
 def start_robot(processes, router):
+    """The stand-in, the bridge in the robot role (serving the actions), a navigator waiting for
+    goals, the planner and the controller."""
     connection = ["--connect", router]
     processes.start("standin", apfnav_argv("standin", str(SCENARIO), *connection))
     processes.start("ros2", apfnav_argv("ros2", "--role", "robot", str(SCENARIO), *connection))
@@ -254,6 +260,23 @@ def test_navigate_to_pose_feedback_result_cancel_and_goal_pose_from_a_client_wri
     )
     final = drive.odoms[-1]
     assert math.hypot(final.x - 0.6, final.y + 0.7) <= 0.05
+    # 5. The map, transient-local: a subscription made long after it was put still gets it.
+    grids = []
+    history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+    late = zenoh.ext.declare_advanced_subscriber(watcher.transport.session, MAP, grids.append, history=history)
+    wait(lambda: grids, 10.0, "the map from the publisher's cache")
+    late.undeclare()
+    grid = client.ts.deserialize_cdr(grids[0].payload.to_bytes(), "nav_msgs/msg/OccupancyGrid")
+    info = grid.info
+    cells = grid.data.reshape(info.height, info.width)
+
+    def cell(x, y):
+        return cells[
+            int((y - info.origin.position.y) / info.resolution), int((x - info.origin.position.x) / info.resolution)
+        ]
+
+    assert (info.width, info.height) == (80, 60) and math.isclose(info.resolution, 0.05, rel_tol=1e-6)
+    assert cell(0.85, 0.12) == 100 and cell(0.0, 0.0) == 0 and cell(1.7, 0.0) == 0  # the pillar; start, goal
     with capsys.disabled():
         print(
             f"\n[NavigateToPose] {len(feedback)} feedback at {rate:.1f} Hz, distance {distances[0]:.2f} → "

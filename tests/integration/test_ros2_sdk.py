@@ -110,3 +110,63 @@ def test_the_robot_role_accepts_the_sdks_odometry(router, processes, sdk_session
     stamps = [stamp for stamp, _ in samples]
     assert stamps[0] == 0.0 and all(b > a for a, b in zip(stamps, stamps[1:], strict=False))  # rebased, increasing
     assert all(v == pytest.approx(0.3) for _, v in samples)
+
+
+def test_the_sdks_service_client_sends_a_navigate_to_pose_goal_and_gets_its_result(router, processes, sdk_session):
+    """The SDK (0.1.8) has no action client; its service client reaches an action's send_goal and
+    get_result when given the action's type name, hash and request/response text."""
+    import os
+
+    import numpy as np
+    from rosbags.typesys import get_types_from_msg
+
+    from tests.integration.test_ros2_actions import HASH, start_robot
+
+    session, port = sdk_session
+    action = "nav2_msgs/action/NavigateToPose"
+    goal_text = "geometry_msgs/msg/PoseStamped pose\nstring behavior_tree"
+    result_text = "uint16 error_code\nstring error_msg"
+    for name, text in ((f"{action}_Goal", goal_text), (f"{action}_Result", result_text)):
+        (definition,) = get_types_from_msg(text, name).values()
+        session.store.register({name: definition})
+
+    def client(part, request, response, timeout_s):
+        return sdk.ROS2ServiceClient(
+            f"/navigate_to_pose/_action/{part}",
+            f"{action}_{''.join(p.title() for p in part.split('_'))}",
+            request_definition=request,
+            response_definition=response,
+            router_port=port,
+            type_hash=HASH[part],
+            timeout=timeout_s,
+        )
+
+    start_robot(processes, router)
+    send = client(
+        "send_goal",
+        f"unique_identifier_msgs/msg/UUID goal_id\n{action}_Goal goal",
+        "bool accepted\nbuiltin_interfaces/msg/Time stamp",
+        5.0,
+    )
+    result = client(
+        "get_result", "unique_identifier_msgs/msg/UUID goal_id", f"int8 status\n{action}_Result result", 90.0
+    )
+    types = session.store.types
+    uuid = types["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(os.urandom(16), dtype=np.uint8).copy())
+    pose = types["geometry_msgs/msg/PoseStamped"](
+        header=types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="map"
+        ),
+        pose=types["geometry_msgs/msg/Pose"](
+            position=types["geometry_msgs/msg/Point"](x=1.7, y=0.0, z=0.0),
+            orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
+    )
+    with GraphWatcher.open(router) as watcher:
+        watcher.wait_until(lambda w: {"ros2_bridge", "navigator"} <= w.alive, what="the bridge and the navigator up")
+    accepted = send.call(goal_id=uuid, goal=types[f"{action}_Goal"](pose=pose, behavior_tree=""))
+    assert accepted is not None and accepted.accepted
+    done = result.call(goal_id=uuid)  # held by the server until the goal ends
+    assert done is not None and done.status == 4 and done.result.error_code == 0
+    for endpoint in (send, result):
+        endpoint.close()
