@@ -58,6 +58,19 @@ def test_a_route_goes_through_a_gap_wider_than_the_body_and_keeps_to_its_middle(
     assert (route.xs[0], route.ys[0], route.xs[-1], route.ys[-1]) == (1.0, 2.0, 4.0, 2.0)
 
 
+def test_a_route_of_neighbouring_cells_has_no_bottleneck_and_its_plan_is_a_valid_message():
+    from apfnav.common.codec import ROUTE, encode
+    from apfnav.common.messages import RoutePlan
+
+    grid = Grid.from_map(wall_map(0.8), 0.05)
+    route = plan_route(clearance_m(grid), grid, (1.0, 2.0), (1.04, 2.0), R_B, RouteConfig())
+    assert route is not None and route.bottleneck_m is None  # no cell between start and goal
+    plan = RoutePlan(
+        stamp=0.0, version=1, mode="route", xs=route.xs.tolist(), ys=route.ys.tolist(), bottleneck_m=route.bottleneck_m
+    )
+    assert ROUTE.decode(encode(plan)).bottleneck_m is None
+
+
 def test_no_route_through_a_gap_narrower_than_the_body():
     grid = Grid.from_map(wall_map(0.3), 0.05)
     assert plan_route(clearance_m(grid), grid, (1.0, 2.0), (4.0, 2.0), R_B, RouteConfig()) is None

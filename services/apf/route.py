@@ -262,8 +262,9 @@ class Route:
     ys: np.ndarray
     #: Cumulative length along the route at each point, m.
     along_m: np.ndarray
-    #: The smallest clearance beyond the body along the route (the free space's narrowest point), m.
-    bottleneck_m: float
+    #: The smallest clearance beyond the body along the route (the free space's narrowest point), m;
+    #: None when the route has no cell between its start and goal (nothing there narrows it).
+    bottleneck_m: float | None
 
     @property
     def length_m(self) -> float:
@@ -293,10 +294,11 @@ def plan_route(
         return None
     xs, ys = grid.centres(path[:, 0].astype(float), path[:, 1].astype(float))
     xs[0], ys[0], xs[-1], ys[-1] = start[0], start[1], goal[0], goal[1]
-    inner = clearance[path[1:-1, 0], path[1:-1, 1]] if len(path) > 2 else np.array([np.inf])
+    inner = clearance[path[1:-1, 0], path[1:-1, 1]]
+    bottleneck = float(np.min(inner)) - robot_radius_m if inner.size else None
     xs, ys = smooth_polyline(xs, ys, max(1, round(config.smoothing_m / grid.resolution_m)))
     along = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
-    return Route(xs, ys, along, float(np.min(inner)) - robot_radius_m)
+    return Route(xs, ys, along, bottleneck)
 
 
 def smooth_polyline(xs: np.ndarray, ys: np.ndarray, half_window: int) -> tuple[np.ndarray, np.ndarray]:
