@@ -57,11 +57,12 @@ class Publisher(Protocol):
 class Transport(Protocol):
     """The network as a service shell sees it: bytes in, bytes out, tokens."""
 
-    def publisher(self, key: str, *, express: bool = True, block_when_congested: bool = False) -> Publisher: ...
-
-    def cached_publisher(self, key: str, depth: int = 1) -> Publisher:
-        """A transient-local publisher (reliable, blocking): an advanced subscriber that joins late gets
-        its last ``depth`` samples from the publisher's cache (ROS 2's latched topics)."""
+    def publisher(
+        self, key: str, *, express: bool = True, block_when_congested: bool = False, cache: int = 0
+    ) -> Publisher:
+        """A publisher on ``key``. ``cache`` > 0: transient-local (reliable, blocking): an advanced
+        subscriber that joins late gets its last ``cache`` samples from the publisher (ROS 2's latched
+        topics)."""
         ...
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None: ...
@@ -134,26 +135,26 @@ class ZenohTransport:
     def _keep(self, entity: object) -> None:
         self._entities.append(entity)
 
-    def publisher(self, key: str, *, express: bool = True, block_when_congested: bool = False) -> Publisher:
+    def publisher(
+        self, key: str, *, express: bool = True, block_when_congested: bool = False, cache: int = 0
+    ) -> Publisher:
         # express: sent at once instead of batched (lower latency). Congestion: the loop's keys drop
         # (a late sample is worth less than the next one); block_when_congested waits for room instead,
         # for streams whose consumers count every sample (the ROS 2 mirror's sequence numbers).
-        congestion = zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(
-            key, express=express, priority=zenoh.Priority.INTERACTIVE_HIGH, congestion_control=congestion
-        )
-        self._keep(pub)
-        return pub
-
-    def cached_publisher(self, key: str, depth: int = 1) -> Publisher:
-        pub = zenoh.ext.declare_advanced_publisher(
-            self.session,
-            key,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            cache=zenoh.ext.CacheConfig(max_samples=depth),
-            publisher_detection=True,
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5),  # as rmw_zenoh
-        )
+        if cache > 0:  # rmw_zenoh's transient-local publisher: an AdvancedPublisher with a cache
+            pub = zenoh.ext.declare_advanced_publisher(
+                self.session,
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                cache=zenoh.ext.CacheConfig(max_samples=cache),
+                publisher_detection=True,
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5),
+            )
+        else:
+            congestion = zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
+            pub = self.session.declare_publisher(
+                key, express=express, priority=zenoh.Priority.INTERACTIVE_HIGH, congestion_control=congestion
+            )
         self._keep(pub)
         return pub
 
@@ -310,7 +311,9 @@ class LoopbackTransport:
             registry.append(entry)
         self._mine.append((registry, entry))
 
-    def publisher(self, key: str, *, express: bool = True, block_when_congested: bool = False) -> Publisher:
+    def publisher(
+        self, key: str, *, express: bool = True, block_when_congested: bool = False, cache: int = 0
+    ) -> Publisher:
         bus = self.bus
 
         class _Publisher:
@@ -318,9 +321,6 @@ class LoopbackTransport:
                 bus.put(key, payload, attachment)
 
         return _Publisher()
-
-    def cached_publisher(self, key: str, depth: int = 1) -> Publisher:
-        return self.publisher(key, block_when_congested=True)
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
         self.subscribe_attached(key_expr, lambda key, payload, _attachment: handler(key, payload))

@@ -138,11 +138,8 @@ class RosNode:
         if token is not None:
             self.shell.transport.declare_token(token)
             wire = PublisherWire(token)
-        transport = self.shell.transport
-        if transient_local:
-            publisher = transport.cached_publisher(key)
-        else:
-            publisher = transport.publisher(key, block_when_congested=every_sample)
+        cache = 1 if transient_local else 0
+        publisher = self.shell.transport.publisher(key, block_when_congested=every_sample, cache=cache)
 
         def put(message: object, source_time_s: float) -> None:
             payload = serialize(message, ros_type)

@@ -49,7 +49,9 @@ def real_time_graph(processes, router, scenario: str, summary_path, speed: str =
 
 
 @pytest.mark.slow
-def test_a_second_goal_preempts_the_first_is_driven_to_and_the_summary_follows_it(env, router, processes, tmp_path):
+def test_a_second_goal_preempts_the_first_is_driven_to_and_the_summary_follows_it(
+    env, router, processes, tmp_path, capsys
+):
     summary_path = tmp_path / "summary.json"
     with GraphWatcher.open(router) as watcher:
         results = Results(watcher)
@@ -70,11 +72,16 @@ def test_a_second_goal_preempts_the_first_is_driven_to_and_the_summary_follows_i
     assert abs(summary.final_x - 2.0) <= 0.05 and abs(summary.final_y - 1.0) <= 0.05
     assert summary.time_to_goal_s == second.time_to_goal_s and second.time_to_goal_s > first.ended_at_s
     assert summary.path_ratio == second.path_ratio and 1.0 <= second.path_ratio < 2.0
+    with capsys.disabled():
+        print(
+            f"\n[preempt] first canceled at {first.ended_at_s:.2f} s; second reached at {second.time_to_goal_s:.2f} s, "
+            f"error {summary.final_position_error_m * 1000:.1f} mm, path ratio {second.path_ratio:.3f}"
+        )
 
 
 @pytest.mark.slow
 def test_cancel_brings_the_robot_to_rest_within_half_a_second_and_ends_the_goal_canceled(
-    env, router, processes, tmp_path
+    env, router, processes, tmp_path, capsys
 ):
     summary_path = tmp_path / "summary.json"
     with GraphWatcher.open(router) as watcher:
@@ -92,6 +99,8 @@ def test_cancel_brings_the_robot_to_rest_within_half_a_second_and_ends_the_goal_
     assert summary.sim_time_s - goal.ended_at_s <= 0.5  # the run ends once the robot is at rest
     stopped = [v for stamp, v in watcher.samples if stamp >= summary.sim_time_s - 1e-9]
     assert stopped and abs(stopped[0]) < 1e-3
+    with capsys.disabled():
+        print(f"\n[cancel] canceled at {goal.ended_at_s:.2f} s, at rest at {summary.sim_time_s:.2f} s (sim time)")
 
 
 @pytest.mark.slow
