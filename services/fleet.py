@@ -25,8 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
-from apfnav.common.codec import Codec
-from apfnav.common.fleet import DEFAULT_FLEET_NAMESPACE, FleetKeys, choose_robots, parse_shard
+from apfnav.common.codec import ODOMETRY, Codec
+from apfnav.common.fleet import DEFAULT_FLEET_NAMESPACE, FleetKeys, FleetTable, choose_robots, parse_shard
 from apfnav.common.keys import DEFAULT_NAMESPACE, Keys
 from apfnav.common.messages import ServiceState
 from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world
@@ -97,6 +97,7 @@ class FleetDispatch:
         self._fetch_waiting: dict[str, list[Callable[[object], None]]] = {}
         self._states: dict[str, tuple[ServiceState, str]] = {}
         self._robots: list[str] = []
+        self._table: FleetTable | None = None
 
     def _subscription(self, topic: str, codec: Codec) -> None:
         if topic in self._handlers:
@@ -150,6 +151,18 @@ class FleetDispatch:
         with self._lock:
             self._subscription(topic, codec)
             self._observers[topic].append(observer)  # type: ignore[arg-type]
+
+    def fleet_table(self, radius_m: float) -> FleetTable:
+        """The process's one :class:`FleetTable` (made on first use), fed every robot's odometry before
+        the robots' handlers see it: what each robot served here knows of the others."""
+        with self._lock:
+            made = self._table is None
+            if made:
+                self._table = FleetTable(radius_m)
+            table = self._table
+        if made:
+            self.observe("odom", ODOMETRY, table.update)  # type: ignore[union-attr]
+        return table  # type: ignore[return-value]
 
     def fetch(self, topic: str, codec: Codec[T], name: str, handler: Callable[[T], None]) -> None:
         """A late joiner's query. A world topic (:data:`WORLD_TOPICS`: the world is one) is queried once

@@ -108,7 +108,7 @@ class RobotLoop:
         its name (the scenario's goal id is derived from it)."""
         planner = settings.planner.planner(scenario.robot_radius, scenario.goal_tolerance_m)
         zones = Zones.of(scenario)
-        controller = settings.controller.controller(scenario.robot_radius, zones)
+        controller = settings.controller.controller(scenario.robot_radius, zones, neighbours)
         source = settings.obstacle_source
         planning = Planning(planner, source, scenario.workspace, neighbours, zones)
         obstacle_map = scenario.obstacle_map()

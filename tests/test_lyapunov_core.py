@@ -169,6 +169,28 @@ def test_controller_zeroes_v_but_keeps_turning_when_the_monitor_vetoes():
     assert twist.safety_stop and twist.v == 0.0 and twist.omega != 0.0 and twist.state == "tracking"
 
 
+def test_the_monitor_keeps_a_fleet_s_other_robot_out_of_the_stop_zone_from_the_map_alone():
+    import numpy as np
+
+    from apfnav.common.messages import ObstacleMap, Workspace
+    from apfnav.services.lyapunov.core import CollisionMonitor
+
+    # A map with nothing on it (no scan either): only the fleet table knows the other robot.
+    monitor = CollisionMonitor(stop_distance_m=0.05, robot_radius_m=0.22)
+    monitor.set_obstacle_map(ObstacleMap(workspace=Workspace(0.0, 10.0, 0.0, 10.0)))
+    ahead = np.array([[5.0, 5.0, -0.1, 0.0, 0.22]])  # (x, y, vx, vy, radius), coming our way
+    x = 5.0 - 0.44 - 0.03  # 3 cm between the bodies, facing it
+    assert monitor.blocks(x, 5.0, 0.0, 0.2, ahead)
+    assert not monitor.blocks(x, 5.0, 0.0, 0.2)  # the map alone does not see it
+    assert not monitor.blocks(x, 5.0, math.pi, 0.2, ahead)  # driving away
+    assert not monitor.blocks(x - 0.03, 5.0, 0.0, 0.2, ahead)  # 6 cm: outside the stop zone
+    controller = Controller(monitor=monitor, neighbours=lambda _odom: ahead)
+    controller.set_goal(Goal(x=9.0, y=5.0))
+    o = odom(x, 5.0, theta=0.0)
+    twist = controller.command(o, DesiredPose(stamp=0.0, x=o.x + 0.01, y=5.0, theta=0.0))
+    assert twist.safety_stop and twist.v == 0.0
+
+
 def test_a_new_episode_clears_a_latched_goal_reached():
     controller = Controller()
     controller.set_goal(Goal(x=1.0, y=1.0))

@@ -21,7 +21,6 @@ import threading
 
 from apfnav.common.codec import GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
 from apfnav.common.episode import TargetPairing
-from apfnav.common.fleet import FleetTable
 from apfnav.common.messages import Goal, LaserScan, ObstacleMap, Odometry
 from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service, zones_of
 from apfnav.common.settings import obstacles_of, struct_from_args
@@ -116,17 +115,13 @@ def main(args: argparse.Namespace) -> int:
 
 def run_fleet_planner(args: argparse.Namespace, settings: PlannerSettings) -> int:
     """One planner for the robots of a fleet this process serves; each sees every robot's odometry
-    (:class:`FleetTable`, one for the process) for mutual avoidance."""
-    tables: list[FleetTable] = []
+    (the process's one :class:`~apfnav.common.fleet.FleetTable`) for mutual avoidance."""
 
     def build(shell: RobotShell, setup: ServiceSetup, dispatch: FleetDispatch) -> ApfService:
-        if not tables:
-            tables.append(FleetTable(setup.robot_radius_m))
-            dispatch.observe("odom", ODOMETRY, tables[0].update)
-        table, name = tables[0], shell.name
+        neighbours = dispatch.fleet_table(setup.robot_radius_m).neighbours(shell.name)
         planner = settings.planner(setup.robot_radius_m, setup.goal_tolerance_m)
         workspace = setup.scenario.workspace if setup.scenario is not None else None
-        planning = Planning(planner, obstacles_of(args), workspace, table.neighbours(name), zones_of(setup))
+        planning = Planning(planner, obstacles_of(args), workspace, neighbours, zones_of(setup))
         return ApfService(shell, planning)
 
     # Odometry newest-only: a planner behind in real time plans for where the robots are, not were.

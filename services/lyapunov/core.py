@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -200,7 +201,9 @@ class CollisionMonitor:
     Whatever the planner asks, a forward (or backward) speed that moves the body
     towards a circle or wall whose clearance is below the stop distance is
     zeroed; turning in place and moving away stay allowed, so the robot can
-    always leave the zone.
+    always leave the zone. A fleet's other robots (``others`` of :meth:`blocks`, as the fleet
+    table carries them forward to this odometry) are circles of their own radius, in every
+    obstacle source: the map does not list them.
     """
 
     def __init__(self, stop_distance_m: float = DEFAULT_STOP_DISTANCE_M, robot_radius_m: float = 0.22) -> None:
@@ -220,11 +223,18 @@ class CollisionMonitor:
         """Returns farther than this from the body's centre cannot be in the stop zone before the next scan."""
         return self.stop_distance_m + self.robot_radius_m + SCAN_MARGIN_M
 
-    def blocks(self, x: float, y: float, theta: float, v: float) -> bool:
-        """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone."""
+    def blocks(self, x: float, y: float, theta: float, v: float, others: np.ndarray | None = None) -> bool:
+        """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone;
+        ``others``: (n, 5) rows (x, y, vx, vy, radius) of the fleet's other robots."""
         if v == 0.0 or self.stop_distance_m <= 0.0:
             return False
         ux, uy = math.copysign(1.0, v) * math.cos(theta), math.copysign(1.0, v) * math.sin(theta)
+        if others is not None and len(others):
+            dx, dy = x - others[:, 0], y - others[:, 1]
+            gap = np.hypot(dx, dy)
+            clearance = gap - others[:, 4] - self.robot_radius_m
+            if np.any((clearance < self.stop_distance_m) & (dx * ux + dy * uy < 0.0)):
+                return True
         obstacles = self.obstacles
         if obstacles.cx.size:
             clearance, nx, ny = obstacles.circle_clearances(x, y)
@@ -253,15 +263,22 @@ class Controller:
     heading), ``stalled`` (the planner reported a local minimum).
 
     ``zones``: in a speed zone (or within :data:`~apfnav.common.zones.SPEED_ZONE_REACH_M` of one) v_max
-    is the zone's cap, through the same saturation (L5), so V̇ ≤ 0 still holds.
+    is the zone's cap, through the same saturation (L5), so V̇ ≤ 0 still holds. ``neighbours``: a
+    fleet member's view of the other robots (:meth:`~apfnav.common.fleet.FleetTable.neighbours`),
+    which the collision monitor keeps out of the stop zone.
     """
 
     def __init__(
-        self, config: LyapunovConfig | None = None, monitor: CollisionMonitor | None = None, zones: Zones | None = None
+        self,
+        config: LyapunovConfig | None = None,
+        monitor: CollisionMonitor | None = None,
+        zones: Zones | None = None,
+        neighbours: Callable[[Odometry], np.ndarray] | None = None,
     ) -> None:
         self.config = config or LyapunovConfig()
         self.monitor = monitor or CollisionMonitor(stop_distance_m=0.0)
         self.zones = zones if zones is not None and zones.speed else None
+        self.neighbours = neighbours
         self._capped: dict[float, LyapunovConfig] = {}
         self.goal: Goal | None = None
         self.state: TwistState = "waiting"
@@ -322,7 +339,8 @@ class Controller:
             omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * check.heading_error_rad))
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
-        if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v):
+        others = self.neighbours(odom) if self.neighbours is not None else None
+        if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v, others):
             omega = out.omega
             if cfg.spin_omega_max_rad_s is not None:  # (L5s) with v = 0: turn on the spot at ω_spin at most
                 omega = max(-cfg.spin_omega_max_rad_s, min(cfg.spin_omega_max_rad_s, omega))
@@ -457,6 +475,11 @@ class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True
         k1 = base.k1 if self.k1 is None else self.k1
         return msgspec.structs.replace(base, k1=k1, k2=base.k2 if self.k2 is None else self.k2)
 
-    def controller(self, robot_radius_m: float, zones: Zones | None = None) -> Controller:
+    def controller(
+        self,
+        robot_radius_m: float,
+        zones: Zones | None = None,
+        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+    ) -> Controller:
         monitor = CollisionMonitor(stop_distance_m=self.stop_distance_m, robot_radius_m=robot_radius_m)
-        return Controller(self.lyapunov_config(), monitor, zones)
+        return Controller(self.lyapunov_config(), monitor, zones, neighbours)

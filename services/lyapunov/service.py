@@ -25,7 +25,7 @@ from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Od
 from apfnav.common.obstacles import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service, zones_of
 from apfnav.common.settings import obstacles_of, struct_from_args
-from apfnav.services.fleet import add_fleet_arguments, names_a_fleet, run_fleet_member
+from apfnav.services.fleet import FleetDispatch, RobotShell, add_fleet_arguments, names_a_fleet, run_fleet_member
 from apfnav.services.lyapunov.core import CommandMatcher, Controller, ControllerSettings, monitor_feed
 
 SERVICE = "lyapunov"
@@ -105,10 +105,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     settings = struct_from_args(ControllerSettings, args, profile=args.profile)
 
-    def build(shell: ServiceShell, setup: ServiceSetup, *_fleet: object) -> LyapunovService:
+    def build(shell: ServiceShell, setup: ServiceSetup) -> LyapunovService:
         controller = settings.controller(setup.robot_radius_m, zones_of(setup))
         return LyapunovService(shell, controller, settings.planner, obstacles_of(args))
 
-    if names_a_fleet(args):  # one controller per robot it serves, each following its robot's planner
-        return run_fleet_member(SERVICE, args, build)  # type: ignore[arg-type]
+    if names_a_fleet(args):
+        return run_fleet_controller(args, settings)
     return run_service(SERVICE, args, build)
+
+
+def run_fleet_controller(args: argparse.Namespace, settings: ControllerSettings) -> int:
+    """One controller per robot this process serves, each following its robot's planner; their collision
+    monitors see the other robots through the process's fleet table, as the planners do."""
+
+    def build(shell: RobotShell, setup: ServiceSetup, dispatch: FleetDispatch) -> LyapunovService:
+        neighbours = dispatch.fleet_table(setup.robot_radius_m).neighbours(shell.name)
+        controller = settings.controller(setup.robot_radius_m, zones_of(setup), neighbours)
+        return LyapunovService(shell, controller, settings.planner, obstacles_of(args))  # type: ignore[arg-type]
+
+    return run_fleet_member(SERVICE, args, build)
