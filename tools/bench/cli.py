@@ -52,11 +52,24 @@ from apfnav.tools.bench.core import (
 from apfnav.tools.bench.fleet_bench import fleets
 from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
+from apfnav.tools.bench.worlds import worlds
 from apfnav.tools.launch import member_argv, start_graph, start_router
 
 SECTIONS = (
-    "transport", "control_loop", "lockstep", "sweep", "apf", "sensing", "routes", "codec", "navigation", "fleets"
+    "transport",
+    "control_loop",
+    "lockstep",
+    "sweep",
+    "apf",
+    "sensing",
+    "routes",
+    "codec",
+    "navigation",
+    "fleets",
+    "worlds",
 )
+#: Run unless --only says otherwise: all but the worlds (900 runs; ``--only worlds``).
+DEFAULT_SECTIONS = tuple(name for name in SECTIONS if name != "worlds")
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
 APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
 NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
@@ -68,7 +81,12 @@ STDOUT = "-"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="a short run (under 2 minutes)")
-    parser.add_argument("--only", action="append", choices=SECTIONS, help="run only these sections (repeatable)")
+    parser.add_argument(
+        "--only",
+        action="append",
+        choices=SECTIONS,
+        help="run only these sections (repeatable; worlds runs only when named)",
+    )
     parser.add_argument("--suite", type=Path, help="scenario folder for navigation quality (default: shipped suite)")
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write all results as JSON here")
     parser.add_argument(
@@ -285,6 +303,10 @@ class Bench:
     def fleets(self) -> dict:
         return fleets(self.env, self.quick)
 
+    # 9 --------------------------------------------------------------------
+    def worlds(self) -> dict:
+        return worlds(self.quick)
+
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:
         samples = [
@@ -373,7 +395,7 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"apfnav bench: {exc}", file=sys.stderr)
         return 2
-    wanted = args.only or list(SECTIONS)
+    wanted = args.only or list(DEFAULT_SECTIONS)
     bench = Bench(args.quick)
     started = time.perf_counter()
     sections: dict[str, object] = {}

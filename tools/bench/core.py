@@ -216,6 +216,16 @@ SECTION_RENDERERS: dict[str, Callable] = {
     "codec": _table_section("## 5. Codec: encode + decode, µs"),
     "pacing": _table_section("## 6. Real-time pacing: sim step lateness against its deadlines, whole graph at 50 Hz"),
     "navigation": _navigation_section,
+    "worlds": lambda data: [
+        f"## 9. Worlds nobody tuned for: {data['worlds']} generated worlds x 3 modes, default profile, lockstep",
+        "",
+        markdown_table(data["table"]),
+        "",
+        f"Wrong outcomes ({len(data['failures'])}; the name is family-variant-seed):",
+        "",
+        markdown_table(data["failures"]) if data["failures"] else "none",
+        "",
+    ],
     "fleets": lambda data: [
         "## 8. Fleets: the fleet scenarios beside ORCA (holonomic discs; an anchor, not a like-for-like)",
         "",

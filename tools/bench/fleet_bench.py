@@ -84,9 +84,10 @@ def _run_fleet(
 ) -> tuple[RunSummary, dict]:
     """One fleet run over a router of its own: (the sim's summary, CPU share per process); ``nice`` > 0
     runs planners and controller at that lower priority (the sim, which owns the clock, keeps its own)."""
-    with tempfile.TemporaryDirectory(prefix="apfnav-fleet-") as tmp, ProcessGroup(
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    ) as group:
+    with (
+        tempfile.TemporaryDirectory(prefix="apfnav-fleet-") as tmp,
+        ProcessGroup(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as group,
+    ):
         router = start_router(group)
         connection = ["--connect", router.endpoint]
         members: dict[str, ManagedProcess] = {"router": group.get("router")}
@@ -179,7 +180,10 @@ def suite(env: dict, quick: bool) -> list[dict]:
             for clock, clock_args in clocks:
                 done = subprocess.run(
                     apfnav_argv("run", str(path), *clock_args, "--json", "--quiet"),
-                    env=env, capture_output=True, text=True, timeout=fleet.time_limit_s + 180,
+                    env=env,
+                    capture_output=True,
+                    text=True,
+                    timeout=fleet.time_limit_s + 180,
                 )
                 summary = summary_from_json(done.stdout.strip().splitlines()[-1])
                 rows.append(

@@ -88,9 +88,7 @@ def planner_rows(min_time_s: float) -> list[dict]:
         return planner.step(odometry())
 
     arrival_us = median_call_us(lambda: prepare_scan(scan, reach), min_time_s=min_time_s)
-    change_us = median_call_us(
-        lambda: world_changed(placed.xs, placed.ys, *placed.wide_world()), min_time_s=min_time_s
-    )
+    change_us = median_call_us(lambda: world_changed(placed.xs, placed.ys, *placed.wide_world()), min_time_s=min_time_s)
     both_us = median_call_us(place_and_step, min_time_s=min_time_s)
     step_us = median_call_us(lambda: planner.step(odometry()), min_time_s=min_time_s)
     by_map = PlannerSettings().planner(scenario.robot_radius, scenario.goal_tolerance_m)
