@@ -96,7 +96,7 @@ def circles_world(spec: WorldSpec) -> Scenario:
 
 def forest_world(spec: WorldSpec) -> Scenario:
     """A BARN-style forest: a 30 x 30 grid of 0.15 m cells filled at random with probability
-    ``spec.variant``, smoothed four times, a winding 0.75 m corridor carved from below to beyond; every
+    ``spec.variant``, smoothed four times, a winding 0.9 m corridor carved from below to beyond; every
     occupied cell a 0.15 m cylinder (radius 0.075 m). Start below the forest, goal beyond it."""
     rng = np.random.default_rng(spec.seed)
     n, cell = 30, FOREST_CELL_M
@@ -105,10 +105,12 @@ def forest_world(spec: WorldSpec) -> Scenario:
         padded = np.pad(filled, 1)
         count = sum(padded[1 + di : n + 1 + di, 1 + dj : n + 1 + dj] for di in (-1, 0, 1) for dj in (-1, 0, 1))
         filled = count >= 5
-    col = n // 2  # a winding corridor five cells (0.75 m) wide, bottom row to top row
+    # A winding corridor six cells (0.9 m) wide, bottom row to top row: where it steps sideways, the
+    # way between the cylinders narrows to about 0.64 m, 0.1 m each side of the 0.44 m body.
+    col = n // 2
     for row in range(n):
-        filled[row, max(0, col - 2) : col + 3] = False
-        col = int(np.clip(col + rng.integers(-1, 2), 3, n - 4))
+        filled[row, max(0, col - 3) : col + 3] = False
+        col = int(np.clip(col + rng.integers(-1, 2), 4, n - 4))
     side = n * cell
     margin = 1.0
     rows, cols = np.nonzero(filled)
