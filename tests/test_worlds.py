@@ -54,4 +54,7 @@ def test_the_table_counts_success_on_solvable_worlds_and_unreachable_on_the_othe
     assert (circles["solvable"], circles["reached"], circles["unreachable said"]) == ("2 of 3", "1 of 2", "1 of 1")
     assert circles["stalled"] == 1 and circles["median time s"] == 30.0 and circles["min clearance m"] == 0.1
     assert rooms["unreachable said"] == "0 of 1"
-    assert [(f["world"], f["mode"]) for f in failures(rows)] == [("circles-0.1-2", "map"), ("rooms-0.4-1", "scan")]
+    assert failures(rows) == [
+        {"world": "circles-0.1-2", "solvable": True, "map": "stalled"},
+        {"world": "rooms-0.4-1", "solvable": False, "scan": "stalled"},
+    ]

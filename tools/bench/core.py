@@ -221,7 +221,7 @@ SECTION_RENDERERS: dict[str, Callable] = {
         "",
         markdown_table(data["table"]),
         "",
-        f"Wrong outcomes ({len(data['failures'])}; the name is family-variant-seed):",
+        f"Worlds with a wrong outcome ({len(data['failures'])}; the name is family-variant-seed):",
         "",
         markdown_table(data["failures"]) if data["failures"] else "none",
         "",

@@ -238,14 +238,19 @@ def world_table(rows: list[dict]) -> list[dict]:
 
 
 def failures(rows: list[dict]) -> list[dict]:
-    """Every world whose outcome is wrong: a solvable one not reached, an unsolvable one not
-    ``unreachable``; its name carries its family, variant and seed."""
-    wrong = [
-        r
-        for r in rows
-        if (r["solvable"] and r["outcome"] != "reached") or (not r["solvable"] and r["outcome"] != "unreachable")
-    ]
-    return [{"world": r["world"], "mode": r["mode"], "solvable": r["solvable"], "outcome": r["outcome"]} for r in wrong]
+    """Every world with a wrong outcome in some mode (a solvable one not reached, an unsolvable one
+    not ``unreachable``), one row each with its outcome per mode; its name carries its family,
+    variant and seed."""
+
+    def wrong(r: dict) -> bool:
+        return r["outcome"] != ("reached" if r["solvable"] else "unreachable")
+
+    out: dict[str, dict] = {}
+    for r in rows:
+        if any(wrong(other) for other in rows if other["world"] == r["world"]):
+            row = out.setdefault(r["world"], {"world": r["world"], "solvable": r["solvable"]})
+            row[r["mode"]] = r["outcome"]
+    return list(out.values())
 
 
 def worlds(quick: bool, jobs: int | None = None) -> dict:
