@@ -26,7 +26,7 @@ from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.base import Nodetype
 
 from apfnav.common.messages import NavigationFeedback, NavigationGoal, NavigationResult, Waypoint
-from apfnav.services.ros2_bridge.mapping import POSE_STAMPED, pose_stamped, ros_time, yaw_of
+from apfnav.services.ros2_bridge.mapping import POSE_STAMPED, pose_stamped, ros_time, ros_time_ns, yaw_of
 from apfnav.services.ros2_bridge.wire import QOS_RELIABLE_10, typestore
 
 #: Status topic QoS: reliable, transient-local, keep-last 1 (rcl_action's default).
@@ -267,7 +267,7 @@ def _waypoint(pose: Any, with_heading: bool) -> Waypoint:
 def navigation_goal(action_type: str, goal: Any, uuid: bytes) -> NavigationGoal:
     """The navigator's goal for a Nav2 goal: NavigateToPose one pose (its heading kept), NavigateThroughPoses
     ``through`` the poses, FollowWaypoints ``stop`` at each (from ``goal_index``, ``number_of_loops``
-    extra rounds). May raise msgspec's ValidationError (the navigator's bounds), which the caller rejects."""
+    extra rounds). Not validated: the caller decodes it through the navigator's codec before it is sent."""
     goal_id = goal_id_of(uuid)
     if action_type.endswith("/NavigateToPose"):
         return NavigationGoal(goal_id=goal_id, waypoints=[_waypoint(goal.pose, True)])
@@ -333,10 +333,7 @@ def _uuid(uuid: bytes) -> Any:
 
 
 def _goal_info(goal: ActionGoal) -> Any:
-    types = typestore().types
-    seconds, nanoseconds = divmod(goal.accepted_ns, 1_000_000_000)
-    stamp = types["builtin_interfaces/msg/Time"](sec=seconds, nanosec=nanoseconds)
-    return types["action_msgs/msg/GoalInfo"](goal_id=_uuid(goal.uuid), stamp=stamp)
+    return typestore().types["action_msgs/msg/GoalInfo"](goal_id=_uuid(goal.uuid), stamp=ros_time_ns(goal.accepted_ns))
 
 
 def status_array(goals: ActionGoals) -> Any:

@@ -42,7 +42,11 @@ def _t(name: str) -> Any:
 
 def ros_time(seconds: float) -> Any:
     """builtin_interfaces/msg/Time of a non-negative time in seconds (nanoseconds rounded)."""
-    total_ns = round(seconds * 1e9)
+    return ros_time_ns(round(seconds * 1e9))
+
+
+def ros_time_ns(total_ns: int) -> Any:
+    """builtin_interfaces/msg/Time of a non-negative time in nanoseconds."""
     return _t("builtin_interfaces/msg/Time")(sec=total_ns // 1_000_000_000, nanosec=total_ns % 1_000_000_000)
 
 

@@ -21,18 +21,17 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
-import msgspec
-
 from apfnav.common.codec import (
     CANCEL_RESPONSE,
     GOAL_RESPONSE,
     NAVIGATION_FEEDBACK,
+    NAVIGATION_GOAL,
     NAVIGATION_RESULT,
     InvalidMessageError,
     encode,
 )
 from apfnav.common.keys import NavigateKeys
-from apfnav.common.messages import CancelGoal, NavigationFeedback, NavigationGoal, NavigationResult
+from apfnav.common.messages import CancelGoal, NavigationFeedback, NavigationResult
 from apfnav.common.service import ServiceShell
 from apfnav.services.ros2_bridge import actions, mapping
 from apfnav.services.ros2_bridge.actions import ActionGoals
@@ -85,10 +84,8 @@ class ActionServer:
     def _on_send_goal(self, request: Any, reply: ServiceReply) -> None:
         uuid = actions.uuid_of(request.goal_id)
         accepted_ns = self.submit(uuid, request.goal)
-        types = actions.typestore().types
-        seconds, nanoseconds = divmod(accepted_ns or 0, 1_000_000_000)
-        stamp = types["builtin_interfaces/msg/Time"](sec=seconds, nanosec=nanoseconds)
-        reply(types[f"{self.action_type}_SendGoal_Response"](accepted=accepted_ns is not None, stamp=stamp))
+        response = actions.typestore().types[f"{self.action_type}_SendGoal_Response"]
+        reply(response(accepted=accepted_ns is not None, stamp=mapping.ros_time_ns(accepted_ns or 0)))
         if accepted_ns is not None:
             self.publish_status()
 
@@ -99,13 +96,13 @@ class ActionServer:
             known = uuid in self.goals.goals
         reason = "a goal with this id was already sent" if known else self._frame_problem(goal)
         if reason is None:
-            try:
-                navigation = actions.navigation_goal(self.action_type, goal, uuid)
-                navigation = msgspec.convert(msgspec.to_builtins(navigation), NavigationGoal)  # NaN, bounds
-            except (msgspec.ValidationError, ValueError, IndexError) as exc:
+            try:  # encoded once, and checked by the navigator's own codec (NaN, bounds) before it goes
+                payload = encode(actions.navigation_goal(self.action_type, goal, uuid))
+                NAVIGATION_GOAL.decode(payload)
+            except (InvalidMessageError, ValueError, IndexError) as exc:
                 reason = f"not a valid goal: {exc}"
             else:
-                reason = self._ask_navigator(navigation)
+                reason = self._ask_navigator(payload)
         if reason is not None:
             self.shell.log.warning("%s: goal %s rejected: %s", self.name, uuid.hex(), reason)
             return None
@@ -120,9 +117,9 @@ class ActionServer:
         frames = {p.header.frame_id for p in poses} - WORLD_FRAMES
         return f"frame {sorted(frames)[0]!r}: goals are taken in map (= odom)" if frames else None
 
-    def _ask_navigator(self, navigation: NavigationGoal) -> str | None:
-        """None when the navigator accepted the goal, else why not."""
-        for payload in self.shell.transport.query(self.keys.goal, NAVIGATOR_TIMEOUT_S, encode(navigation)):
+    def _ask_navigator(self, goal: bytes) -> str | None:
+        """None when the navigator accepted the encoded goal, else why not."""
+        for payload in self.shell.transport.query(self.keys.goal, NAVIGATOR_TIMEOUT_S, goal):
             try:
                 response = GOAL_RESPONSE.decode(payload)
             except InvalidMessageError:
