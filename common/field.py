@@ -17,6 +17,9 @@ e = p − g, ρ = ‖e‖, and the clearance d_i and normal n_i of (G1)/(G2) in
 (A6) φ_des = atan2(F_y, F_x)
 (A7) point-mass step (paper eqs. 21–27, corrected): V = |v| F/‖F‖ + (F/m) τ, ‖V‖ ≤ v_cap,
      p_des = p + V τ
+(A8) route hold, on a route only: with â = F_att/‖F_att‖ and c = −F_rep·â the repulsion's push against the
+     sub-goal pull, F_rep ← F_rep + max(0, c − (1−κ)‖F_att‖) â, so F·â ≥ κ‖F_att‖: the field can turn
+     the robot off a route's line but never cancel its progress along it (the route has the room)
 (C1) goal checker: reached when within the tolerance, at rest, and (if the goal has one)
      aligned to the final heading; within the tolerance and at rest (or already aligning)
      but not aligned: turn in place.
@@ -86,6 +89,18 @@ def vortex_force(
     side = np.where(-ny * -ex + nx * -ey >= 0.0, 1.0, -1.0)
     weight = gain * magnitudes * side
     return float(np.dot(weight, -ny)), float(np.dot(weight, nx))
+
+
+def route_hold(rep_x: float, rep_y: float, att_x: float, att_y: float, kappa: float) -> tuple[float, float]:
+    """(A8): the repulsion with its push against the pull capped at (1 − κ)‖F_att‖ (unchanged below the cap)."""
+    pull = math.hypot(att_x, att_y)
+    if pull == 0.0:
+        return rep_x, rep_y
+    ux, uy = att_x / pull, att_y / pull
+    excess = -(rep_x * ux + rep_y * uy) - (1.0 - kappa) * pull
+    if excess <= 0.0:
+        return rep_x, rep_y
+    return rep_x + excess * ux, rep_y + excess * uy
 
 
 def desired_heading(fx: float, fy: float) -> float:

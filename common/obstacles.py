@@ -13,14 +13,15 @@ wiring, as an :class:`ObstacleFeed`:
      q is the map's when its distance to a mapped surface, min(|‖q − c_i‖ − r_i|, dist(q, wall_j)),
      is below ε (5 σ of the LDS-01's range noise), so a mapped obstacle repels once, not twice;
 (O2) the obstacles a core sees are the static layer's circles and walls plus the obstacle layer's
-     circles, each grown by the body radius r_b once, when the layer is set.
+     circles, each grown by the body radius r_b once, when the layer is set. A layer's circle may be
+     marked moving (the route's grid has not seen it stand still): the route knows nothing of it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -38,6 +39,30 @@ EXPLAINED_BY_MAP_M = 0.05
 _EMPTY = np.empty(0)
 
 
+Walls = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def workspace_walls(workspace: Workspace | None) -> Walls | None:
+    """The workspace's four edges as wall segments (x1, y1, x2, y2), counter-clockwise; None without one."""
+    if workspace is None:
+        return None
+    w = workspace
+    xs, ys = np.array([w.x_min, w.x_max, w.x_max, w.x_min]), np.array([w.y_min, w.y_min, w.y_max, w.y_max])
+    return xs, ys, np.roll(xs, -1), np.roll(ys, -1)
+
+
+class Layer(NamedTuple):
+    """An obstacle layer's circles: centres, radii (not grown), and which of them move (None: none)."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    radii: np.ndarray
+    moving: np.ndarray | None = None
+
+    def subset(self, keep: np.ndarray) -> Layer:
+        return Layer(self.xs[keep], self.ys[keep], self.radii[keep], None if self.moving is None else self.moving[keep])
+
+
 @dataclass(frozen=True)
 class Obstacles:
     """Circles (centres, radii grown by the body) and wall segments, as arrays (G1, G2)."""
@@ -52,6 +77,8 @@ class Obstacles:
     body_radius_m: float
     #: The map's workspace, when the obstacles come from one.
     workspace: Workspace | None = None
+    #: Per circle, does it move (a layer's, :class:`Layer`); None: nothing moves.
+    moving: np.ndarray | None = None
 
     @classmethod
     def none(cls, body_radius_m: float) -> Obstacles:
@@ -77,15 +104,22 @@ class Obstacles:
         none = cls.none(body_radius_m)
         return none.with_circles(xs, ys, radii)
 
-    def with_circles(self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray) -> Obstacles:
-        """(O2): these obstacles plus circles of ``radii`` at (xs, ys) (the obstacle layer's)."""
+    def with_circles(
+        self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray, moving: np.ndarray | None = None
+    ) -> Obstacles:
+        """(O2): these obstacles plus circles of ``radii`` at (xs, ys) (the obstacle layer's), ``moving``
+        marking those that move."""
         grown = np.asarray(radii, dtype=float) + self.body_radius_m
         if not self.cx.size:  # the common case (scan alone): no copy of the map's circles to make
             cx, cy = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
         else:
             cx, cy = np.concatenate([self.cx, xs]), np.concatenate([self.cy, ys])
             grown = np.concatenate([self.grown, grown])
-        return Obstacles(cx, cy, grown, self.x1, self.y1, self.x2, self.y2, self.body_radius_m, self.workspace)
+        if moving is not None or self.moving is not None:
+            mine = np.zeros(len(self.cx), dtype=bool) if self.moving is None else self.moving
+            more = np.zeros(len(xs), dtype=bool) if moving is None else np.asarray(moving, dtype=bool)
+            moving = np.concatenate([mine, more])
+        return Obstacles(cx, cy, grown, self.x1, self.y1, self.x2, self.y2, self.body_radius_m, self.workspace, moving)
 
     @property
     def count(self) -> int:
@@ -132,8 +166,8 @@ class Obstacles:
         return near
 
 
-#: What a core makes of a placed scan: the obstacle layer's circles (xs, ys, radii).
-ScanCircles = Callable[[PlacedScan], tuple[np.ndarray, np.ndarray, np.ndarray]]
+#: What a core makes of a placed scan: the obstacle layer's circles.
+ScanCircles = Callable[[PlacedScan], Layer]
 
 
 class ObstacleFeed:
@@ -160,7 +194,8 @@ class ObstacleFeed:
         on_map: Callable[[ObstacleMap, bool], None] | None = None,
         explained_by_map_m: float | None = EXPLAINED_BY_MAP_M,
         safety: bool = False,
-        keepout_walls: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+        keepout_walls: Walls | None = None,
+        bounds_are_walls: bool = False,
     ) -> None:
         if source not in OBSTACLE_SOURCES:
             raise ValueError(f"obstacle source {source!r} is not one of {', '.join(OBSTACLE_SOURCES)}")
@@ -170,6 +205,7 @@ class ObstacleFeed:
         self.body_radius_m = body_radius_m
         #: Keep-out zones' edges (:mod:`apfnav.common.zones`): walls of every source, the scan's too.
         self._keepout = keepout_walls
+        self._bounds_are_walls = bounds_are_walls
         self.static = self._with_keepout(Obstacles.none(body_radius_m))
         self.obstacles = self.static
         #: Until the map has come, a feed that wants one has no world to plan in.
@@ -180,7 +216,7 @@ class ObstacleFeed:
         self._scan_circles = scan_circles
         self._explained_m = explained_by_map_m if source == "layered" else None
         self._placer = ScanPlacer(scan_reach_m) if self.wants_scan else None
-        self._layer: tuple[np.ndarray, np.ndarray, np.ndarray] = (_EMPTY, _EMPTY, _EMPTY)
+        self._layer = Layer(_EMPTY, _EMPTY, _EMPTY)
 
     def on_map(self, obstacle_map: ObstacleMap) -> None:
         if not self.wants_map:
@@ -203,19 +239,20 @@ class ObstacleFeed:
             return None
         placed = self._placer.on_odom(odom)
         if placed is not None:
-            xs, ys, radii = self._scan_circles(placed)  # type: ignore[misc]
-            if self._explained_m is not None and self.static.count and len(xs):
-                keep = ~self.static.explains(xs, ys, self._explained_m)
-                xs, ys, radii = xs[keep], ys[keep], radii[keep]
-            self._layer = (xs, ys, radii)
+            layer = self._scan_circles(placed)  # type: ignore[misc]
+            if self._explained_m is not None and self.static.count and len(layer.xs):
+                layer = layer.subset(~self.static.explains(layer.xs, layer.ys, self._explained_m))
+            self._layer = layer
             self._merge()
         return placed
 
     def _with_keepout(self, obstacles: Obstacles) -> Obstacles:
-        if self._keepout is None:
+        """The static layer with the keep-out edges, and (``bounds_are_walls``) the map's workspace edges, as walls."""
+        bounds = workspace_walls(obstacles.workspace) if self._bounds_are_walls else None
+        more = [w for w in (self._keepout, bounds) if w is not None]
+        if not more:
             return obstacles
-        pairs = zip(obstacles.walls, self._keepout, strict=True)
-        x1, y1, x2, y2 = (np.concatenate([mine, more]) for mine, more in pairs)
+        x1, y1, x2, y2 = (np.concatenate(parts) for parts in zip(obstacles.walls, *more, strict=True))
         return replace(obstacles, x1=x1, y1=y1, x2=x2, y2=y2)
 
     def _merge(self) -> None:

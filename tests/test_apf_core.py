@@ -226,3 +226,57 @@ def test_the_smooth_profiles_repulsion_balances_its_pull_at_about_a_fifth_of_a_m
     d = balancing_clearance_m(cfg.k_att * cfg.conic_radius_m, cfg.k_rep, cfg.q_star_m)
     assert cfg.k_rep * (1 / d - 1 / cfg.q_star_m) / d**2 == pytest.approx(20.0, rel=1e-6)
     assert 0.21 < d < 0.22
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-200, 200), st.floats(-200, 200), st.floats(-30, 30), st.floats(-30, 30), st.floats(0.05, 1.0))
+def test_route_hold_keeps_a_share_of_the_pull_and_leaves_the_sideways_push(rep_x, rep_y, att_x, att_y, kappa):
+    """(A8): F·â ≥ κ‖F_att‖ afterwards; only the component along â changes, and only when it was below."""
+    from apfnav.common.field import route_hold
+
+    pull = math.hypot(att_x, att_y)
+    assume(pull > 1e-3)
+    ux, uy = att_x / pull, att_y / pull
+    held_x, held_y = route_hold(rep_x, rep_y, att_x, att_y, kappa)
+    along_before = (att_x + rep_x) * ux + (att_y + rep_y) * uy
+    along = (att_x + held_x) * ux + (att_y + held_y) * uy
+    assert along >= kappa * pull - 1e-9 * (1 + abs(rep_x) + abs(rep_y))
+    assert held_x * -uy + held_y * ux == pytest.approx(
+        rep_x * -uy + rep_y * ux, abs=1e-9 * (1 + abs(rep_x) + abs(rep_y))
+    )
+    if along_before >= kappa * pull:
+        assert (held_x, held_y) == (rep_x, rep_y)
+
+
+def test_towards_a_sub_goal_a_gap_s_balanced_push_is_held_but_a_mover_s_is_not():
+    """Two posts the body fits between: where their push cancels the pull without (A8), a quarter of
+    the pull still drives on towards the sub-goal with it. A mover in the way keeps its whole push."""
+    from apfnav.services.apf.core import smooth_apf_config
+    from apfnav.services.apf.route import Attractor
+
+    cfg = smooth_apf_config()
+    subgoal = Attractor(x=2.0, y=0.0, is_subgoal=True, distance_to_go_m=2.0)
+    posts = Obstacles.of_circles(
+        np.array([0.3, 0.3]), np.array([-0.42, 0.42]), np.array([0.1, 0.1]), cfg.robot_radius_m
+    )
+    unheld = ApfPlanner(msgspec.structs.replace(cfg, route_hold=None))
+    held = ApfPlanner(cfg)
+    for planner in (unheld, held):
+        planner.set_goal(Goal(x=5.0, y=0.0))
+        planner.set_obstacles(posts)
+    lo, hi = -0.4, 0.05  # the pull wins at lo, the posts' push at hi (0.1 m of room each side): a balance between
+    assert unheld.forces(lo, 0.0, subgoal).net[0] > 0.0 > unheld.forces(hi, 0.0, subgoal).net[0]
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if unheld.forces(mid, 0.0, subgoal).net[0] > 0.0 else (lo, mid)
+    assert unheld.forces(lo, 0.0, subgoal).net[0] == pytest.approx(0.0, abs=1e-6)  # a stall without (A8)
+    assert held.forces(lo, 0.0, subgoal).net[0] == pytest.approx(cfg.route_hold * 20.0)
+    assert held.forces(lo, 0.0).net == unheld.forces(lo, 0.0).net  # towards the goal itself nothing is held
+
+    mover = Obstacles.none(cfg.robot_radius_m).with_circles(
+        np.array([0.6]), np.array([0.0]), np.array([0.2]), np.array([True])
+    )
+    for planner in (unheld, held):
+        planner.set_obstacles(mover)
+    assert held.forces(0.0, 0.0, subgoal).net == unheld.forces(0.0, 0.0, subgoal).net
+    assert held.forces(0.0, 0.0, subgoal).net[0] < 0.0  # the mover pushes back harder than the pull

@@ -203,3 +203,56 @@ def test_a_goal_outside_the_mapped_area_is_unreachable_and_says_where_the_area_i
     guide = guide_with_map(ObstacleMap(workspace=WORKSPACE), goal=(7.0, 2.0))
     guide.attractor(1.0, 2.0, 0.0)
     assert guide.mode == "unreachable" and "outside the area the planner maps, x 0.00..5.00" in guide.detail
+
+
+def two_gap_map() -> ObstacleMap:
+    """A wall across the workspace at x = 2.5 with a 0.5 m gap at y = 2 (on the way) and a 1.2 m gap at y = 3.3."""
+    return ObstacleMap(
+        workspace=WORKSPACE,
+        wall_x1=[2.5, 2.5, 2.5],
+        wall_y1=[0.0, 2.25, 3.9],
+        wall_x2=[2.5, 2.5, 2.5],
+        wall_y2=[1.75, 2.7, 4.0],
+    )
+
+
+def crosses_wall_at(route) -> float:
+    """The y at which a route crosses x = 2.5."""
+    k = int(np.argmin(np.abs(route.xs - 2.5)))
+    return float(route.ys[k])
+
+
+def test_a_stall_on_a_route_plans_it_again_round_its_narrowest_stretch_and_without_another_way_it_stands():
+    """(P8): the route takes the near, narrow gap; stalled in front of it, the guide closes it and goes
+    by the wide one. With one gap only there is no other way: the bypass says no and the route stays."""
+    guide = RouteGuide(RouteConfig(cost_weight=0.5), R_B)  # a light margin cost: the short way is the narrow one
+    guide.set_map(two_gap_map())
+    guide.set_goal(4.0, 2.0)
+    guide.attractor(1.8, 2.0, 0.0)
+    assert guide.mode == "route" and abs(crosses_wall_at(guide.route) - 2.0) < 0.05
+    version = guide.version
+    assert guide.bypass(1.9, 2.0)
+    wide = (2.7 + R_B - 0.05, 3.9 - R_B + 0.05)  # the body's centre through the wide gap (a cell either way)
+    assert guide.version == version + 1 and wide[0] <= crosses_wall_at(guide.route) <= wide[1]
+    assert guide.attractor(1.9, 2.0, 1.0).is_subgoal  # the field now pulls towards the wide gap
+    guide.set_goal(4.0, 2.0)  # a new goal forgets the closures: the narrow gap is the way again
+    guide.attractor(1.8, 2.0, 2.0)
+    assert abs(crosses_wall_at(guide.route) - 2.0) < 0.05
+
+    only = guide_with_map(wall_map(0.5), goal=(4.0, 2.0))
+    only.attractor(1.8, 2.0, 0.0)
+    route, version = only.route, only.version
+    assert only.mode == "route" and not only.bypass(1.9, 2.0)
+    assert (only.route, only.version) == (route, version)
+
+
+def test_a_robot_that_drifted_close_to_something_still_has_a_route_out():
+    """The start's free neighbourhood is passable: the robot 0.15 m from a wall (where the body would not fit
+    a route) gets a route to a goal, not 'unreachable'."""
+    obstacle_map = ObstacleMap(workspace=WORKSPACE, wall_x1=[2.5], wall_y1=[0.0], wall_x2=[2.5], wall_y2=[3.0])
+    grid = Grid.from_map(obstacle_map, 0.05)
+    clearance = clearance_m(grid)
+    start = (2.35, 1.0)
+    assert clearance[grid.cell(*start)] < R_B
+    route = plan_route(clearance, grid, start, (4.0, 1.0), R_B, RouteConfig())
+    assert route is not None and route.ys.max() > 3.0  # round the wall's end

@@ -33,12 +33,13 @@ from apfnav.common.field import (
     period_from_stamps,
     point_mass_step,
     repulsive_magnitudes,
+    route_hold,
     subgoal_pull,
     vortex_force,
 )
 from apfnav.common.geometry import circle_clearances, inside_circles
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, Workspace
-from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
+from apfnav.common.obstacles import Layer, ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
 from apfnav.common.zones import Zones
@@ -76,6 +77,9 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: Routes (:mod:`apfnav.services.apf.route`): sub-goals out of traps, unreachable goals refused.
     routes: bool = False
     route: RouteConfig = RouteConfig()
+    #: (A8) route hold κ: towards a sub-goal the field keeps at least this fraction of the pull along
+    #: it; None: off (the repulsion may cancel the pull, and a gap the route threads becomes a stall).
+    route_hold: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] | None = None
     #: Scan mode with routes: a return the route's grid has not seen standing still (a mover) counts as a
     #: circle of this radius, so the field keeps that much more room from what moves.
     moving_margin_m: float = 0.2
@@ -104,6 +108,9 @@ SMOOTH_Q_STAR_M = 0.6
 #: :func:`balancing_clearance_m`). Picked by ``apfnav sweep`` over k_rep: 0.25 and 0.35 pass the
 #: suite too, with less margin or slower through narrow_gap from the scan.
 SMOOTH_K_REP = 0.3
+#: (A8) κ: a quarter of the sub-goal's 20 N always drives along the route (`apfnav bench --only worlds`:
+#: 0.25 reaches 90–100 % of solvable forests and circle fields from the map, against 84–89 % without).
+SMOOTH_ROUTE_HOLD = 0.25
 
 
 def balancing_clearance_m(pull_n: float, k_rep: float, q_star_m: float) -> float:
@@ -129,6 +136,7 @@ def smooth_apf_config() -> ApfConfig:
         q_star_m=SMOOTH_Q_STAR_M,
         k_rep=SMOOTH_K_REP,
         routes=True,
+        route_hold=SMOOTH_ROUTE_HOLD,
     )
 
 
@@ -234,7 +242,7 @@ class ApfPlanner:
         if workspace is not None:
             self.route.set_window(workspace)
 
-    def scan_circles(self, placed: PlacedScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def scan_circles(self, placed: PlacedScan) -> Layer:
         """The obstacle layer of one placed scan: its representatives (S4); the route's grid learns the scan,
         and what the grid has not seen standing still (a mover) is kept ``moving_margin_m`` further off.
         A scan that shows the world near the robot changed (S5) restarts the stall window. In a fleet, the
@@ -247,12 +255,14 @@ class ApfPlanner:
             keep = ~inside_circles(xs, ys, robots)
             xs, ys = xs[keep], ys[keep]
         radii = np.zeros(len(xs))
+        moving = None
         if self.route is not None:
             self.route.add_scan(placed.prepared.scan, placed.pose, robots)
-            radii[~self.route.static_at(xs, ys)] = self.config.moving_margin_m
+            moving = ~self.route.static_at(xs, ys)
+            radii[moving] = self.config.moving_margin_m
         if placed.changed:  # (S5): what is near moved; a standstill now is waiting, not a local minimum
             self._stall.restart_window(placed.stamp)
-        return xs, ys, radii
+        return Layer(xs, ys, radii, moving)
 
     def set_goal(self, goal: Goal | None) -> None:
         """Drive to ``goal`` (None: no goal; odometry is left unanswered until one comes)."""
@@ -268,8 +278,8 @@ class ApfPlanner:
                 self.route.set_goal(goal.x, goal.y, self._static.overlap_at(goal.x, goal.y))
 
     # -- field ---------------------------------------------------------------
-    def _in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(A1): (clamped clearance d_i, n_x, n_y) of the obstacles whose d_i < q*.
+    def _in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(A1): (clamped clearance d_i, n_x, n_y, moving_i or None) of the obstacles whose d_i < q*.
 
         One pass of in-place numpy over all N circles (squared distances against
         precomputed squared reaches) selects the few in reach; (G1) is evaluated on those.
@@ -284,13 +294,16 @@ class ApfPlanner:
         np.less(d2, self._reach_sq, out=self._mask)
         idx = np.flatnonzero(self._mask)
         clearance, nx, ny = circle_clearances(dx[idx], dy[idx], obstacles.grown[idx], d2[idx])
+        moving = None if obstacles.moving is None else obstacles.moving[idx]
         if obstacles.x1.size:
             wall_clearance, wall_nx, wall_ny = obstacles.wall_clearances(x, y)
             clearance = np.concatenate([clearance, wall_clearance])
             nx, ny = np.concatenate([nx, wall_nx]), np.concatenate([ny, wall_ny])
+            if moving is not None:
+                moving = np.concatenate([moving, np.zeros(len(wall_nx), dtype=bool)])
         d = np.maximum(clearance, self.config.min_clearance_m)
         inside = d < self.config.q_star_m
-        return d[inside], nx[inside], ny[inside]
+        return d[inside], nx[inside], ny[inside], None if moving is None else moving[inside]
 
     def _goal_factor(self, rho: float) -> tuple[float, float]:
         """(f(ρ), f′(ρ)) of (A4); (1, 0) when the remedy is off."""
@@ -304,7 +317,7 @@ class ApfPlanner:
         cfg = self.config
         gx, gy = self._goal_xy()
         rho = math.hypot(x - gx, y - gy)
-        d, _, _ = self._in_reach(x, y)
+        d, _, _, _ = self._in_reach(x, y)
         u_rep = 0.5 * cfg.k_rep * float(np.sum((1.0 / d - 1.0 / cfg.q_star_m) ** 2))
         rc = cfg.conic_radius_m
         u_att = 0.5 * cfg.k_att * rho * rho if rc is None or rho <= rc else cfg.k_att * rc * (rho - 0.5 * rc)  # (A2c)
@@ -328,7 +341,7 @@ class ApfPlanner:
         else:
             f_att = conic_attractive_force(ex, ey, cfg.k_att, cfg.conic_radius_m)
         rep_x = rep_y = 0.0
-        d, nx, ny = self._in_reach(x, y)
+        d, nx, ny, moving = self._in_reach(x, y)
         if d.size:
             f, f_prime = (1.0, 0.0) if subgoal else self._goal_factor(rho)
             mag, slack = repulsive_magnitudes(d, cfg.k_rep, cfg.q_star_m, f)
@@ -342,7 +355,34 @@ class ApfPlanner:
                 vortex_x, vortex_y = vortex_force(mag, nx, ny, ex, ey, cfg.vortex_gain)
                 rep_x += vortex_x
                 rep_y += vortex_y
+            if subgoal and cfg.route_hold is not None:
+                rep_x, rep_y = self._held(rep_x, rep_y, f_att, mag, nx, ny, moving, ex, ey)
         return Forces(attractive=f_att, repulsive=(rep_x, rep_y), net=(f_att[0] + rep_x, f_att[1] + rep_y))
+
+    def _held(
+        self,
+        rep_x: float,
+        rep_y: float,
+        f_att: tuple[float, float],
+        mag: np.ndarray,
+        nx: np.ndarray,
+        ny: np.ndarray,
+        moving: np.ndarray | None,
+        ex: float,
+        ey: float,
+    ) -> tuple[float, float]:
+        """(A8) on what the route knows: the push of what moves ((A3) + (A5) of the moving terms) is
+        left whole, since the route was planned without it."""
+        cfg = self.config
+        if moving is None or not moving.any():
+            return route_hold(rep_x, rep_y, f_att[0], f_att[1], cfg.route_hold)  # type: ignore[arg-type]
+        m_mag, m_nx, m_ny = mag[moving], nx[moving], ny[moving]
+        move_x, move_y = float(np.dot(m_mag, m_nx)), float(np.dot(m_mag, m_ny))
+        if cfg.vortex_gain:
+            vortex_x, vortex_y = vortex_force(m_mag, m_nx, m_ny, ex, ey, cfg.vortex_gain)
+            move_x, move_y = move_x + vortex_x, move_y + vortex_y
+        held_x, held_y = route_hold(rep_x - move_x, rep_y - move_y, f_att[0], f_att[1], cfg.route_hold)  # type: ignore[arg-type]
+        return held_x + move_x, held_y + move_y
 
     def _goal_xy(self) -> tuple[float, float]:
         if self.goal is None:
@@ -382,6 +422,10 @@ class ApfPlanner:
         stalled = cfg.stall_detection and self._stall.update(
             odom.stamp, goal_distance if progress is None else progress
         )
+        if stalled and self.route is not None and self.route.bypass(odom.x, odom.y):
+            self._stall.reset()  # (P8): a wider way round; progress is measured along it afresh
+            self._route_version = self.route.version
+            stalled = False
         unreachable = self.route is not None and self.route.mode == "unreachable"
         if stalled or unreachable or math.hypot(fx, fy) < 1e-12:
             x_des, y_des, theta_des = odom.x, odom.y, odom.theta
@@ -486,7 +530,8 @@ def scan_reach_m(config: ApfConfig, scan_period_s: float = 0.2) -> float:
 def planner_feed(planner: ApfPlanner, source: ObstacleSource, zones: Zones | None = None) -> ObstacleFeed:
     """The planner's obstacles from ``source``: the field repels from the merged layers (O2); with the map,
     routes are planned on its grid (layered: the scans add what the map does not list). Keep-out zones'
-    edges are walls whatever the source."""
+    edges are walls whatever the source; with routes the map's workspace edges are walls too (the sim's
+    bounds, the route grid's border: a route along them is not pushed across; the paper's field has none)."""
     return ObstacleFeed(
         source,
         planner.config.robot_radius_m,
@@ -495,6 +540,7 @@ def planner_feed(planner: ApfPlanner, source: ObstacleSource, zones: Zones | Non
         scan_circles=planner.scan_circles,
         on_map=planner.set_map,
         keepout_walls=zones.keepout_walls() if zones and zones.keepout else None,
+        bounds_are_walls=planner.route is not None,
     )
 
 

@@ -24,6 +24,11 @@ search, about 3 × faster than scikit-image's ``MCP_Geometric`` (Dijkstra) on th
 (P6) Distance to go: the route's length beyond the robot's projection, plus the distance to it
      (what the stall detector measures progress by while a route is engaged: a route may lead
      away from the goal).
+(P8) Bypass: when the field stalls on a route (it cannot pass where the route leads), the cells of the
+     route's narrowest stretch ahead (within ``bypass_slack_m`` of its least clearance, the next
+     look-ahead, widened by two cells, none within ``bypass_keep_m`` of the robot) are closed to it and the
+     route is planned again from the robot: a wider way if there is one. At most ``max_bypasses``
+     times per goal; with no other way the stall stands (and says so).
 (P7) The straight line's check: a line to the goal measured c_line from (x₀, y₀) bounds the line
      from (x, y) by c_line − ‖(x, y) − (x₀, y₀)‖ (every point of one is that near the other), less
      two cells for sampling; while that bound clears the margin the line is not measured again.
@@ -77,6 +82,12 @@ class RouteConfig:
     line_margin_m: float = 0.25
     #: Off the route by more than this: plan again from where the robot is.
     off_route_m: float = 0.6
+    #: (P8) a stalled route's stretch this close to its narrowest clearance is closed, ...
+    bypass_slack_m: float = 0.1
+    #: ... but never within this of the robot (it must be able to leave), ...
+    bypass_keep_m: float = 0.15
+    #: ... this many times per goal at most.
+    max_bypasses: int = 4
 
 
 @dataclass
@@ -278,15 +289,25 @@ def plan_route(
     goal: tuple[float, float],
     robot_radius_m: float,
     config: RouteConfig,
+    closed: np.ndarray | None = None,
 ) -> Route | None:
     """(P3)–(P4): the cheapest route from ``start`` to ``goal``, or None when there is none.
 
     The start and goal cells are made passable (the robot is there; the goal was checked
-    against the obstacles' exact geometry): discretisation alone never refuses them.
+    against the obstacles' exact geometry): discretisation alone never refuses them. ``closed``:
+    cells (P8) has closed to the route.
     """
     cost = route_cost(clearance, robot_radius_m, config)
+    if closed is not None:
+        cost[closed] = np.inf
     si, sj = grid.cell(*start)
     gi, gj = grid.cell(*goal)
+    # The robot is where it is: the free cells round it are a way out even where the body would not fit a
+    # route through them (it drifted close to something), at the dearest finite cost.
+    k = max(1, math.ceil(config.bypass_keep_m / grid.resolution_m))
+    rows, cols = slice(max(0, si - k), si + k + 1), slice(max(0, sj - k), sj + k + 1)
+    near = cost[rows, cols]
+    near[np.isinf(near) & (clearance[rows, cols] > 0.0)] = 1.0 + config.cost_weight
     cost[si, sj] = max(1.0, float(cost[si, sj])) if math.isfinite(cost[si, sj]) else 1.0
     cost[gi, gj] = max(1.0, float(cost[gi, gj])) if math.isfinite(cost[gi, gj]) else 1.0
     path = _libraries()[1].astar_path(cost, (si, sj), (gi, gj), allow_diagonal=True)
@@ -380,6 +401,9 @@ class RouteGuide:
         self._line_from: tuple[float, float, float] | None = None
         #: Keep-out zones' edges (x1, y1, x2, y2): walls of every grid, a scan grid's static layer.
         self.keepout: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: (P8) the cells closed to this goal's routes (None: none), and how many bypasses it has had.
+        self._closed: np.ndarray | None = None
+        self._bypasses = 0
 
     # -- inputs ------------------------------------------------------------------
     def set_map(self, obstacle_map: ObstacleMap, *, learn_from_scans: bool = False) -> None:
@@ -428,6 +452,7 @@ class RouteGuide:
         self.goal_overlap_m = overlap_m
         self.mode, self.detail, self.route = "direct", "", None
         self._progress = 0
+        self._closed, self._bypasses = None, 0
         self.version += 1
 
     def reset(self) -> None:
@@ -480,6 +505,39 @@ class RouteGuide:
             return self._engage(x, y, stamp, direct)
         return self._subgoal(x, y, nearest)
 
+    def bypass(self, x: float, y: float) -> bool:
+        """(P8): the field stalled at (x, y) on the route; True when a route round its narrowest stretch
+        ahead was found (and is now the route), False when there is none or the bypasses are spent."""
+        route, grid, clearance, cfg = self.route, self.grid, self._clearance, self.config
+        if self.mode != "route" or route is None or grid is None or clearance is None or self.goal is None:
+            return False
+        if self._bypasses >= cfg.max_bypasses:
+            return False
+        self._advance(x, y)
+        along = route.along_m
+        ahead = (along > self._along_m) & (along <= self._along_m + cfg.lookahead_m)
+        ahead[-1] = False  # the goal itself is never closed
+        rows, cols, inside = grid.cells(route.xs[ahead], route.ys[ahead])
+        rows, cols = rows[inside], cols[inside]
+        if not rows.size:
+            return False
+        c = clearance[rows, cols]
+        narrow = c <= float(np.min(c)) + cfg.bypass_slack_m
+        stretch = np.zeros(grid.shape, dtype=bool)
+        stretch[rows[narrow], cols[narrow]] = True
+        stretch = _libraries()[0].binary_dilation(stretch, iterations=2)
+        keep = math.ceil(cfg.bypass_keep_m / grid.resolution_m)
+        ri, rj = grid.cell(x, y)
+        stretch[max(0, ri - keep) : ri + keep + 1, max(0, rj - keep) : rj + keep + 1] = False
+        closed = stretch if self._closed is None or self._closed.shape != grid.shape else self._closed | stretch
+        new = plan_route(clearance, grid, (x, y), self.goal, self.robot_radius_m, cfg, closed)
+        if new is None:
+            return False
+        self._closed, self._bypasses = closed, self._bypasses + 1
+        self.route, self._progress = new, 0
+        self.version += 1
+        return True
+
     def _line_clear(self, clearance: np.ndarray, x: float, y: float) -> bool:
         """The straight line to the goal keeps the line margin, or as much as its ends have (a goal by a wall)."""
         assert self.grid is not None and self.goal is not None
@@ -499,7 +557,11 @@ class RouteGuide:
 
     def _engage(self, x: float, y: float, stamp: float, direct: Attractor) -> Attractor:
         assert self.grid is not None and self._clearance is not None and self.goal is not None
-        route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
+        closed = self._closed if self._closed is not None and self._closed.shape == self.grid.shape else None
+        route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config, closed)
+        if route is None and closed is not None:  # (P8)'s closures are a preference: the way they shut is a way
+            self._closed = None
+            route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
         if route is None:
             # From the scan too at once: its grid holds only what stood still for four scans (a mover does not).
             width = 2.0 * self.robot_radius_m

@@ -36,7 +36,7 @@ from apfnav.common.episode import AnswerCache, StampOrder, remember
 from apfnav.common.field import at_rest, check_goal, heading_error, period_from_stamps
 from apfnav.common.geometry import approaching_bounds, arc_step, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState
-from apfnav.common.obstacles import ObstacleFeed, Obstacles, ObstacleSource
+from apfnav.common.obstacles import Layer, ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
 from apfnav.common.zones import SPEED_ZONE_REACH_M, Zones
@@ -250,9 +250,9 @@ class CollisionMonitor:
         return approaching_bounds(x, y, ux, uy, obstacles.workspace, self.robot_radius_m, self.stop_distance_m)
 
 
-def monitor_scan_circles(placed: PlacedScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def monitor_scan_circles(placed: PlacedScan) -> Layer:
     """The monitor's obstacle layer: every return near the body, as a point (radius 0)."""
-    return placed.xs, placed.ys, np.zeros(len(placed.xs))
+    return Layer(placed.xs, placed.ys, np.zeros(len(placed.xs)))
 
 
 class Controller:

@@ -224,9 +224,11 @@ def test_navigate_to_pose_feedback_result_cancel_and_goal_pose_from_a_client_wri
     distances = [f.distance_remaining for f in feedback]
     rate = (len(times) - 1) / (times[-1] - times[0])
     assert rate >= 2.0 and distances[0] > 1.5 and distances[-1] < 0.1
-    # Straight-line until the planner's first route (around the pillar) comes, along it from then on.
+    # Straight-line until the planner's first route (around the pillar) comes, along it from then on: one
+    # rise at most, when the route replaces the line (however many feedbacks went before it).
     rises = [i for i, (a, b) in enumerate(zip(distances, distances[1:], strict=False)) if b > a + 0.01]
-    assert rises in ([], [0]), distances
+    assert len(rises) <= 1, distances
+    assert all(d <= 1.7 + 1e-6 for d in distances[: rises[0] + 1] if rises), distances
     final = drive.odoms[-1]
     assert math.hypot(final.x - 1.7, final.y) <= 0.05
     # The result goes before the status (rclcpp_action's order), on another key.

@@ -55,10 +55,10 @@ def test_scenarios_that_need_no_remedy_are_reached_by_the_plain_field(env, name)
 def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path, name, mode):
     """One scenario per obstacle source (from the scan with the lidar's noise on, too): the processes over
     Zenoh give the in-process loop's summary, so its envelopes (every scenario, every mode) are theirs."""
-    _, first, _ = run_launcher(env, name, "--lockstep", "--obstacles", mode, "--summary", str(tmp_path / "a.json"))
+    _, first, errors = run_launcher(env, name, "--lockstep", "--obstacles", mode, "--summary", str(tmp_path / "a.json"))
     _, second, _ = run_launcher(env, name, "--lockstep", "--obstacles", mode)
     reference = run_in_process(load_scenario(name), GraphSettings(obstacles=mode))
-    assert first.outcome == "reached"
+    assert first.outcome == "reached", (first.detail, errors[-3000:])
     assert motion_of(first) == motion_of(second)
     assert motion_of(first) == motion_of(reference)
     assert summary_from_json((tmp_path / "a.json").read_bytes()) == first
