@@ -13,7 +13,8 @@ e = p − g, ρ = ‖e‖, and the clearance d_i and normal n_i of (G1)/(G2) in
      (from U_rep,i = ½ k_rep (1/d_i − 1/q*)²)
 (A4) Ge–Cui factor f(ρ) = min(1, ρ/ρ_ref)^n on U_rep, adding the pull
      F_gc = −½ k_rep Σ(1/d_i − 1/q*)² f′(ρ) e/ρ
-(A5) goal-side vortex λ ‖F_rep,i‖ s_i R₉₀ n_i, s_i = ±1 so the tangent points towards the goal
+(A5) goal-side vortex λ ‖F_rep,i‖ s_i R₉₀ n_i, s_i = ±1 so the tangent points towards the goal (smooth
+     profile: s_i = 0 for an obstacle right behind, where no side is nearer the goal)
 (A6) φ_des = atan2(F_y, F_x)
 (A7) point-mass step (paper eqs. 21–27, corrected): V = |v| F/‖F‖ + (F/m) τ, ‖V‖ ≤ v_cap,
      p_des = p + V τ
@@ -82,11 +83,32 @@ def goal_factor_pull(slack: np.ndarray, factor_slope: float, rho_m: float, k_rep
     return 0.5 * k_rep * float(np.dot(slack, slack)) * factor_slope / rho_m
 
 
+#: (A5), smooth profile: a tangent this square to the way (|t · ĝ| below it) behind the robot has no side.
+VORTEX_TIE = 0.05
+
+
 def vortex_force(
-    magnitudes: np.ndarray, nx: np.ndarray, ny: np.ndarray, ex: float, ey: float, gain: float
+    magnitudes: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    ex: float,
+    ey: float,
+    gain: float,
+    ahead_only: bool | np.ndarray = False,
 ) -> tuple[float, float]:
-    """(A5): Σ λ ‖F_rep,i‖ t_i with t_i = s_i (−n_y, n_x), s_i = sign(t_i · (g − p)), ties → +1 (CCW)."""
+    """(A5): Σ λ ‖F_rep,i‖ t_i with t_i = s_i (−n_y, n_x), s_i = sign(t_i · (g − p)), ties → +1 (CCW).
+
+    ``ahead_only`` (the smooth profile; an array: for the terms it marks): no vortex from an obstacle right
+    behind the robot (n_i · ĝ > 0 and |t_i · ĝ| < 0.05, ĝ the unit way to the goal): there a vortex has no
+    side to choose (both tangents are square to the way) and its sign flips at each step; ahead, the tie is
+    the saddle it exists to break.
+    """
     side = np.where(-ny * -ex + nx * -ey >= 0.0, 1.0, -1.0)
+    if np.any(ahead_only):
+        rho = math.hypot(ex, ey)
+        if rho > 0.0:
+            behind = (nx * -ex + ny * -ey > 0.0) & (np.abs(-ny * -ex + nx * -ey) < VORTEX_TIE * rho) & ahead_only
+            side = np.where(behind, 0.0, side)
     weight = gain * magnitudes * side
     return float(np.dot(weight, -ny)), float(np.dot(weight, nx))
 

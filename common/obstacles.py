@@ -52,15 +52,27 @@ def workspace_walls(workspace: Workspace | None) -> Walls | None:
 
 
 class Layer(NamedTuple):
-    """An obstacle layer's circles: centres, radii (not grown), and which of them move (None: none)."""
+    """An obstacle layer: circles (centres, radii not grown, which of them move; None: none), and (S4p)
+    polylines as wall segments with a group per segment (one term per group: its nearest point)."""
 
     xs: np.ndarray
     ys: np.ndarray
     radii: np.ndarray
     moving: np.ndarray | None = None
+    segments: Walls | None = None
+    groups: np.ndarray | None = None
 
-    def subset(self, keep: np.ndarray) -> Layer:
-        return Layer(self.xs[keep], self.ys[keep], self.radii[keep], None if self.moving is None else self.moving[keep])
+    def unexplained(self, static: Obstacles, within_m: float) -> Layer:
+        """(O1): the layer without what ``static`` explains (a segment goes when both its ends are explained)."""
+        keep = ~static.explains(self.xs, self.ys, within_m)
+        moving = None if self.moving is None else self.moving[keep]
+        segments, groups = self.segments, self.groups
+        if segments is not None and len(segments[0]):
+            x1, y1, x2, y2 = segments
+            stay = ~(static.explains(x1, y1, within_m) & static.explains(x2, y2, within_m))
+            segments = (x1[stay], y1[stay], x2[stay], y2[stay])
+            groups = None if groups is None else groups[stay]
+        return Layer(self.xs[keep], self.ys[keep], self.radii[keep], moving, segments, groups)
 
 
 @dataclass(frozen=True)
@@ -79,6 +91,8 @@ class Obstacles:
     workspace: Workspace | None = None
     #: Per circle, does it move (a layer's, :class:`Layer`); None: nothing moves.
     moving: np.ndarray | None = None
+    #: Per wall, its group: walls of one group are one term, at the nearest of them (S4p); None: each its own.
+    wall_group: np.ndarray | None = None
 
     @classmethod
     def none(cls, body_radius_m: float) -> Obstacles:
@@ -102,13 +116,11 @@ class Obstacles:
     @classmethod
     def of_circles(cls, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray, body_radius_m: float) -> Obstacles:
         none = cls.none(body_radius_m)
-        return none.with_circles(xs, ys, radii)
+        return none.with_layer(Layer(xs, ys, radii))
 
-    def with_circles(
-        self, xs: np.ndarray, ys: np.ndarray, radii: np.ndarray, moving: np.ndarray | None = None
-    ) -> Obstacles:
-        """(O2): these obstacles plus circles of ``radii`` at (xs, ys) (the obstacle layer's), ``moving``
-        marking those that move."""
+    def with_layer(self, layer: Layer) -> Obstacles:
+        """(O2): these obstacles plus a layer's circles (``moving`` marking those that move) and grouped segments."""
+        xs, ys, radii, moving = layer.xs, layer.ys, layer.radii, layer.moving
         grown = np.asarray(radii, dtype=float) + self.body_radius_m
         if not self.cx.size:  # the common case (scan alone): no copy of the map's circles to make
             cx, cy = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
@@ -119,7 +131,15 @@ class Obstacles:
             mine = np.zeros(len(self.cx), dtype=bool) if self.moving is None else self.moving
             more = np.zeros(len(xs), dtype=bool) if moving is None else np.asarray(moving, dtype=bool)
             moving = np.concatenate([mine, more])
-        return Obstacles(cx, cy, grown, self.x1, self.y1, self.x2, self.y2, self.body_radius_m, self.workspace, moving)
+        walls, group = self.walls, self.wall_group
+        if layer.segments is not None and len(layer.segments[0]):
+            n = len(self.x1)
+            mine = np.arange(n) if group is None else group
+            first = int(mine.max()) + 1 if n else 0
+            more = np.arange(len(layer.segments[0])) if layer.groups is None else layer.groups
+            walls = tuple(np.concatenate([a, b]) for a, b in zip(walls, layer.segments, strict=True))  # type: ignore[assignment]
+            group = np.concatenate([mine, first + more])
+        return Obstacles(cx, cy, grown, *walls, self.body_radius_m, self.workspace, moving, group)
 
     @property
     def count(self) -> int:
@@ -240,8 +260,8 @@ class ObstacleFeed:
         placed = self._placer.on_odom(odom)
         if placed is not None:
             layer = self._scan_circles(placed)  # type: ignore[misc]
-            if self._explained_m is not None and self.static.count and len(layer.xs):
-                layer = layer.subset(~self.static.explains(layer.xs, layer.ys, self._explained_m))
+            if self._explained_m is not None and self.static.count:
+                layer = layer.unexplained(self.static, self._explained_m)
             self._layer = layer
             self._merge()
         return placed
@@ -256,5 +276,5 @@ class ObstacleFeed:
         return replace(obstacles, x1=x1, y1=y1, x2=x2, y2=y2)
 
     def _merge(self) -> None:
-        self.obstacles = self.static.with_circles(*self._layer)
+        self.obstacles = self.static.with_layer(self._layer)
         self._apply(self.obstacles)

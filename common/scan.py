@@ -15,6 +15,10 @@
      spacing and the noise) the point of its surface nearest the body, so its
      clearance and normal are the map's (G1)/(G2): one term per object, however
      many beams see it — a pillar seen by 30 beams pushes like the pillar from the map.
+(S4p) The smooth profile keeps each piece whole as well: its returns in beam order as a polyline, one
+     term per piece at the polyline's point nearest the robot *now*. Between scans the robot moves; the
+     nearest point of a fixed polyline slides with it, where the scan-time representative would stay
+     behind and swing its normal by up to atan(5 cm / d) until the next scan snaps it back.
 (S5) The world changed near the robot when at least ``CHANGED_POINTS`` kept returns lie
      more than ``CHANGED_M`` from every return of the scan two before (0.4 s at 5 Hz: a
      mover at 0.2 m/s has moved 8 cm; a static surface's returns differ by the noise,
@@ -91,23 +95,27 @@ def scan_points(
     return ox + r * np.cos(angles), oy + r * np.sin(angles), beam
 
 
-def _piece_minima(d: np.ndarray, lo: int, hi: int, prominence_m: float, out: list[int]) -> None:
-    """(S3)/(S4) on d[lo:hi]: its nearest return, then the same on what lies beyond a prominent fall."""
+def _piece_minima(d: np.ndarray, lo: int, hi: int, prominence_m: float, out: list[tuple[int, int, int]]) -> None:
+    """(S3)/(S4) on d[lo:hi]: its nearest return and the piece it is nearest on, (i, start, end); then the same
+    on what lies beyond a prominent fall."""
     if hi <= lo:
         return
     i = lo + int(np.argmin(d[lo:hi]))
-    out.append(i)
+    start, end = lo, hi
     right = d[i:hi]
     fall = np.flatnonzero(np.maximum.accumulate(right) - right > prominence_m)
     if fall.size:
-        _piece_minima(d, i + int(fall[0]), hi, prominence_m, out)
+        end = i + int(fall[0])
+        _piece_minima(d, end, hi, prominence_m, out)
     left = d[lo : i + 1][::-1]
     fall = np.flatnonzero(np.maximum.accumulate(left) - left > prominence_m)
     if fall.size:
-        _piece_minima(d, lo, i - int(fall[0]) + 1, prominence_m, out)
+        start = i - int(fall[0]) + 1
+        _piece_minima(d, lo, start, prominence_m, out)
+    out.append((i, start, end))
 
 
-def representatives(
+def object_pieces(
     xs: np.ndarray,
     ys: np.ndarray,
     beam: np.ndarray,
@@ -116,11 +124,13 @@ def representatives(
     y: float,
     gap_m: float = GAP_M,
     prominence_m: float = PROMINENCE_M,
-) -> np.ndarray:
-    """(S3)/(S4): indices of the one nearest return of each object piece, for kept returns in beam order."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S3)/(S4)/(S4p) for kept returns in beam order: (the nearest return of each piece, every piece's returns
+    in beam order concatenated, where each piece starts in that), pieces in the order of their nearest return."""
     n = len(xs)
     if n == 0:
-        return np.empty(0, dtype=np.int64)
+        empty = np.empty(0, dtype=np.int64)
+        return empty, empty, empty
     d = np.hypot(xs - x, ys - y)
     # Break after i when return i + 1 (cyclically) is not the next beam or lies too far from i.
     step = np.diff(beam, append=beam[0] + beams)
@@ -130,10 +140,14 @@ def representatives(
     order = np.concatenate([np.arange(first, n), np.arange(first)])
     bounds = sorted({0, n, *((breaks - first) % n + 1).tolist()})
     d = d[order]
-    chosen: list[int] = []
+    found: list[tuple[int, int, int]] = []
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
-        _piece_minima(d, lo, hi, prominence_m, chosen)
-    return order[np.array(sorted(chosen), dtype=np.int64)]
+        _piece_minima(d, lo, hi, prominence_m, found)
+    found.sort()
+    nearest = order[np.array([i for i, _, _ in found], dtype=np.int64)]
+    points = order[np.concatenate([np.arange(start, end) for _, start, end in found])]
+    starts = np.cumsum([0] + [end - start for _, start, end in found[:-1]]).astype(np.int64)
+    return nearest, points, starts
 
 
 #: (S5) compares against the returns of an earlier scan out to this much beyond the reach, m
@@ -159,6 +173,9 @@ class PreparedScan:
     rep_ys: np.ndarray
     #: The scan itself (the route's grid takes every beam, not only those in reach).
     scan: LaserScan
+    #: (S4p) every piece's returns (indices into xs, ys) in beam order, concatenated; where each piece starts.
+    piece_points: np.ndarray
+    piece_starts: np.ndarray
 
 
 def prepare_scan(scan: LaserScan, reach_m: float) -> PreparedScan:
@@ -168,9 +185,9 @@ def prepare_scan(scan: LaserScan, reach_m: float) -> PreparedScan:
     wide = distance <= reach_m + WIDE_MARGIN_M
     keep = distance <= reach_m
     kept_xs, kept_ys = xs[keep], ys[keep]
-    chosen = representatives(kept_xs, kept_ys, beam[keep], len(scan.ranges_m), 0.0, 0.0)
+    chosen, points, starts = object_pieces(kept_xs, kept_ys, beam[keep], len(scan.ranges_m), 0.0, 0.0)
     return PreparedScan(
-        scan.stamp, kept_xs, kept_ys, chosen, xs[wide], ys[wide], kept_xs[chosen], kept_ys[chosen], scan
+        scan.stamp, kept_xs, kept_ys, chosen, xs[wide], ys[wide], kept_xs[chosen], kept_ys[chosen], scan, points, starts
     )
 
 
@@ -217,6 +234,12 @@ class PlacedScan:
         if self._representatives is None:
             self._representatives = _to_world(self.prepared.rep_xs, self.prepared.rep_ys, self.pose)
         return self._representatives
+
+    def pieces_world(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(S4p): every piece's returns in the world, in beam order, concatenated, and where each starts."""
+        xs, ys = self._kept_world()
+        points = self.prepared.piece_points
+        return xs[points], ys[points], self.prepared.piece_starts
 
     def wide_world(self) -> tuple[np.ndarray, np.ndarray]:
         """The returns out to the reach plus the margin, in the world."""

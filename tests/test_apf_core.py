@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from apfnav.common.field import period_from_stamps
 from apfnav.common.messages import Goal, Odometry
-from apfnav.common.obstacles import Obstacles
+from apfnav.common.obstacles import Layer, Obstacles
 from apfnav.services.apf.core import ApfConfig, ApfPlanner, StallDetector
 
 GOAL = Goal(x=4.0, y=4.5)
@@ -273,8 +273,8 @@ def test_towards_a_sub_goal_a_gap_s_balanced_push_is_held_but_a_mover_s_is_not()
     assert held.forces(lo, 0.0, subgoal).net[0] == pytest.approx(cfg.route_hold * 20.0)
     assert held.forces(lo, 0.0).net == unheld.forces(lo, 0.0).net  # towards the goal itself nothing is held
 
-    mover = Obstacles.none(cfg.robot_radius_m).with_circles(
-        np.array([0.6]), np.array([0.0]), np.array([0.2]), np.array([True])
+    mover = Obstacles.none(cfg.robot_radius_m).with_layer(
+        Layer(np.array([0.6]), np.array([0.0]), np.array([0.2]), np.array([True]))
     )
     for planner in (unheld, held):
         planner.set_obstacles(mover)

@@ -243,3 +243,76 @@ def test_a_mover_moves_at_its_speed_and_bounces_off_the_bounds():
     assert [float(v[0]) for v in way.positions(2.0)] == pytest.approx([2.0, 1.0])
     assert [float(v[0]) for v in way.positions(5.0)] == pytest.approx([3.0, 1.5])  # 2.5 m along the path
     assert [float(v[0]) for v in way.positions(7.0)] == pytest.approx([3.0, 1.5])  # back again
+
+
+def smooth_scan_planner(scenario: Scenario) -> ApfPlanner:
+    """The smooth profile's field without routes: every piece counts as standing still."""
+    from apfnav.services.apf.core import smooth_apf_config
+
+    config = msgspec.structs.replace(smooth_apf_config(), routes=False, robot_radius_m=scenario.robot_radius)
+    planner = ApfPlanner(config)
+    planner.set_goal(scenario.goal_message())
+    return planner
+
+
+def noiseless_scan(scenario: Scenario, x: float, y: float, theta: float, stamp: float = 0.0):
+    from apfnav.services.apf.core import scan_reach_m, smooth_apf_config
+
+    model = LidarModel(scenario, msgspec.structs.replace(scenario.lidar, noise_std_m=0.0))
+    pose = Odometry(stamp=stamp, x=x, y=y, theta=theta)
+    return place_scan(model.scan(stamp, x, y, theta), pose, scan_reach_m(smooth_apf_config()))
+
+
+def test_every_kept_return_is_in_one_piece_and_each_piece_s_nearest_is_its_representative():
+    """(S3)/(S4)/(S4p) on a scan of the corridor: the pieces cover the kept returns once, in beam order."""
+    prepared = noiseless_scan(load_scenario("corridor_walls"), 3.0, 1.25, 0.0).prepared
+    points, starts, nearest = prepared.piece_points, prepared.piece_starts, prepared.representatives
+    assert len(starts) == len(nearest) >= 2
+    assert sorted(points.tolist()) == list(range(len(prepared.xs)))
+    distance = np.hypot(prepared.xs, prepared.ys)
+    for j, (lo, hi) in enumerate(zip(starts, [*starts[1:], len(points)], strict=True)):
+        piece = points[lo:hi]
+        assert nearest[j] in piece and distance[nearest[j]] == distance[piece].min()
+        beams = (piece - piece[0]) % len(prepared.xs)
+        assert np.all(np.diff(beams) == 1)  # consecutive returns
+
+
+def test_between_scans_a_wall_s_push_follows_the_robot_as_the_map_s_does():
+    """(S4p): 5 cm on from where the scan was taken, a wall's term is still square to the wall (the map's);
+    one point at the scan-time nearest return would have swung its push by atan(5 cm / d)."""
+    scenario = load_scenario("corridor_walls")
+    by_map = smooth_scan_planner(scenario)
+    by_map.set_obstacle_map(scenario.obstacle_map())
+    x, y = 3.0, 1.25
+    placed = noiseless_scan(scenario, x, y, 0.0)
+    pieces, points = smooth_scan_planner(scenario), smooth_scan_planner(scenario)
+    for planner, on in ((pieces, True), (points, False)):
+        planner.config = msgspec.structs.replace(planner.config, scan_pieces=on)
+        planner.set_obstacles(Obstacles.none(scenario.robot_radius).with_layer(planner.scan_circles(placed)))
+    f_map = by_map.forces(x + 0.05, y).repulsive
+    f_pieces, f_points = pieces.forces(x + 0.05, y).repulsive, points.forces(x + 0.05, y).repulsive
+    assert math.hypot(f_pieces[0] - f_map[0], f_pieces[1] - f_map[1]) <= 0.05 * math.hypot(*f_map)
+    assert math.hypot(f_points[0] - f_map[0], f_points[1] - f_map[1]) > 2 * math.hypot(
+        f_pieces[0] - f_map[0], f_pieces[1] - f_map[1]
+    )
+
+
+def test_a_new_scan_s_layer_takes_over_linearly_over_one_scan_period():
+    """(S6): at the k-th step after a new layer the push is (1 − w) old + w new with w = k τ / 0.2 s, then the
+    new layer's alone; the step a layer comes, the field has moved a tenth of the way."""
+    from apfnav.common.messages import Goal
+
+    scenario = load_scenario("paper_obstacle")
+    planner = smooth_scan_planner(scenario)
+    first = noiseless_scan(scenario, 2.0, 2.0, 0.0)
+    second = noiseless_scan(msgspec.structs.replace(scenario, obstacles=[]), 2.0, 2.0, 0.0)  # the pillar gone
+    planner.set_goal(Goal(x=scenario.goal.x, y=scenario.goal.y))
+    planner.set_obstacles(Obstacles.none(scenario.robot_radius).with_layer(planner.scan_circles(first)))
+    odom = Odometry(stamp=0.0, x=2.0, y=2.0, theta=0.0)
+    old = planner.step(odom)
+    planner.set_obstacles(Obstacles.none(scenario.robot_radius).with_layer(planner.scan_circles(second)))
+    assert math.hypot(old.f_rep_x, old.f_rep_y) > 1.0
+    for k in range(1, 13):
+        now = planner.step(Odometry(stamp=0.02 * k, x=2.0, y=2.0, theta=0.0))
+        w = min(1.0, k * 0.02 / 0.2)
+        assert (now.f_rep_x, now.f_rep_y) == pytest.approx(((1 - w) * old.f_rep_x, (1 - w) * old.f_rep_y), abs=1e-9)

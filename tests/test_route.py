@@ -256,3 +256,16 @@ def test_a_robot_that_drifted_close_to_something_still_has_a_route_out():
     assert clearance[grid.cell(*start)] < R_B
     route = plan_route(clearance, grid, start, (4.0, 1.0), R_B, RouteConfig())
     assert route is not None and route.ys.max() > 3.0  # round the wall's end
+
+
+def test_a_surface_first_seen_stands_still_but_one_in_space_seen_empty_is_a_mover():
+    """What the scan grid has not seen standing still is a mover only where beams had seen empty space: a wall
+    coming into view is not inflated for its first scans; a thing walking into seen-empty space is."""
+    guide = RouteGuide(RouteConfig(), R_B)
+    guide.set_window(WORKSPACE)
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    guide.add_scan(scan_of_wall_at(2.0), pose)  # first sight of a wall 2 m ahead (x = 3.0): nothing known there
+    assert not guide.moving_at(np.array([3.0]), np.array([2.0]))[0]
+    guide.add_scan(scan_of_wall_at(1.5), pose)  # now something 0.5 m nearer, where the beams had passed
+    assert guide.moving_at(np.array([2.5]), np.array([2.0]))[0]
+    assert not guide.static_at(np.array([2.5]), np.array([2.0]))[0]

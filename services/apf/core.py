@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -63,6 +63,12 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal_factor_rho_ref_m: float = 1.0
     #: Goal-side vortex gain λ (A5); 0 turns it off.
     vortex_gain: float = 0.3
+    #: (A5) none from an obstacle right behind the robot (the smooth profile's).
+    vortex_ahead_only: bool = False
+    #: (S4p) a scan's pieces as polylines (the smooth profile's); False: one point per piece (S4).
+    scan_pieces: bool = False
+    #: (S6) a new scan's obstacle layer takes over from the last one over this long, s; None: at once.
+    scan_blend_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     #: τ used when consecutive odom stamps do not give one (first message, restart).
     nominal_period_s: float = 0.02
     #: τ is never taken larger than this many nominal periods (a gap after a restart).
@@ -111,6 +117,8 @@ SMOOTH_K_REP = 0.3
 #: (A8) κ: a quarter of the sub-goal's 20 N always drives along the route (`apfnav bench --only worlds`:
 #: 0.25 reaches 90–100 % of solvable forests and circle fields from the map, against 84–89 % without).
 SMOOTH_ROUTE_HOLD = 0.25
+#: (S6) one LDS-01 period (5 Hz): each scan's layer has fully taken over when the next one comes.
+SMOOTH_SCAN_BLEND_S = 0.2
 
 
 def balancing_clearance_m(pull_n: float, k_rep: float, q_star_m: float) -> float:
@@ -137,6 +145,9 @@ def smooth_apf_config() -> ApfConfig:
         k_rep=SMOOTH_K_REP,
         routes=True,
         route_hold=SMOOTH_ROUTE_HOLD,
+        vortex_ahead_only=True,
+        scan_blend_s=SMOOTH_SCAN_BLEND_S,
+        scan_pieces=True,
     )
 
 
@@ -182,13 +193,117 @@ class StallDetector:
         return self.stalled
 
 
+#: (S4p) each return is averaged with this many neighbours either side along its piece: the range noise
+#: (σ = 1 cm) between returns under a centimetre apart makes a jagged polyline with random normals. One is
+#: enough; more pulls a pillar's arc inwards (`paper_obstacle` from the scan: 0.252 m closest with one,
+#: 0.249 with three; the suite's |dω/dt| and times do not get better past one).
+PIECE_SMOOTHING = 1
+
+
+def smoothed_along(xs: np.ndarray, ys: np.ndarray, piece: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """A moving average of ±``half`` points within each piece (a piece's ends average over what it has)."""
+    if half <= 0 or len(xs) < 2:
+        return xs, ys
+    n = len(xs)
+    sx, sy, count = np.zeros(n), np.zeros(n), np.zeros(n)
+    for shift in range(-half, half + 1):
+        j = np.arange(n) + shift
+        ok = (j >= 0) & (j < n)
+        ok[ok] &= piece[j[ok]] == piece[ok]
+        src = j[ok]
+        sx[ok] += xs[src]
+        sy[ok] += ys[src]
+        count[ok] += 1
+    return sx / count, sy / count
+
+
+def piece_segments(
+    xs: np.ndarray, ys: np.ndarray, starts: np.ndarray, chosen: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """(S4p): the ``chosen`` pieces' polylines (points xs, ys in beam order, piece j from starts[j]) as wall
+    segments between consecutive returns (a one-return piece: a point), with each segment's piece."""
+    piece = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(xs))))
+    xs, ys = smoothed_along(xs, ys, piece, PIECE_SMOOTHING)
+    k = np.flatnonzero(piece[:-1] == piece[1:])
+    singles = starts[np.diff(np.append(starts, len(xs))) == 1]
+    first = np.concatenate([k, singles])
+    last = np.concatenate([k + 1, singles])
+    group = piece[first]
+    take = chosen[group]
+    first, last, group = first[take], last[take], group[take]
+    return (xs[first], ys[first], xs[last], ys[last]), group
+
+
+def nearest_of_each(values: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """The index of the smallest value in each group (groups in ascending order)."""
+    order = np.lexsort((values, groups))
+    sorted_groups = groups[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = sorted_groups[1:] != sorted_groups[:-1]
+    return order[first]
+
+
+class FieldTerms:
+    """One obstacle set as the field sees it: (A1) over its circles and walls, with the scratch buffers that
+    evaluation needs (allocated once per set, so one step allocates nothing but its few terms)."""
+
+    def __init__(self, obstacles: Obstacles, q_star_m: float, min_clearance_m: float) -> None:
+        self.obstacles = obstacles
+        self.q_star_m = q_star_m
+        self.min_clearance_m = min_clearance_m
+        n = len(obstacles.cx)
+        # An obstacle matters when its centre is within grown radius + q*: compared squared, no sqrt over N.
+        self._reach_sq = (obstacles.grown + q_star_m) ** 2
+        self._dx, self._dy, self._d2, self._tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        self._mask = np.empty(n, dtype=bool)
+
+    def in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(A1): (clamped clearance d_i, n_x, n_y, moving_i or None) of the obstacles whose d_i < q*.
+
+        One pass of in-place numpy over all N circles (squared distances against
+        precomputed squared reaches) selects the few in reach; (G1) is evaluated on those.
+        """
+        obstacles = self.obstacles
+        dx, dy, d2 = self._dx, self._dy, self._d2
+        np.subtract(x, obstacles.cx, out=dx)
+        np.subtract(y, obstacles.cy, out=dy)
+        np.multiply(dx, dx, out=d2)
+        np.multiply(dy, dy, out=self._tmp)
+        np.add(d2, self._tmp, out=d2)
+        np.less(d2, self._reach_sq, out=self._mask)
+        idx = np.flatnonzero(self._mask)
+        clearance, nx, ny = circle_clearances(dx[idx], dy[idx], obstacles.grown[idx], d2[idx])
+        moving = None if obstacles.moving is None else obstacles.moving[idx]
+        if obstacles.x1.size:
+            wall_clearance, wall_nx, wall_ny = obstacles.wall_clearances(x, y)
+            if obstacles.wall_group is not None:  # (S4p): one term per group, at its nearest segment
+                pick = nearest_of_each(wall_clearance, obstacles.wall_group)
+                wall_clearance, wall_nx, wall_ny = wall_clearance[pick], wall_nx[pick], wall_ny[pick]
+            clearance = np.concatenate([clearance, wall_clearance])
+            nx, ny = np.concatenate([nx, wall_nx]), np.concatenate([ny, wall_ny])
+            if moving is not None:
+                moving = np.concatenate([moving, np.zeros(len(wall_nx), dtype=bool)])
+        d = np.maximum(clearance, self.min_clearance_m)
+        inside = d < self.q_star_m
+        return d[inside], nx[inside], ny[inside], None if moving is None else moving[inside]
+
+
 class ApfPlanner:
-    """The potential field over a set of circles, and the point-mass step to a desired pose."""
+    """The potential field over a set of circles, and the point-mass step to a desired pose.
+
+    With ``scan_blend_s`` (the smooth profile) a new obstacle layer from a scan takes over from the last one
+    linearly over that long (S6): the repulsion is the blend of both sets' at the robot's position, so it
+    changes continuously between the scan's 5 Hz steps instead of jumping at each.
+    """
 
     def __init__(self, config: ApfConfig | None = None) -> None:
         self.config = config or ApfConfig()
         self.goal: Goal | None = None
         self._static = Obstacles.none(self.config.robot_radius_m)
+        self._layer_changed = False  # set by scan_circles: the next obstacles are a scan's new layer (S6)
+        self._blend = 1.0  # (S6) how far into its scan period this step is, 0..1
+        self._layers: list[FieldTerms] = []  # (S6) the last scan's layer and the one before it
+        self._scan_layer = False  # the obstacles now are a scan's layer
         self.set_obstacles(self._static)
         self._stall = StallDetector(
             self.config.stall_window_s, self.config.stall_progress_m, self.config.goal_tolerance_m
@@ -202,17 +317,17 @@ class ApfPlanner:
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, obstacles: Obstacles) -> None:
-        """The obstacles the field repels from (O2); the buffers one evaluation needs are allocated here."""
+        """The obstacles the field repels from (O2); a new scan's layer (S6) fades in over ``scan_blend_s``."""
+        cfg = self.config
+        self._terms = FieldTerms(obstacles, cfg.q_star_m, cfg.min_clearance_m)
+        if cfg.scan_blend_s and self._layer_changed and self._scan_layer:  # the first scan's has nothing to fade
+            self._layers = [*self._layers[-1:], self._terms]
+        else:
+            self._layers = [self._terms]
+        self._scan_layer = self._layer_changed
+        self._fade_since: float | None = None
+        self._layer_changed = False
         self.obstacles = obstacles
-        n = len(obstacles.cx)
-        # An obstacle matters when its centre is within grown radius + q*: compared squared, no sqrt over N.
-        self._reach_sq = (obstacles.grown + self.config.q_star_m) ** 2
-        if getattr(self, "_mask", None) is None or len(self._mask) != n:  # same count (scan mode): reuse
-            self._dx = np.empty(n)
-            self._dy = np.empty(n)
-            self._d2 = np.empty(n)
-            self._tmp = np.empty(n)
-            self._mask = np.empty(n, dtype=bool)
 
     def set_neighbours(self, neighbours: np.ndarray) -> None:
         """The other robots of a fleet as (x, y, vx, vy, radius) rows, at the time of the next :meth:`step`."""
@@ -250,19 +365,26 @@ class ApfPlanner:
         see each other through their odometry ((F1)–(F3)), and a robot is no part of the map."""
         xs, ys = placed.rep_xs, placed.rep_ys
         robots = None
+        keep = np.ones(len(xs), dtype=bool)
         if self._neighbours.size:  # a fleet's other robots push by (F1)-(F3): their returns are theirs
             robots = np.column_stack([self._neighbours[:, :2], self._neighbours[:, 4] + ROBOT_RETURN_M])
             keep = ~inside_circles(xs, ys, robots)
-            xs, ys = xs[keep], ys[keep]
-        radii = np.zeros(len(xs))
-        moving = None
+        moving = np.zeros(len(xs), dtype=bool)
         if self.route is not None:
             self.route.add_scan(placed.prepared.scan, placed.pose, robots)
-            moving = ~self.route.static_at(xs, ys)
-            radii[moving] = self.config.moving_margin_m
+            moving = self.route.moving_at(xs, ys)
         if placed.changed:  # (S5): what is near moved; a standstill now is waiting, not a local minimum
             self._stall.restart_window(placed.stamp)
-        return Layer(xs, ys, radii, moving)
+        self._layer_changed = True
+        if not self.config.scan_pieces:
+            xs, ys, moving = xs[keep], ys[keep], moving[keep]
+            radii = np.where(moving, self.config.moving_margin_m, 0.0)
+            return Layer(xs, ys, radii, moving if self.route is not None else None)
+        # (S4p): what stands still as its pieces' polylines; a mover stays a circle at its nearest return.
+        circles = keep & moving
+        segments, groups = piece_segments(*placed.pieces_world(), keep & ~moving)
+        radii = np.full(int(circles.sum()), self.config.moving_margin_m)
+        return Layer(xs[circles], ys[circles], radii, np.ones(len(radii), dtype=bool), segments, groups)
 
     def set_goal(self, goal: Goal | None) -> None:
         """Drive to ``goal`` (None: no goal; odometry is left unanswered until one comes)."""
@@ -278,33 +400,6 @@ class ApfPlanner:
                 self.route.set_goal(goal.x, goal.y, self._static.overlap_at(goal.x, goal.y))
 
     # -- field ---------------------------------------------------------------
-    def _in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """(A1): (clamped clearance d_i, n_x, n_y, moving_i or None) of the obstacles whose d_i < q*.
-
-        One pass of in-place numpy over all N circles (squared distances against
-        precomputed squared reaches) selects the few in reach; (G1) is evaluated on those.
-        """
-        obstacles = self.obstacles
-        dx, dy, d2 = self._dx, self._dy, self._d2
-        np.subtract(x, obstacles.cx, out=dx)
-        np.subtract(y, obstacles.cy, out=dy)
-        np.multiply(dx, dx, out=d2)
-        np.multiply(dy, dy, out=self._tmp)
-        np.add(d2, self._tmp, out=d2)
-        np.less(d2, self._reach_sq, out=self._mask)
-        idx = np.flatnonzero(self._mask)
-        clearance, nx, ny = circle_clearances(dx[idx], dy[idx], obstacles.grown[idx], d2[idx])
-        moving = None if obstacles.moving is None else obstacles.moving[idx]
-        if obstacles.x1.size:
-            wall_clearance, wall_nx, wall_ny = obstacles.wall_clearances(x, y)
-            clearance = np.concatenate([clearance, wall_clearance])
-            nx, ny = np.concatenate([nx, wall_nx]), np.concatenate([ny, wall_ny])
-            if moving is not None:
-                moving = np.concatenate([moving, np.zeros(len(wall_nx), dtype=bool)])
-        d = np.maximum(clearance, self.config.min_clearance_m)
-        inside = d < self.config.q_star_m
-        return d[inside], nx[inside], ny[inside], None if moving is None else moving[inside]
-
     def _goal_factor(self, rho: float) -> tuple[float, float]:
         """(f(ρ), f′(ρ)) of (A4); (1, 0) when the remedy is off."""
         cfg = self.config
@@ -317,7 +412,7 @@ class ApfPlanner:
         cfg = self.config
         gx, gy = self._goal_xy()
         rho = math.hypot(x - gx, y - gy)
-        d, _, _, _ = self._in_reach(x, y)
+        d, _, _, _ = self._terms.in_reach(x, y)
         u_rep = 0.5 * cfg.k_rep * float(np.sum((1.0 / d - 1.0 / cfg.q_star_m) ** 2))
         rc = cfg.conic_radius_m
         u_att = 0.5 * cfg.k_att * rho * rho if rc is None or rho <= rc else cfg.k_att * rc * (rho - 0.5 * rc)  # (A2c)
@@ -340,24 +435,64 @@ class ApfPlanner:
             f_att = subgoal_pull(ex, ey, cfg.k_att, cfg.conic_radius_m)
         else:
             f_att = conic_attractive_force(ex, ey, cfg.k_att, cfg.conic_radius_m)
-        rep_x = rep_y = 0.0
-        d, nx, ny, moving = self._in_reach(x, y)
-        if d.size:
-            f, f_prime = (1.0, 0.0) if subgoal else self._goal_factor(rho)
-            mag, slack = repulsive_magnitudes(d, cfg.k_rep, cfg.q_star_m, f)
-            rep_x = float(np.dot(mag, nx))
-            rep_y = float(np.dot(mag, ny))
-            if f_prime and rho > 0.0:
-                pull = goal_factor_pull(slack, f_prime, rho, cfg.k_rep)
-                rep_x -= pull * ex
-                rep_y -= pull * ey
-            if cfg.vortex_gain:
-                vortex_x, vortex_y = vortex_force(mag, nx, ny, ex, ey, cfg.vortex_gain)
-                rep_x += vortex_x
-                rep_y += vortex_y
-            if subgoal and cfg.route_hold is not None:
-                rep_x, rep_y = self._held(rep_x, rep_y, f_att, mag, nx, ny, moving, ex, ey)
+        if len(self._layers) < 2 or self._blend >= 1.0:
+            rep_x, rep_y = self._repulsion(self._terms, x, y, ex, ey, subgoal, f_att)
+        else:  # (S6): what stands still blends from the last scan's layer to this one's; what moves is this one's
+            older, newer = self._layers
+            rep_x, rep_y = self._repulsion(newer, x, y, ex, ey, subgoal, f_att, "moving")
+            w = self._blend
+            for weight, terms in ((1.0 - w, older), (w, newer)):
+                part_x, part_y = self._repulsion(terms, x, y, ex, ey, subgoal, f_att, "static")
+                rep_x, rep_y = rep_x + weight * part_x, rep_y + weight * part_y
         return Forces(attractive=f_att, repulsive=(rep_x, rep_y), net=(f_att[0] + rep_x, f_att[1] + rep_y))
+
+    def _repulsion(
+        self,
+        terms: FieldTerms,
+        x: float,
+        y: float,
+        ex: float,
+        ey: float,
+        subgoal: bool,
+        f_att: tuple[float, float],
+        part: Literal["all", "static", "moving"] = "all",
+    ) -> tuple[float, float]:
+        """(A3)–(A5), and (A8) towards a sub-goal, of one obstacle set at (x, y) (or of its ``part`` that
+        stands still or moves); e = p − attractor."""
+        cfg = self.config
+        d, nx, ny, moving = terms.in_reach(x, y)
+        if part != "all":
+            if moving is None:
+                moving = np.zeros(len(d), dtype=bool)
+            pick = moving if part == "moving" else ~moving
+            d, nx, ny, moving = d[pick], nx[pick], ny[pick], moving[pick]
+        if not d.size:
+            return 0.0, 0.0
+        rho = math.hypot(ex, ey)
+        f, f_prime = (1.0, 0.0) if subgoal else self._goal_factor(rho)
+        mag, slack = repulsive_magnitudes(d, cfg.k_rep, cfg.q_star_m, f)
+        rep_x = float(np.dot(mag, nx))
+        rep_y = float(np.dot(mag, ny))
+        if f_prime and rho > 0.0:
+            pull = goal_factor_pull(slack, f_prime, rho, cfg.k_rep)
+            rep_x -= pull * ex
+            rep_y -= pull * ey
+        if cfg.vortex_gain:
+            ahead_only = cfg.vortex_ahead_only and (True if moving is None else ~moving)
+            vortex_x, vortex_y = vortex_force(mag, nx, ny, ex, ey, cfg.vortex_gain, ahead_only)
+            rep_x += vortex_x
+            rep_y += vortex_y
+        if subgoal and cfg.route_hold is not None:
+            rep_x, rep_y = self._held(rep_x, rep_y, f_att, mag, nx, ny, moving, ex, ey)
+        return rep_x, rep_y
+
+    def _blend_at(self, stamp: float, tau: float) -> float:
+        """(S6): the new layer's weight at ``stamp``: one period's worth at its first step, 1 after ``scan_blend_s``."""
+        if len(self._layers) < 2:
+            return 1.0
+        if self._fade_since is None or stamp < self._fade_since:
+            self._fade_since = stamp - tau
+        return min(1.0, (stamp - self._fade_since) / self.config.scan_blend_s)  # type: ignore[operator]
 
     def _held(
         self,
@@ -408,6 +543,7 @@ class ApfPlanner:
             previous = None
         cfg = self.config
         tau = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, cfg.max_period_factor)
+        self._blend = self._blend_at(odom.stamp, tau)
         gx, gy = self._goal_xy()
         goal_distance = math.hypot(odom.x - gx, odom.y - gy)
         attractor = progress = None

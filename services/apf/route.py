@@ -193,6 +193,8 @@ class ScanGrid(Grid):
 
     def __post_init__(self) -> None:
         self.log_odds = np.zeros(self.shape)
+        #: Cells a beam has passed through: something there now came into space seen empty (a mover).
+        self.seen_free = np.zeros(self.shape, dtype=bool)
         super().__post_init__()
         if self.static is not None:
             self.occupied |= self.static
@@ -230,6 +232,7 @@ class ScanGrid(Grid):
         rows, cols, inside = self.cells(ox + r * np.cos(a), oy + r * np.sin(a))
         flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
         self.log_odds.flat[flat] -= MISS
+        self.seen_free.flat[flat] = True
         near = np.maximum(ranges[hit], scan.range_min_m)
         rows, cols, inside = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
         flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
@@ -444,6 +447,17 @@ class RouteGuide:
                 r, c = np.clip(rows + di, 0, n_rows - 1), np.clip(cols + dj, 0, n_cols - 1)
                 seen |= occupied[r, c]
         return seen & inside
+
+    def moving_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """Per point: is it a mover's? Not seen standing still (:meth:`static_at`), in a cell a beam had seen
+        empty: a surface first seen where nothing was known yet is taken to stand still until it moves."""
+        moving = ~self.static_at(xs, ys)
+        grid = self.grid
+        if isinstance(grid, ScanGrid) and moving.any():
+            rows, cols, inside = grid.cells(np.asarray(xs, float), np.asarray(ys, float))
+            r, c = np.clip(rows, 0, grid.shape[0] - 1), np.clip(cols, 0, grid.shape[1] - 1)
+            moving &= grid.seen_free[r, c] & inside
+        return moving
 
     def set_goal(self, x: float, y: float, overlap_m: float = 0.0) -> None:
         """A new goal; ``overlap_m`` > 0: the map's exact geometry puts the body at the goal into an obstacle."""

@@ -84,7 +84,7 @@ def planner_rows(min_time_s: float) -> list[dict]:
     def place_and_step() -> object:
         # What the odometry handler does on the step after a scan: rotate it into the world, step.
         fresh = place_prepared(prepared, pose)
-        planner.set_obstacles(Obstacles.none(planner.config.robot_radius_m).with_circles(*planner.scan_circles(fresh)))
+        planner.set_obstacles(Obstacles.none(planner.config.robot_radius_m).with_layer(planner.scan_circles(fresh)))
         return planner.step(odometry())
 
     arrival_us = median_call_us(lambda: prepare_scan(scan, reach), min_time_s=min_time_s)
