@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated
 
 import msgspec
 import numpy as np
@@ -204,16 +204,15 @@ def smoothed_along(xs: np.ndarray, ys: np.ndarray, piece: np.ndarray, half: int)
     """A moving average of ±``half`` points within each piece (a piece's ends average over what it has)."""
     if half <= 0 or len(xs) < 2:
         return xs, ys
-    n = len(xs)
-    sx, sy, count = np.zeros(n), np.zeros(n), np.zeros(n)
-    for shift in range(-half, half + 1):
-        j = np.arange(n) + shift
-        ok = (j >= 0) & (j < n)
-        ok[ok] &= piece[j[ok]] == piece[ok]
-        src = j[ok]
-        sx[ok] += xs[src]
-        sy[ok] += ys[src]
-        count[ok] += 1
+    sx, sy, count = xs.copy(), ys.copy(), np.ones(len(xs))
+    for k in range(1, min(half, len(xs) - 1) + 1):
+        same = (piece[k:] == piece[:-k]).astype(float)  # pieces are contiguous: same ends, same piece
+        sx[k:] += same * xs[:-k]
+        sy[k:] += same * ys[:-k]
+        sx[:-k] += same * xs[k:]
+        sy[:-k] += same * ys[k:]
+        count[k:] += same
+        count[:-k] += same
     return sx / count, sy / count
 
 
@@ -243,6 +242,19 @@ def nearest_of_each(values: np.ndarray, groups: np.ndarray) -> np.ndarray:
     return order[first]
 
 
+#: (A1)'s answer: clamped clearances, normals, and which terms move (None: none).
+InReach = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
+
+
+def _part(near: InReach, moving: bool) -> InReach:
+    """The terms in reach that move (``moving``) or stand still."""
+    d, nx, ny, flags = near
+    if flags is None:
+        return near if not moving else (d[:0], nx[:0], ny[:0], None)
+    pick = flags if moving else ~flags
+    return d[pick], nx[pick], ny[pick], flags[pick]
+
+
 class FieldTerms:
     """One obstacle set as the field sees it: (A1) over its circles and walls, with the scratch buffers that
     evaluation needs (allocated once per set, so one step allocates nothing but its few terms)."""
@@ -257,7 +269,7 @@ class FieldTerms:
         self._dx, self._dy, self._d2, self._tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         self._mask = np.empty(n, dtype=bool)
 
-    def in_reach(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    def in_reach(self, x: float, y: float) -> InReach:
         """(A1): (clamped clearance d_i, n_x, n_y, moving_i or None) of the obstacles whose d_i < q*.
 
         One pass of in-place numpy over all N circles (squared distances against
@@ -436,36 +448,25 @@ class ApfPlanner:
         else:
             f_att = conic_attractive_force(ex, ey, cfg.k_att, cfg.conic_radius_m)
         if len(self._layers) < 2 or self._blend >= 1.0:
-            rep_x, rep_y = self._repulsion(self._terms, x, y, ex, ey, subgoal, f_att)
+            rep_x, rep_y = self._repulsion(self._terms.in_reach(x, y), ex, ey, subgoal, f_att)
         else:  # (S6): what stands still blends from the last scan's layer to this one's; what moves is this one's
-            older, newer = self._layers
-            rep_x, rep_y = self._repulsion(newer, x, y, ex, ey, subgoal, f_att, "moving")
+            older, newer = self._layers[0].in_reach(x, y), self._layers[1].in_reach(x, y)
+            rep_x = rep_y = 0.0
+            if newer[3] is not None and newer[3].any():
+                rep_x, rep_y = self._repulsion(_part(newer, True), ex, ey, subgoal, f_att)
             w = self._blend
-            for weight, terms in ((1.0 - w, older), (w, newer)):
-                part_x, part_y = self._repulsion(terms, x, y, ex, ey, subgoal, f_att, "static")
+            for weight, near in ((1.0 - w, older), (w, newer)):
+                part_x, part_y = self._repulsion(_part(near, False), ex, ey, subgoal, f_att)
                 rep_x, rep_y = rep_x + weight * part_x, rep_y + weight * part_y
         return Forces(attractive=f_att, repulsive=(rep_x, rep_y), net=(f_att[0] + rep_x, f_att[1] + rep_y))
 
     def _repulsion(
-        self,
-        terms: FieldTerms,
-        x: float,
-        y: float,
-        ex: float,
-        ey: float,
-        subgoal: bool,
-        f_att: tuple[float, float],
-        part: Literal["all", "static", "moving"] = "all",
+        self, near: InReach, ex: float, ey: float, subgoal: bool, f_att: tuple[float, float]
     ) -> tuple[float, float]:
-        """(A3)–(A5), and (A8) towards a sub-goal, of one obstacle set at (x, y) (or of its ``part`` that
-        stands still or moves); e = p − attractor."""
+        """(A3)–(A5), and (A8) towards a sub-goal, of the terms in reach (:meth:`FieldTerms.in_reach`);
+        e = p − attractor."""
         cfg = self.config
-        d, nx, ny, moving = terms.in_reach(x, y)
-        if part != "all":
-            if moving is None:
-                moving = np.zeros(len(d), dtype=bool)
-            pick = moving if part == "moving" else ~moving
-            d, nx, ny, moving = d[pick], nx[pick], ny[pick], moving[pick]
+        d, nx, ny, moving = near
         if not d.size:
             return 0.0, 0.0
         rho = math.hypot(ex, ey)
