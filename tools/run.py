@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timeout-s",
         type=positive_float,
         metavar="S",
-        help="give up after this many wall seconds (default: from the time limit and speed)",
+        help="give up after this many wall seconds (default: the time limit over the speed, lockstep as 1, + 60)",
     )
     renamed(parser, "--wall-timeout-s", "--timeout-s")
     add_settings_arguments(parser.add_argument_group("graph settings (as sim, apf and lyapunov take them)"), sim=True)
@@ -306,7 +306,9 @@ class Launch:
     def monitor(self, sim: ManagedProcess) -> None:
         """Until the sim exits, another child dies, the wall timeout passes or a signal comes; progress lines."""
         args = self.args
-        speed = 20.0 if args.lockstep else args.speed  # lockstep runs at least this fast
+        # Lockstep waits for every answer, so on a loaded machine it may run slower than real time: it gets
+        # the scenario's time limit in wall seconds (plus the minute every run gets).
+        speed = 1.0 if args.lockstep else args.speed
         wall_timeout = args.timeout_s or self.scenario.time_limit_s / speed + 60.0
         next_line = time.monotonic() + 1.0
         while not self.stop.is_set() and sim.exited() is None:
