@@ -241,11 +241,12 @@ class ObstacleFeed:
     def on_map(self, obstacle_map: ObstacleMap) -> None:
         if not self.wants_map:
             return
-        if obstacle_map != self.map:  # the same map again changes nothing
-            self.map = obstacle_map
-            self.static = self._with_keepout(Obstacles.of_map(obstacle_map, self.body_radius_m))
-            if self._on_map is not None:
-                self._on_map(obstacle_map, self.wants_scan)
+        if obstacle_map == self.map:  # the same map again changes nothing (not even a blend between scans)
+            return
+        self.map = obstacle_map
+        self.static = self._with_keepout(Obstacles.of_map(obstacle_map, self.body_radius_m))
+        if self._on_map is not None:
+            self._on_map(obstacle_map, self.wants_scan)
         self.ready = True
         self._merge()
 

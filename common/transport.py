@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import zenoh
 import zenoh.ext
@@ -125,6 +125,23 @@ class _ZenohRequest:
             query.drop()
 
 
+class SerialPublisher:
+    """A zenoh publisher whose puts are serialised. Handlers run on several Zenoh threads, and a
+    zenoh-python publisher refuses a second put while one is under way ("Already mutably borrowed"),
+    which would lose that message."""
+
+    def __init__(self, publisher: Any) -> None:
+        self._publisher = publisher
+        self._lock = threading.Lock()
+
+    def put(self, payload: bytes, **options: Any) -> None:
+        with self._lock:
+            self._publisher.put(payload, **options)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._publisher, name)
+
+
 class ZenohTransport:
     """:class:`Transport` over one Zenoh session (which it closes)."""
 
@@ -156,7 +173,7 @@ class ZenohTransport:
                 key, express=express, priority=zenoh.Priority.INTERACTIVE_HIGH, congestion_control=congestion
             )
         self._keep(pub)
-        return pub
+        return SerialPublisher(pub)
 
     def subscribe(self, key_expr: str, handler: PayloadHandler) -> None:
         # Called on the network thread that received the sample (not zenoh-python's default of one Python
