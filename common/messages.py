@@ -317,6 +317,9 @@ class RunSummary(msgspec.Struct, tag=True, frozen=True):
     keepout_violations: int = 0
     #: The highest speed while the body centre was inside each speed zone, m/s (0: never inside).
     max_speed_in_zones_mps: list[float] | None = None
+    #: Contacts a mover began with the robot at rest or moving away from it (each counted once): not the
+    #: robot's doing, so they are not ``collisions`` and do not end the run.
+    struck: int = 0
 
 
 def summary_to_builtins(summary: RunSummary) -> dict:

@@ -93,3 +93,34 @@ def test_stamps_are_exact_multiples_of_the_period():
     for _ in range(1000):
         sim.step()
     assert sim.stamp == 1000 * 0.02
+
+
+def _mover_towards_start(robot_v: float) -> WaffleSim:
+    """crossing_mover with one mover walking at 0.3 m/s straight at the robot's start, head on."""
+    scenario = load_scenario("crossing_mover")
+    s = msgspec.structs.replace(scenario.start, x=3.0, theta=0.0)
+    mover = msgspec.structs.replace(
+        scenario.movers[0], x=s.x + 1.0, y=s.y, vx=-0.3, vy=0.0, waypoints=None, speed=None, radius=0.2
+    )
+    scenario = msgspec.structs.replace(scenario, start=s, movers=[mover])
+    sim = WaffleSim(scenario, SimConfig(linear_accel_max_mps2=None))
+    for _ in range(400):
+        sim.accept_command(Twist(stamp=sim.stamp, v=robot_v, omega=0.0))
+        if sim.step().collided:
+            break
+    return sim
+
+
+def test_a_mover_walking_into_a_robot_at_rest_is_struck_not_a_collision():
+    sim = _mover_towards_start(0.0)
+    assert (sim.collisions, sim.struck) == (0, 1)  # one contact, counted once over the steps it lasts
+
+
+def test_a_robot_backing_away_from_a_faster_mover_is_struck_too():
+    sim = _mover_towards_start(-0.1)
+    assert (sim.collisions, sim.struck) == (0, 1)
+
+
+def test_a_robot_driving_into_a_mover_collides():
+    sim = _mover_towards_start(0.2)
+    assert (sim.collisions, sim.struck) == (1, 0)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -106,6 +106,8 @@ class StepResult:
 
     collided: bool
     clearances: Clearances
+    #: A mover walked into the body while it stood or moved away (not the robot's doing): it is held.
+    struck: bool = False
 
 
 @dataclass
@@ -139,6 +141,9 @@ class WaffleSim:
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf
         self.collisions = 0
+        #: Contacts a mover began with the body at rest or moving away, each counted once.
+        self.struck = 0
+        self._struck_now = False
         self.lidar = LidarModel(scenario)
         # The lidar rate in whole sim steps (LDS-01's 5 Hz at 50 Hz: every 10th step).
         self.scan_every_steps = max(1, round(self.config.rate_hz / scenario.lidar.rate_hz))
@@ -222,8 +227,29 @@ class WaffleSim:
         x, y, theta = arc_step(st.x, st.y, st.theta, v, omega, dt)
         return Proposal(x, y, theta, v, omega, self.clearances(x, y, (self.step_index + 1) * dt))
 
-    def commit(self, proposal: Proposal, collided: bool) -> StepResult:
-        """Take the proposed step, or, on contact, stop where the body was (the last free pose)."""
+    def contact(self, proposal: Proposal) -> Literal["collision", "struck"] | None:
+        """What touching ``proposal``'s clearances mean: a collision (the robot moved into something), struck
+        (only movers touch, and the step does not bring the body closer to any of them: at rest or moving
+        away, a mover walked into it, and so on until they part), or None (no contact)."""
+        clearances = proposal.clearances
+        kind = clearances.touched()
+        if kind is None:
+            return None
+        if kind != "a mover" or min(clearances.circles, clearances.walls, clearances.robots, clearances.bounds) < 0.0:
+            return "collision"
+        if self._struck_now:  # a mover passing through a struck body: the same contact until they part
+            return "struck"
+        st = self.state
+        mx, my = self.movers.positions((self.step_index + 1) * self.config.period_s)
+        reach = self.movers.radii + self.scenario.robot_radius
+        touching = np.hypot(proposal.x - mx, proposal.y - my) < reach
+        # Closing on a touching mover's centre (as it stands now) is the robot's doing.
+        closing = (proposal.x - st.x) * (mx - st.x) + (proposal.y - st.y) * (my - st.y) > 1e-12
+        return "collision" if bool(np.any(touching & closing)) else "struck"
+
+    def commit(self, proposal: Proposal, collided: bool, struck: bool = False) -> StepResult:
+        """Take the proposed step, or, on contact, stop where the body was (the last free pose). ``struck``
+        (see :meth:`contact`) is counted on its first step and the step is taken: it closes on nothing."""
         st = self.state
         self.step_index += 1
         if collided:
@@ -231,9 +257,11 @@ class WaffleSim:
             st.v = st.omega = 0.0
             self._last_command = None
         else:
+            self.struck += struck and not self._struck_now
             p = proposal
             st.x, st.y, st.theta, st.v, st.omega = p.x, p.y, p.theta, p.v, p.omega
-        return StepResult(collided=collided, clearances=proposal.clearances)
+        self._struck_now = struck and not collided
+        return StepResult(collided=collided, clearances=proposal.clearances, struck=self._struck_now)
 
     def hold(self) -> None:
         """A period at rest where the body is (a fleet robot whose run is over stays in the world)."""
@@ -243,7 +271,8 @@ class WaffleSim:
     def step(self) -> StepResult:
         """Advance one period under the command in force; a collision stops the robot at contact."""
         proposal = self.propose()
-        return self.commit(proposal, proposal.clearances.touched() is not None)
+        contact = self.contact(proposal)
+        return self.commit(proposal, contact == "collision", contact == "struck")
 
 
 #: The end of a goal, as the run's outcome and detail (a succeeded goal ends the run ``reached``).
@@ -469,6 +498,7 @@ class RunRecorder:
             final_x=st.x,
             final_y=st.y,
             collisions=sim.collisions,
+            struck=sim.struck,
             stalls=self.stalls,
             steps=sim.step_index,
             wall_time_s=round(wall_time_s, 3),

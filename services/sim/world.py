@@ -152,7 +152,8 @@ class WorldSim:
             return
         # Body to body is judged below, against where the others go.
         proposals: dict[str, Proposal] = {name: self.robots[name].propose() for name in running}
-        collided = {name for name, p in proposals.items() if p.clearances.touched() is not None}
+        contacts = {name: self.robots[name].contact(p) for name, p in proposals.items()}
+        collided = {name for name, kind in contacts.items() if kind == "collision"}
         self._robot_contacts(proposals, collided)
         before = {name: replace(self.robots[name].state) for name in running}
         for name in self.names:
@@ -160,7 +161,7 @@ class WorldSim:
             if name not in proposals:
                 sim.hold()
                 continue
-            result = sim.commit(proposals[name], name in collided)
+            result = sim.commit(proposals[name], name in collided, contacts[name] == "struck")
             self.recorders[name].record_step(before[name], sim.state, result, sim.stamp)
         self.step_index += 1
         self._check_end()
@@ -304,6 +305,7 @@ class WorldSim:
             path_length_m=sum(s.path_length_m for s in each),
             min_clearance_m=min(clearances) if clearances else None,
             collisions=sum(s.collisions for s in each),
+            struck=sum(s.struck for s in each),
             stalls=sum(s.stalls for s in each),
             steps=self.step_index,
             loop_latency_us=percentiles_us([v for values in latencies_s.values() for v in values]),
