@@ -29,6 +29,7 @@ from .messages import (
     RoutePlan,
     RunSummary,
     Status,
+    Tracks,
     Twist,
 )
 
@@ -53,6 +54,7 @@ AnyMessage = (
     | CancelResponse
     | NavigationFeedback
     | NavigationResult
+    | Tracks
 )
 
 #: Ordinary messages are ~100-300 bytes; anything far larger is garbage or an attack.
@@ -131,6 +133,7 @@ GOAL = Codec(Goal)
 OBSTACLE_MAP = Codec(ObstacleMap, max_payload_bytes=OBSTACLE_MAP_MAX_PAYLOAD_BYTES)
 SCAN = Codec(LaserScan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 ROUTE = Codec(RoutePlan, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
+TRACKS = Codec(Tracks, max_payload_bytes=SCAN_MAX_PAYLOAD_BYTES)
 STATUS = Codec(Status)
 RUN_SUMMARY = Codec(RunSummary)
 # The navigator's (docs/contract/navigation.md): the requests and replies of its queryables, its puts.
@@ -150,6 +153,7 @@ CODECS_BY_TOPIC: dict[str, Codec] = {
     "obstacles": OBSTACLE_MAP,
     "scan": SCAN,
     "route": ROUTE,
+    "tracks": TRACKS,
     "run/summary": RUN_SUMMARY,
     "navigate/feedback": NAVIGATION_FEEDBACK,
     "navigate/result": NAVIGATION_RESULT,

@@ -61,6 +61,10 @@ class Keys:
         return f"{self.namespace}/route"
 
     @property
+    def tracks(self) -> str:
+        return f"{self.namespace}/tracks"
+
+    @property
     def obstacles(self) -> str:
         return f"{self.namespace}/obstacles"
 

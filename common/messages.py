@@ -204,6 +204,30 @@ class RoutePlan(msgspec.Struct, tag=True, frozen=True):
             raise ValueError("route arrays xs and ys differ in length")
 
 
+Covariance = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+
+
+class TrackedMover(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One tracked mover of :class:`Tracks`: (T1)'s state at the message's stamp, its disc's radius (T0), and
+    the state's 4 × 4 covariance over (x, y, vx, vy), row-major (as ROS's covariance arrays)."""
+
+    id: Count
+    x: Metres
+    y: Metres
+    vx: Speed
+    vy: Speed
+    radius: NonNegative
+    covariance: Annotated[list[Covariance], msgspec.Meta(min_length=16, max_length=16)]
+
+
+class Tracks(msgspec.Struct, tag=True, frozen=True):
+    """The planner's confirmed movers after the scan of ``stamp`` ((T0)–(T4)), put on ``<ns>/tracks`` with
+    every scan it takes (an empty list: nothing moving in range)."""
+
+    stamp: Stamp
+    tracks: Annotated[list[TrackedMover], msgspec.Meta(max_length=10_000)] = []
+
+
 class LaserScan(msgspec.Struct, tag=True, frozen=True):
     """One lidar sweep (``robot/scan``, docs/contract/keys-and-messages.md), taken at the pose of ``stamp``.
 

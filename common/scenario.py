@@ -70,7 +70,9 @@ Speed = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]
 
 
 class Mover(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """A moving circle: constant (vx, vy) reflected at the workspace bounds, or back and forth along waypoints.
+    """A moving circle: constant (vx, vy) reflected at the workspace bounds, back and forth along waypoints,
+    or (``goal`` with a ``speed``) a pedestrian walking to its goal and back, avoiding the other pedestrians
+    by the social-force model (:mod:`apfnav.common.world`, (W3)).
 
     The sim moves it and the lidar sees it; the ObstacleMap never lists it.
     """
@@ -82,6 +84,7 @@ class Mover(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vy: Speed | None = None
     waypoints: list[Waypoint] | None = None
     speed: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] | None = None
+    goal: Waypoint | None = None
 
 
 class Lidar(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -376,14 +379,23 @@ def _segment_distance(x: float, y: float, wall: Wall) -> float:
 def _check_mover(scenario: Scenario, i: int, mover: Mover) -> None:
     at = f"`$.movers[{i}]`"
     by_velocity = mover.vx is not None or mover.vy is not None
-    by_waypoints = mover.waypoints is not None or mover.speed is not None
-    if by_velocity == by_waypoints:
-        which = "both" if by_velocity else "neither"
-        raise ValueError(f"mover {i} needs either vx/vy or waypoints with a speed, not {which} - at {at}")
+    by_goal = mover.goal is not None
+    by_waypoints = mover.waypoints is not None or (mover.speed is not None and not by_goal)
+    if by_velocity + by_waypoints + by_goal != 1:
+        which = "none" if not (by_velocity or by_waypoints or by_goal) else "more than one"
+        raise ValueError(
+            f"mover {i} needs one of vx/vy, waypoints with a speed, or a goal with a speed; it has {which} - at {at}"
+        )
     if by_waypoints and (not mover.waypoints or mover.speed is None):
         raise ValueError(f"mover {i}: waypoints need a speed and at least one point - at {at}")
     ws = scenario.workspace
     r = mover.radius
+    if by_goal and mover.speed is None:
+        raise ValueError(f"mover {i}: a pedestrian's goal needs a speed - at {at}")
+    if mover.goal is not None and not (
+        ws.x_min + r < mover.goal[0] < ws.x_max - r and ws.y_min + r < mover.goal[1] < ws.y_max - r
+    ):
+        raise ValueError(f"mover {i}'s goal does not fit inside the workspace - at {at}")
     if not (ws.x_min + r < mover.x < ws.x_max - r and ws.y_min + r < mover.y < ws.y_max - r):
         raise ValueError(f"mover {i} does not fit inside the workspace at its start - at {at}")
     for j, wall in enumerate(scenario.walls):
@@ -448,11 +460,19 @@ def bundled_scenario_dir() -> Path:
 
 
 def scenario_path(path_or_name: str | Path) -> Path:
-    """The file of a scenario given as a path or a shipped name (not checked to exist)."""
+    """The file of a scenario given as a path or a shipped name (not checked to exist): ``paper_obstacle``,
+    or one beside the suite such as ``next/drift_corridor`` or ``crowds/crowd_cv5``."""
     path = Path(path_or_name)
-    if not path.exists() and path.suffix == "" and str(path_or_name) in bundled_world_names():
-        path = bundled_scenario_dir() / f"{path_or_name}.toml"
+    if not path.exists() and path.suffix == "":
+        shipped = bundled_scenario_dir() / f"{path_or_name}.toml"
+        if shipped.is_file():
+            path = shipped
     return path
+
+
+def crowd_scenario_names() -> list[str]:
+    """apfnav's own crowd scenarios (``crowds/``, beside the suite: issue 23's movers tracked and predicted)."""
+    return sorted(f"crowds/{p.stem}" for p in (bundled_scenario_dir() / "crowds").glob("*.toml"))
 
 
 def load_scenario(path_or_name: str | Path) -> Scenario:

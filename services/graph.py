@@ -150,6 +150,9 @@ class RobotLoop:
             if answer is None:
                 raise RuntimeError("the planner has its map and goal in process: it answers every odometry")
             desired, plan = answer
+            tracks = self.planning.take_tracks()
+            if tracks is not None:
+                self.matcher.on_tracks(tracks)
             command = self.matcher.on_desired(desired)
             assert command is not None  # its odometry came first
         self.navigate(odom, command, plan)
@@ -178,6 +181,7 @@ def run_in_process(
     scan_observer: Callable[[str, LaserScan], None] | None = None,
     route_observer: Callable[[str, RoutePlan], None] | None = None,
     navigation_observer: Callable[[str, Update], None] | None = None,
+    prepare: Callable[[str, RobotLoop], None] | None = None,
 ) -> RunSummary:
     """A world's whole loop in one process, with the lockstep graph's semantics and no transport.
 
@@ -186,7 +190,8 @@ def run_in_process(
     see the others through a :class:`FleetTable` as the planner processes do (their odometry of step
     k − 1, carried forward); then the world steps together. The observers see every robot's messages
     by name (a one-robot scenario's robot is unnamed, ``""``), scans before the step's odometry, and
-    ``navigation_observer`` each navigator's feedback and results.
+    ``navigation_observer`` each navigator's feedback and results. ``prepare`` may change each robot's loop
+    before the first step (the bench tells planners the truth this way).
     """
     settings = settings or GraphSettings()
     sim = WorldSim(world, settings.sim)
@@ -195,6 +200,9 @@ def run_in_process(
         name: RobotLoop.of(member, settings, None if table is None else table.neighbours(name), name)
         for name, member in sim.members.items()
     }
+    if prepare is not None:
+        for name, loop in loops.items():
+            prepare(name, loop)
     if navigation_observer is not None:
         for name, loop in loops.items():
             loop.on_news = lambda update, n=name: navigation_observer(n, update)  # type: ignore[misc]

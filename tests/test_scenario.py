@@ -83,11 +83,14 @@ y2 = 3.0
     ("extra", "message"),
     [
         ("[[walls]]\nx1 = 3.0\ny1 = 3.0\nx2 = 3.0\ny2 = 3.0\n", r"wall 1 has zero length - at `\$.walls\[1\]`"),
-        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\n", r"mover 0 needs either vx/vy or waypoints.*neither"),
+        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\n", r"mover 0 needs one of vx/vy, waypoints.*it has none"),
         (
             "[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\nvx = 0.1\nwaypoints = [[3.0, 4.0]]\nspeed = 0.1\n",
-            r"mover 0 .*both",
+            r"mover 0 .*more than one",
         ),
+        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\nvx = 0.1\ngoal = [3.0, 4.0]\nspeed = 0.1\n", r"more than one"),
+        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\ngoal = [3.0, 4.0]\n", r"a pedestrian's goal needs a speed"),
+        ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\ngoal = [3.0, 40.0]\nspeed = 0.3\n", r"goal does not fit"),
         ("[[movers]]\nx = 2.1\ny = 2.0\nradius = 0.2\nvy = 0.1\n", r"mover 0 starts inside wall 0 - at `\$.movers"),
         ("[[movers]]\nx = 3.0\ny = 3.0\nradius = 0.2\nwaypoints = [[3.0, 4.0]]\n", r"waypoints need a speed"),
         ("[[walls]]\nx1 = 0.5\ny1 = 1.0\nx2 = 1.5\ny2 = 1.0\n", r"start overlaps wall 1"),

@@ -38,10 +38,20 @@ from apfnav.common.field import (
     vortex_force,
 )
 from apfnav.common.geometry import circle_clearances, inside_circles
-from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, RoutePlan, Workspace
+from apfnav.common.messages import (
+    DesiredPose,
+    Goal,
+    LaserScan,
+    ObstacleMap,
+    Odometry,
+    RoutePlan,
+    Tracks,
+    Workspace,
+)
 from apfnav.common.obstacles import Layer, ObstacleFeed, Obstacles, ObstacleSource
-from apfnav.common.scan import PlacedScan
+from apfnav.common.scan import PlacedScan, scan_points
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
+from apfnav.common.tracking import MoverTracks, Returns, TrackerConfig
 from apfnav.common.zones import Zones
 from apfnav.services.apf.route import Attractor, RouteConfig, RouteGuide, window_around
 
@@ -89,6 +99,9 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: Scan mode with routes: a return the route's grid has not seen standing still (a mover) counts as a
     #: circle of this radius, so the field keeps that much more room from what moves.
     moving_margin_m: float = 0.2
+    #: (T0)–(T5), with routes: movers tracked from the scan, repelling from where they are going.
+    track_movers: bool = False
+    tracking: TrackerConfig = TrackerConfig()
     #: Fleets, (F1)–(F3): the other robots push from this far off (bodies' clearance) ...
     neighbour_q_star_m: float = 1.0
     #: ... with this gain ...
@@ -148,6 +161,7 @@ def smooth_apf_config() -> ApfConfig:
         vortex_ahead_only=True,
         scan_blend_s=SMOOTH_SCAN_BLEND_S,
         scan_pieces=True,
+        track_movers=True,
     )
 
 
@@ -326,6 +340,9 @@ class ApfPlanner:
         self._route_version = -1  # the route the stall detector measures progress along
         self._published_version = -1  # the route last handed out by take_route_plan
         self._neighbours = np.empty((0, 5))
+        #: (T0)–(T5): the tracked movers (with routes: their grid tells what moves).
+        self.movers = MoverTracks(self.config.tracking) if self.config.track_movers and self.route else None
+        self._stamp_now = 0.0  # the step's stamp, for (T5)
 
     # -- world ---------------------------------------------------------------
     def set_obstacles(self, obstacles: Obstacles) -> None:
@@ -382,9 +399,17 @@ class ApfPlanner:
             robots = np.column_stack([self._neighbours[:, :2], self._neighbours[:, 4] + ROBOT_RETURN_M])
             keep = ~inside_circles(xs, ys, robots)
         moving = np.zeros(len(xs), dtype=bool)
+        walking = None
+        if self.movers is not None:  # (T0)-(T4), on the grid as the scans before this one left it
+            self._track(placed, robots)
+            # What moves, or may (a track not yet confirmed), is no part of the map (a crowd is not a wall).
+            walking = self.movers.unmapped_discs()
         if self.route is not None:
-            self.route.add_scan(placed.prepared.scan, placed.pose, robots)
+            unmapped = robots if walking is None else walking if robots is None else np.vstack([robots, walking])
+            self.route.add_scan(placed.prepared.scan, placed.pose, unmapped)
             moving = self.route.moving_at(xs, ys)
+        if self.movers is not None:  # a mover a track follows pushes by (T5), not as a circle
+            moving &= ~self.movers.explains(xs, ys, placed.stamp)
         if placed.changed:  # (S5): what is near moved; a standstill now is waiting, not a local minimum
             self._stall.restart_window(placed.stamp)
         self._layer_changed = True
@@ -394,9 +419,20 @@ class ApfPlanner:
             return Layer(xs, ys, radii, moving if self.route is not None else None)
         # (S4p): what stands still as its pieces' polylines; a mover stays a circle at its nearest return.
         circles = keep & moving
-        segments, groups = piece_segments(*placed.pieces_world(), keep & ~moving)
+        tracked = self.movers.explains(xs, ys, placed.stamp) if self.movers is not None else np.zeros(len(xs), bool)
+        segments, groups = piece_segments(*placed.pieces_world(), keep & ~moving & ~tracked)
         radii = np.full(int(circles.sum()), self.config.moving_margin_m)
         return Layer(xs[circles], ys[circles], radii, np.ones(len(radii), dtype=bool), segments, groups)
+
+    def _track(self, placed: PlacedScan, robots: np.ndarray | None) -> None:
+        """(T0)–(T4) on the scan's moving returns out to the tracking range (a fleet's robots left out)."""
+        scan, pose = placed.prepared.scan, placed.pose
+        xs, ys, beam = scan_points(scan, pose.x, pose.y, pose.theta, self.config.tracking.range_m)
+        moving = self.route.moving_at(xs, ys)  # type: ignore[union-attr]
+        if robots is not None:
+            moving &= ~inside_circles(xs, ys, robots)
+        sensor = (pose.x + scan.offset_x_m * math.cos(pose.theta), pose.y + scan.offset_x_m * math.sin(pose.theta))
+        self.movers.observe(placed.stamp, Returns(xs, ys, beam, len(scan.ranges_m), moving, sensor))  # type: ignore[union-attr]
 
     def set_goal(self, goal: Goal | None) -> None:
         """Drive to ``goal`` (None: no goal; odometry is left unanswered until one comes)."""
@@ -458,6 +494,9 @@ class ApfPlanner:
             for weight, near in ((1.0 - w, older), (w, newer)):
                 part_x, part_y = self._repulsion(_part(near, False), ex, ey, subgoal, f_att)
                 rep_x, rep_y = rep_x + weight * part_x, rep_y + weight * part_y
+        if self.movers is not None and len(self.movers.rows):
+            track_x, track_y = self._repulsion(self._tracked_terms(x, y, f_att), ex, ey, subgoal, f_att)
+            rep_x, rep_y = rep_x + track_x, rep_y + track_y
         return Forces(attractive=f_att, repulsive=(rep_x, rep_y), net=(f_att[0] + rep_x, f_att[1] + rep_y))
 
     def _repulsion(
@@ -486,6 +525,17 @@ class ApfPlanner:
         if subgoal and cfg.route_hold is not None:
             rep_x, rep_y = self._held(rep_x, rep_y, f_att, mag, nx, ny, moving, ex, ey)
         return rep_x, rep_y
+
+    def _tracked_terms(self, x: float, y: float, f_att: tuple[float, float]) -> InReach:
+        """(A1) of the tracks by (T5) for the robot at (x, y) going the pull's way at the cruising speed (what
+        it means to do, not what it does: braking for a mover must not make the mover look closer)."""
+        pull = math.hypot(*f_att)
+        cruise = self.config.tracking.cruise_mps / pull if pull > 1e-9 else 0.0
+        stamp, vx, vy = self._stamp_now, cruise * f_att[0], cruise * f_att[1]
+        clearance, nx, ny = self.movers.clearances(stamp, x, y, vx, vy)  # type: ignore[union-attr]
+        d = np.maximum(clearance - self.config.robot_radius_m, self.config.tracking.floor_m)
+        inside = d < self.config.q_star_m
+        return d[inside], nx[inside], ny[inside], np.ones(int(inside.sum()), dtype=bool)
 
     def _blend_at(self, stamp: float, tau: float) -> float:
         """(S6): the new layer's weight at ``stamp``: one period's worth at its first step, 1 after ``scan_blend_s``."""
@@ -541,10 +591,13 @@ class ApfPlanner:
             self._stall.reset()  # sim time starts again at 0: a new episode
             if self.route is not None:
                 self.route.reset()
+            if self.movers is not None:
+                self.movers.reset()
             previous = None
         cfg = self.config
         tau = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, cfg.max_period_factor)
         self._blend = self._blend_at(odom.stamp, tau)
+        self._stamp_now = odom.stamp
         gx, gy = self._goal_xy()
         goal_distance = math.hypot(odom.x - gx, odom.y - gy)
         attractor = progress = None
@@ -728,6 +781,11 @@ class Planning:
         self.feed.on_odom(odom)
         desired = self.planner.step(odom)
         return desired, self.planner.take_route_plan(odom.stamp)
+
+    def take_tracks(self) -> Tracks | None:
+        """The tracked movers of the scan the last odometry placed, once (None: no new scan, or no tracking):
+        what a shell puts on ``<ns>/tracks``, before the desired pose."""
+        return None if self.planner.movers is None else self.planner.movers.take()
 
 
 class PlannerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -42,6 +42,7 @@ class ApfService:
         feed, keys = planning.feed, shell.keys
         self._desired = shell.publisher(keys.desired_pose)
         self._route = shell.publisher(keys.route) if self.planner.route is not None else None
+        self._tracks = shell.publisher(keys.tracks) if self.planner.movers is not None else None
         if feed.wants_map:
             shell.subscribe(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         if feed.wants_scan:
@@ -81,11 +82,14 @@ class ApfService:
                 self.planning.on_goal(target)
                 self._stalled, self._unreachable = False, ""
             answer = self.planning.on_odom(odom)
+            tracks = self.planning.take_tracks()
         if changed:
             self._update_state()
         if answer is None:
             return
         desired, plan = answer
+        if tracks is not None and self._tracks is not None:  # before the desired pose: the monitor acts on both
+            self._tracks.put(tracks)
         self._desired.put(desired)
         self.shell.note_stamp(odom.stamp)
         if plan is not None and self._route is not None:

@@ -35,7 +35,7 @@ import numpy as np
 from apfnav.common.episode import AnswerCache, StampOrder, remember
 from apfnav.common.field import at_rest, check_goal, heading_error, period_from_stamps
 from apfnav.common.geometry import approaching_bounds, arc_step, wrap_angle
-from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Twist, TwistState
+from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Tracks, Twist, TwistState
 from apfnav.common.obstacles import Layer, ObstacleFeed, Obstacles, ObstacleSource
 from apfnav.common.scan import PlacedScan
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
@@ -191,6 +191,23 @@ def sampled_control_law(
 
 #: The collision monitor's default stop zone around the body, m.
 DEFAULT_STOP_DISTANCE_M = 0.05
+#: (M1): a tracked mover the commanded motion would bring into the stop zone within this long is not driven at, s.
+TIME_TO_CONTACT_S = 1.0
+
+
+def time_to_contact(
+    dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray | float, dvy: np.ndarray | float, reach: np.ndarray
+) -> np.ndarray:
+    """(M1): the first t ≥ 0 with ‖Δp + Δv t‖ ≤ reach (0 already within it; inf: never, moving apart)."""
+    a = dvx * dvx + dvy * dvy
+    b = dpx * dvx + dpy * dvy
+    c = dpx * dpx + dpy * dpy - reach * reach
+    disc = b * b - a * c
+    meets = (b < 0.0) & (disc >= 0.0) & (a > 1e-12)
+    t = np.where(meets, (-b - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, 1e-12), np.inf)
+    return np.where(c <= 0.0, 0.0, t)
+
+
 #: The scan's returns this far beyond the stop zone are watched too (the body moves between scans).
 SCAN_MARGIN_M = 0.3
 
@@ -223,12 +240,28 @@ class CollisionMonitor:
         """Returns farther than this from the body's centre cannot be in the stop zone before the next scan."""
         return self.stop_distance_m + self.robot_radius_m + SCAN_MARGIN_M
 
-    def blocks(self, x: float, y: float, theta: float, v: float, others: np.ndarray | None = None) -> bool:
-        """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone;
-        ``others``: (n, 5) rows (x, y, vx, vy, radius) of the fleet's other robots."""
+    def blocks(
+        self,
+        x: float,
+        y: float,
+        theta: float,
+        v: float,
+        others: np.ndarray | None = None,
+        movers: np.ndarray | None = None,
+    ) -> bool:
+        """True when driving at ``v`` along heading ``theta`` approaches something inside the stop zone, or
+        (M1) brings a tracked mover into it sooner than standing still would, within :data:`TIME_TO_CONTACT_S`;
+        ``others``: (n, 5) rows (x, y, vx, vy, radius) of the fleet's other robots, ``movers`` the same of the
+        tracked movers, both where they are now."""
         if v == 0.0 or self.stop_distance_m <= 0.0:
             return False
         ux, uy = math.copysign(1.0, v) * math.cos(theta), math.copysign(1.0, v) * math.sin(theta)
+        if (
+            movers is not None
+            and len(movers)
+            and self._drives_at(x, y, v * math.cos(theta), v * math.sin(theta), movers)
+        ):
+            return True
         if others is not None and len(others):
             dx, dy = x - others[:, 0], y - others[:, 1]
             gap = np.hypot(dx, dy)
@@ -248,6 +281,17 @@ class CollisionMonitor:
         if obstacles.workspace is None:
             return False
         return approaching_bounds(x, y, ux, uy, obstacles.workspace, self.robot_radius_m, self.stop_distance_m)
+
+    def _drives_at(self, x: float, y: float, vx: float, vy: float, movers: np.ndarray) -> bool:
+        """(M1): does moving at (vx, vy) bring a mover into the stop zone within the horizon, sooner than
+        standing still (one that is already in it: does it close on its centre)?"""
+        dpx, dpy = x - movers[:, 0], y - movers[:, 1]
+        reach = movers[:, 4] + self.robot_radius_m + self.stop_distance_m
+        driving = time_to_contact(dpx, dpy, vx - movers[:, 2], vy - movers[:, 3], reach)
+        resting = time_to_contact(dpx, dpy, -movers[:, 2], -movers[:, 3], reach)
+        sooner = (driving < TIME_TO_CONTACT_S) & (driving < resting)
+        closing = (resting == 0.0) & (dpx * vx + dpy * vy < 0.0)
+        return bool(np.any(sooner | closing))
 
 
 def monitor_scan_circles(placed: PlacedScan) -> Layer:
@@ -284,6 +328,21 @@ class Controller:
         self.state: TwistState = "waiting"
         self._aligning = False  # at rest within the tolerance, turning to the goal's heading
         self._stamps = StampOrder()
+        #: The planner's tracked movers (x, y, vx, vy, radius, stamp rows), for (M1).
+        self.movers = np.empty((0, 6))
+
+    def set_movers(self, tracks: Tracks | None) -> None:
+        """The newest ``<ns>/tracks`` (None: none, a new episode)."""
+        rows = [] if tracks is None else [(t.x, t.y, t.vx, t.vy, t.radius, tracks.stamp) for t in tracks.tracks]
+        self.movers = np.array(rows, dtype=float).reshape(-1, 6)
+
+    def _movers_at(self, stamp: float) -> np.ndarray | None:
+        """The tracked movers carried forward to ``stamp`` at constant velocity, as (x, y, vx, vy, radius) rows."""
+        rows = self.movers
+        if not len(rows):
+            return None
+        dt = np.maximum(stamp - rows[:, 5], 0.0)
+        return np.column_stack([rows[:, 0] + rows[:, 2] * dt, rows[:, 1] + rows[:, 3] * dt, rows[:, 2:5]])
 
     def set_goal(self, goal: Goal | None) -> None:
         if goal != self.goal:
@@ -340,7 +399,7 @@ class Controller:
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
         others = self.neighbours(odom) if self.neighbours is not None else None
-        if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v, others):
+        if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v, others, self._movers_at(odom.stamp)):
             omega = out.omega
             if cfg.spin_omega_max_rad_s is not None:  # (L5s) with v = 0: turn on the spot at ω_spin at most
                 omega = max(-cfg.spin_omega_max_rad_s, min(cfg.spin_omega_max_rad_s, omega))
@@ -410,6 +469,7 @@ class CommandMatcher:
         if self._stamps.observe(odom.stamp):
             # A new episode: a latched goal_reached must not end it at once.
             self.controller.new_episode()
+            self.controller.set_movers(None)
             self._odoms.clear()
             self._pending.clear()
             self._answers.clear()
@@ -422,6 +482,10 @@ class CommandMatcher:
         if desired is not None:
             return self._answer(odom, desired)
         return None if self.planner_alive else self.controller.hold(odom)
+
+    def on_tracks(self, tracks: Tracks) -> None:
+        """The planner's tracked movers, for the monitor (M1); put before the desired pose they go with."""
+        self.controller.set_movers(tracks)
 
     def on_desired(self, desired: DesiredPose) -> Twist | None:
         self.planner_alive = True  # a desired pose is proof of life, even before its token is seen

@@ -19,9 +19,9 @@ from __future__ import annotations
 import argparse
 import threading
 
-from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN
+from apfnav.common.codec import DESIRED_POSE, GOAL, OBSTACLE_MAP, ODOMETRY, SCAN, TRACKS
 from apfnav.common.episode import TargetPairing
-from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Twist
+from apfnav.common.messages import DesiredPose, Goal, LaserScan, ObstacleMap, Odometry, Tracks, Twist
 from apfnav.common.obstacles import ObstacleSource
 from apfnav.common.service import ServiceSetup, ServiceShell, add_member_arguments, run_service, zones_of
 from apfnav.common.settings import obstacles_of, struct_from_args
@@ -48,6 +48,7 @@ class LyapunovService:
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         if self.feed.wants_scan:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
+            shell.subscribe(keys.tracks, TRACKS, self.on_tracks)
         shell.watch_alive(self.on_alive)
         shell.subscribe(keys.odom, ODOMETRY, self._targets.take_odom)
         shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
@@ -70,6 +71,10 @@ class LyapunovService:
     def on_scan(self, scan: LaserScan) -> None:
         with self._lock:
             self.feed.on_scan(scan)
+
+    def on_tracks(self, tracks: Tracks) -> None:
+        with self._lock:
+            self.matcher.on_tracks(tracks)
 
     def _answer(self, odom: Odometry, target: Goal, changed: bool) -> None:
         with self._lock:

@@ -49,6 +49,7 @@ from apfnav.tools.bench.core import (
     ratio,
     render_report,
 )
+from apfnav.tools.bench.crowds import crowds
 from apfnav.tools.bench.fleet_bench import fleets
 from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
@@ -67,9 +68,12 @@ SECTIONS = (
     "navigation",
     "fleets",
     "worlds",
+    "crowds",
 )
-#: Run unless --only says otherwise: all but the worlds (900 runs; ``--only worlds``).
-DEFAULT_SECTIONS = tuple(name for name in SECTIONS if name != "worlds")
+#: Sections run only when named (``--only worlds``: 900 runs; ``--only crowds``: 100).
+NAMED_ONLY = ("worlds", "crowds")
+#: Run unless --only says otherwise: all but those.
+DEFAULT_SECTIONS = tuple(name for name in SECTIONS if name not in NAMED_ONLY)
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
 APF_TARGETS_US = {1: 20, 10: 20, 100: 20, 1_000: 20, 10_000: 100, 100_000: 1000}
 NODES = [sys.executable, "-m", "apfnav.tools.bench.nodes"]
@@ -85,7 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--only",
         action="append",
         choices=SECTIONS,
-        help="run only these sections (repeatable; worlds runs only when named)",
+        help="run only these sections (repeatable; worlds and crowds run only when named)",
     )
     parser.add_argument("--suite", type=Path, help="scenario folder for navigation quality (default: shipped suite)")
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write all results as JSON here")
@@ -306,6 +310,9 @@ class Bench:
     # 9 --------------------------------------------------------------------
     def worlds(self) -> dict:
         return worlds(self.quick)
+
+    def crowds(self) -> dict:
+        return crowds(self.quick)
 
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:

@@ -226,6 +226,12 @@ SECTION_RENDERERS: dict[str, Callable] = {
         markdown_table(data["failures"]) if data["failures"] else "none",
         "",
     ],
+    "crowds": lambda data: [
+        "## 10. Crowds: tracked movers from the scan beside the planner told the truth, default profile, lockstep",
+        "",
+        markdown_table(data["table"]),
+        "",
+    ],
     "fleets": lambda data: [
         "## 8. Fleets: the fleet scenarios beside ORCA (holonomic discs; an anchor, not a like-for-like)",
         "",
