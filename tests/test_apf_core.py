@@ -244,8 +244,8 @@ def test_route_hold_keeps_a_share_of_the_pull_and_leaves_the_sideways_push(rep_x
     assert held_x * -uy + held_y * ux == pytest.approx(
         rep_x * -uy + rep_y * ux, abs=1e-9 * (1 + abs(rep_x) + abs(rep_y))
     )
-    if along_before >= kappa * pull:
-        assert (held_x, held_y) == (rep_x, rep_y)
+    if along_before >= kappa * pull:  # unchanged, up to the rounding of the two ways of summing along â
+        assert (held_x, held_y) == pytest.approx((rep_x, rep_y), abs=1e-9 * (1 + abs(rep_x) + abs(rep_y)))
 
 
 def test_towards_a_sub_goal_a_gap_s_balanced_push_is_held_but_a_mover_s_is_not():
