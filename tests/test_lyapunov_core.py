@@ -191,6 +191,48 @@ def test_the_monitor_keeps_a_fleet_s_other_robot_out_of_the_stop_zone_from_the_m
     assert twist.safety_stop and twist.v == 0.0
 
 
+def test_the_monitor_will_not_drive_into_a_tracked_mover_s_way_but_lets_it_pass_or_the_robot_leave():
+    """(M1): a mover 0.8 m ahead coming at 0.3 m/s is met within 1 s driving at it: refused; standing still
+    is the monitor's to allow (v = 0), and so are backing away and a mover that walks away."""
+    import numpy as np
+
+    from apfnav.services.lyapunov.core import CollisionMonitor, time_to_contact
+
+    monitor = CollisionMonitor(stop_distance_m=0.05, robot_radius_m=0.22)
+    coming = np.array([[1.0, 0.0, -0.3, 0.0, 0.25]])
+    assert time_to_contact(np.array([-1.0]), np.array([0.0]), 0.56, 0.0, np.array([0.52]))[0] == pytest.approx(
+        0.48 / 0.56
+    )
+    assert monitor.blocks(0.0, 0.0, 0.0, 0.26, movers=coming)
+    assert not monitor.blocks(0.0, 0.0, 0.0, -0.1, movers=coming)  # backing away: met later than at rest
+    assert not monitor.blocks(0.0, 0.0, math.pi / 2, 0.26, movers=coming)  # stepping out of its way
+    leaving = np.array([[1.0, 0.0, 0.3, 0.0, 0.25]])
+    assert not monitor.blocks(0.0, 0.0, 0.0, 0.2, movers=leaving)  # never met
+    far = np.array([[3.0, 0.0, -0.3, 0.0, 0.25]])
+    assert not monitor.blocks(0.0, 0.0, 0.0, 0.26, movers=far)  # met, but not within 1 s
+
+
+def test_the_controller_carries_the_planner_s_tracks_forward_to_the_odometry():
+    """(M1) in the controller: tracks stamped at a scan are moved on at constant velocity to each odometry;
+    a mover that will be in the way by then stops the robot, and a new episode forgets the tracks."""
+    from apfnav.common.messages import TrackedMover, Tracks
+    from apfnav.services.lyapunov.core import CollisionMonitor
+
+    controller = Controller(monitor=CollisionMonitor(stop_distance_m=0.05, robot_radius_m=0.22))
+    controller.set_goal(Goal(x=9.0, y=0.0))
+    mover = TrackedMover(id=1, x=3.0, y=0.0, vx=-1.0, vy=0.0, radius=0.25, covariance=[0.0] * 16)
+    controller.set_movers(Tracks(stamp=0.0, tracks=[mover]))
+    early, late = odom(0.0, 0.0), odom(0.0, 0.0, stamp=2.0)
+
+    def ahead(o):
+        return DesiredPose(stamp=o.stamp, x=o.x + 0.05, y=o.y, theta=0.0)
+
+    assert not controller.command(early, ahead(early)).safety_stop  # 3 m off: met in 2.4 s
+    assert controller.command(late, ahead(late)).safety_stop  # by 2 s it is 1 m off
+    controller.set_movers(None)
+    assert not controller.command(late, ahead(late)).safety_stop
+
+
 def test_a_new_episode_clears_a_latched_goal_reached():
     controller = Controller()
     controller.set_goal(Goal(x=1.0, y=1.0))

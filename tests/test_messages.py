@@ -14,6 +14,8 @@ from apfnav.common.messages import (
     ObstacleMap,
     Odometry,
     Status,
+    TrackedMover,
+    Tracks,
     Twist,
     Workspace,
 )
@@ -27,6 +29,7 @@ SAMPLES = [
     Goal(x=4.0, y=4.5),
     ObstacleMap(workspace=WS, xs=[2.5, 1.0], ys=[2.75, 1.0], radii=[0.5, 0.1]),
     Status(service="apf", state="running", received=10, rejected=2, published=8, last_error="x"),
+    Tracks(stamp=1.2, tracks=[TrackedMover(id=3, x=1.0, y=2.0, vx=0.3, vy=-0.1, radius=0.25, covariance=[0.01] * 16)]),
 ]
 
 
@@ -108,7 +111,19 @@ def test_a_map_with_walls_decodes_in_a_reader_that_predates_walls_and_an_old_map
     assert from_old.wall_x1 == [] and from_old.xs == [1.0]
 
 
-CODECS = [Codec(t) for t in (Odometry, DesiredPose, Twist, Goal, ObstacleMap, Status)]
+CODECS = [Codec(t) for t in (Odometry, DesiredPose, Twist, Goal, ObstacleMap, Status, Tracks)]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"x": math.nan}, {"vx": math.inf}, {"covariance": [0.0] * 15}, {"radius": -0.1}],
+    ids=["nan position", "inf speed", "short covariance", "negative radius"],
+)
+def test_a_track_with_nan_inf_a_short_covariance_or_a_negative_radius_is_rejected(bad):
+    fields = {"id": 1, "x": 1.0, "y": 2.0, "vx": 0.3, "vy": 0.0, "radius": 0.25, "covariance": [0.0] * 16, **bad}
+    payload = msgspec.msgpack.encode({"type": "Tracks", "stamp": 1.0, "tracks": [fields]})
+    with pytest.raises(InvalidMessageError):
+        Codec(Tracks).decode(payload)
 
 
 @settings(max_examples=300, deadline=None)

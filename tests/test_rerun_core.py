@@ -49,3 +49,19 @@ def test_the_target_is_logged_when_it_changes_and_zones_waypoints_feedback_and_l
     plots = [i.entity_path for i in core.on_feedback(feedback)]
     assert plots == ["plots/navigation/distance_remaining", "plots/navigation/time_remaining"]
     assert isinstance(blueprint(), rrb.Blueprint)
+
+
+def test_tracks_are_discs_with_their_ids_and_a_second_of_velocity_and_none_clears_them():
+    import rerun as rr
+
+    from apfnav.common.messages import TrackedMover, Tracks
+
+    core = BridgeCore()
+    mover = TrackedMover(id=7, x=1.0, y=2.0, vx=0.3, vy=-0.1, radius=0.25, covariance=[0.0] * 16)
+    items = core.on_tracks(Tracks(stamp=1.2, tracks=[mover]))
+    assert [i.entity_path for i in items] == ["world/tracks", "world/tracks/velocity"]
+    assert all(i.time_s == 1.2 for i in items)
+    points, arrows = items[0].archetype, items[1].archetype
+    assert isinstance(points, rr.Points2D) and isinstance(arrows, rr.Arrows2D)
+    cleared = core.on_tracks(Tracks(stamp=1.4))
+    assert [i.entity_path for i in cleared] == ["world/tracks"] and isinstance(cleared[0].archetype, rr.Clear)

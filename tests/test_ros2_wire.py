@@ -177,6 +177,24 @@ def test_the_route_is_a_path_in_odom_whose_poses_face_along_it():
     assert empty.poses == []
 
 
+def test_tracks_are_a_marker_array_a_cylinder_and_an_arrow_each_after_clearing_the_old():
+    from apfnav.common.messages import TrackedMover, Tracks
+
+    mover = TrackedMover(id=4, x=1.0, y=2.0, vx=0.3, vy=0.0, radius=0.25, covariance=[0.0] * 16)
+    wire = serialize(mapping.tracks_to_ros(Tracks(stamp=1.5, tracks=[mover])), mapping.MARKER_ARRAY)
+    markers = deserialize(wire, mapping.MARKER_ARRAY).markers
+    assert [(m.ns, m.type, m.action) for m in markers] == [
+        ("tracks", mapping.CYLINDER, mapping.DELETEALL),
+        ("tracks", mapping.CYLINDER, mapping.ADD),
+        ("tracks/velocity", mapping.ARROW, mapping.ADD),
+    ]
+    cylinder, arrow = markers[1], markers[2]
+    assert cylinder.header.frame_id == "odom" and cylinder.id == 4 and cylinder.scale.x == pytest.approx(0.5)
+    assert (cylinder.pose.position.x, cylinder.pose.position.y) == (1.0, 2.0)
+    assert [(p.x, p.y) for p in arrow.points] == [(1.0, 2.0), (1.3, 2.0)]
+    assert mapping.tracks_to_ros(Tracks(stamp=2.0)).markers[0].action == mapping.DELETEALL
+
+
 def test_a_robots_epoch_stamps_are_rebased_to_its_first():
     rebase = mapping.StampRebaser()
     assert rebase(mapping.ros_time(1700000000.5)) == 0.0

@@ -124,3 +124,27 @@ def test_a_robot_backing_away_from_a_faster_mover_is_struck_too():
 def test_a_robot_driving_into_a_mover_collides():
     sim = _mover_towards_start(0.2)
     assert (sim.collisions, sim.struck) == (1, 0)
+
+
+def test_pedestrians_walk_to_their_goals_and_back_keeping_apart_whatever_the_sampling():
+    """(W3): crowd_social10's pedestrians, a function of t alone (sampled backwards equals sampled
+    forwards), reach their goals and turn back, and never overlap each other or leave the hall."""
+    import numpy as np
+
+    from apfnav.common.world import MoverPaths
+
+    scenario = load_scenario("crowds/crowd_social10")
+    forwards, backwards = MoverPaths.of(scenario), MoverPaths.of(scenario)
+    times = np.arange(0.0, 60.0, 0.1)
+    late = [backwards.positions(t) for t in times[::-1]][::-1]
+    seen = np.array([forwards.positions(t) for t in times])  # (time, x/y, mover)
+    assert np.array_equal(seen, np.array(late))
+    goals = np.array([m.goal for m in scenario.movers])
+    nearest = np.min(np.hypot(seen[:, 0] - goals[:, 0], seen[:, 1] - goals[:, 1]), axis=0)
+    assert np.all(nearest < 0.35)  # each came within its turning radius of its goal
+    assert np.all(np.hypot(seen[-1, 0] - goals[:, 0], seen[-1, 1] - goals[:, 1]) > 0.35)  # and walked on
+    gaps = np.hypot(seen[:, 0, :, None] - seen[:, 0, None, :], seen[:, 1, :, None] - seen[:, 1, None, :])
+    gaps[:, np.arange(10), np.arange(10)] = np.inf
+    assert gaps.min() > 2 * 0.25
+    ws = scenario.workspace
+    assert seen[:, 0].min() > ws.x_min + 0.2 and seen[:, 0].max() < ws.x_max - 0.2

@@ -20,6 +20,8 @@ a contract others rely on (README "Watching it in Rerun"):
 - ``world/keepout/<i>``, ``world/speed_zones/<i>`` (the scenario's zones, static), ``world/waypoints``
   (the scenario's mission, static; ``world/goal`` is the one driven to now)
 - ``plots/navigation/distance_remaining``, ``plots/navigation/time_remaining`` (the navigator's feedback)
+- ``world/tracks`` (the planner's tracked movers, each a disc of its radius labelled with its id, default
+  profile from the scan), ``world/tracks/velocity`` (where each will be in a second); cleared with none
 
 :func:`blueprint` lays them out: the world large, the plots grouped beside it.
 
@@ -46,6 +48,7 @@ from apfnav.common.messages import (
     Odometry,
     RoutePlan,
     RunSummary,
+    Tracks,
     Twist,
 )
 from apfnav.common.obstacles import Obstacles
@@ -68,6 +71,7 @@ KEEPOUT_COLOR = (220, 50, 50)
 SPEED_ZONE_COLOR = (230, 160, 30)
 MOVER_COLOR = (230, 140, 20)
 ROUTE_COLOR = (150, 60, 200)
+TRACK_COLOR = (20, 170, 170)
 
 
 @dataclass(frozen=True)
@@ -246,6 +250,30 @@ class BridgeCore:
         if plan.mode == "unreachable":
             items.append(LogItem("events", rr.TextLog(f"goal unreachable: {plan.detail}", level="WARN"), time_s=t))
         return items
+
+    def on_tracks(self, tracks: Tracks) -> list[LogItem]:
+        """The tracked movers at the stamp of their scan: discs with ids, and a second's velocity."""
+        t = tracks.stamp
+        if not tracks.tracks:
+            return [LogItem("world/tracks", rr.Clear(recursive=True), time_s=t)]
+        points = [(m.x, m.y) for m in tracks.tracks]
+        return [
+            LogItem(
+                "world/tracks",
+                rr.Points2D(
+                    points,
+                    radii=[m.radius for m in tracks.tracks],
+                    colors=[TRACK_COLOR],
+                    labels=[str(m.id) for m in tracks.tracks],
+                ),
+                time_s=t,
+            ),
+            LogItem(
+                "world/tracks/velocity",
+                rr.Arrows2D(origins=points, vectors=[(m.vx, m.vy) for m in tracks.tracks], colors=[TRACK_COLOR]),
+                time_s=t,
+            ),
+        ]
 
     def on_scan(self, scan: LaserScan) -> list[LogItem]:
         """The returns in the world frame, with the pose of the odometry of the scan's stamp."""

@@ -48,6 +48,7 @@ from apfnav.common.codec import (
     RUN_SUMMARY,
     SCAN,
     STATUS,
+    TRACKS,
     TWIST,
     InvalidMessageError,
 )
@@ -195,6 +196,7 @@ class RerunBridge:
             "scan": (SCAN, BridgeCore.on_scan),
             "desired_pose": (DESIRED_POSE, BridgeCore.on_desired),
             "route": (ROUTE, BridgeCore.on_route),
+            "tracks": (TRACKS, BridgeCore.on_tracks),
             "cmd_vel": (TWIST, BridgeCore.on_command),
             "navigate/feedback": (NAVIGATION_FEEDBACK, BridgeCore.on_feedback),
         }

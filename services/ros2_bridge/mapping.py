@@ -8,6 +8,7 @@
 | DesiredPose | geometry_msgs/msg/PoseStamped | ``odom`` |
 | RoutePlan | nav_msgs/msg/Path (topic ``plan``, as Nav2 names its global plan) | ``odom``; each pose faces the next |
 | ObstacleMap | nav_msgs/msg/OccupancyGrid (topic ``map``, the route grid (P1)) | ``odom`` |
+| Tracks | visualization_msgs/msg/MarkerArray (topic ``tracks``: a cylinder and a velocity arrow per mover) | ``odom`` |
 | (sim time) | rosgraph_msgs/msg/Clock, tf2_msgs/msg/TFMessage | ``odom`` → ``base_footprint`` |
 
 Sim time maps to ROS time as seconds + nanoseconds from 0. A real robot's
@@ -22,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, Twist
+from apfnav.common.messages import DesiredPose, LaserScan, Odometry, RoutePlan, Tracks, Twist
 from apfnav.services.ros2_bridge.wire import typestore
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -34,6 +35,14 @@ PATH = "nav_msgs/msg/Path"
 CLOCK = "rosgraph_msgs/msg/Clock"
 OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+MARKER = "visualization_msgs/msg/Marker"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+#: visualization_msgs/Marker's types and actions used here.
+ARROW, CYLINDER = 0, 3
+ADD, DELETEALL = 0, 3
+#: A track's cylinder is drawn this tall, m (people), and lives this long without an update, s.
+TRACK_HEIGHT_M = 1.7
+TRACK_LIFETIME_S = 0.5
 
 
 def _t(name: str) -> Any:
@@ -168,6 +177,62 @@ def route_to_ros(plan: RoutePlan) -> Any:
         yaw = math.atan2(ys[j] - ys[k], xs[j] - xs[k]) if j != k else 0.0
         poses.append(_t(POSE_STAMPED)(header=_header(plan.stamp, "odom"), pose=_pose(xs[i], ys[i], yaw)))
     return _t(PATH)(header=_header(plan.stamp, "odom"), poses=poses)
+
+
+def _marker(stamp_s: float, ns: str, ident: int, kind: int, action: int = ADD, **fields: Any) -> Any:
+    """A visualization_msgs/Marker in ``odom`` with the fields not given at their zero value."""
+    t = _t
+    values: dict[str, Any] = {
+        "header": _header(stamp_s, "odom"),
+        "ns": ns,
+        "id": ident,
+        "type": kind,
+        "action": action,
+        "pose": _pose(0.0, 0.0, 0.0),
+        "scale": _vector(),
+        "color": t("std_msgs/msg/ColorRGBA")(r=0.08, g=0.67, b=0.67, a=0.8),
+        "lifetime": t("builtin_interfaces/msg/Duration")(sec=0, nanosec=int(TRACK_LIFETIME_S * 1e9)),
+        "frame_locked": False,
+        "points": [],
+        "colors": [],
+        "texture_resource": "",
+        "texture": t("sensor_msgs/msg/CompressedImage")(
+            header=_header(stamp_s, "odom"), format="", data=np.zeros(0, dtype=np.uint8)
+        ),
+        "uv_coordinates": [],
+        "text": "",
+        "mesh_resource": "",
+        "mesh_file": t("visualization_msgs/msg/MeshFile")(filename="", data=np.zeros(0, dtype=np.uint8)),
+        "mesh_use_embedded_materials": False,
+    }
+    values.update(fields)
+    return t(MARKER)(**values)
+
+
+def tracks_to_ros(tracks: Tracks) -> Any:
+    """The tracked movers as a MarkerArray in ``odom``: a DELETEALL (movers gone are gone), then per track a
+    cylinder of its diameter (ns ``tracks``, id the track's) and an arrow to where it will be in a second
+    (ns ``tracks/velocity``)."""
+    t, stamp = _t, tracks.stamp
+    markers = [_marker(stamp, "tracks", 0, CYLINDER, DELETEALL)]
+    for m in tracks.tracks:
+        size = 2.0 * m.radius
+        markers.append(
+            _marker(
+                stamp,
+                "tracks",
+                m.id,
+                CYLINDER,
+                pose=_pose(m.x, m.y, math.atan2(m.vy, m.vx)),
+                scale=_vector(size, size, TRACK_HEIGHT_M),
+            )
+        )
+        ends = [
+            t("geometry_msgs/msg/Point")(x=m.x, y=m.y, z=0.0),
+            t("geometry_msgs/msg/Point")(x=m.x + m.vx, y=m.y + m.vy, z=0.0),
+        ]
+        markers.append(_marker(stamp, "tracks/velocity", m.id, ARROW, scale=_vector(0.03, 0.06, 0.0), points=ends))
+    return t(MARKER_ARRAY)(markers=markers)
 
 
 def occupancy_grid_to_ros(occupied: np.ndarray, x0: float, y0: float, resolution_m: float, stamp_s: float) -> Any:

@@ -36,11 +36,12 @@ from apfnav.common.codec import (
     ODOMETRY,
     ROUTE,
     SCAN,
+    TRACKS,
     TWIST,
     InvalidMessageError,
     encode,
 )
-from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, RoutePlan, Twist
+from apfnav.common.messages import DesiredPose, LaserScan, ObstacleMap, Odometry, RoutePlan, Tracks, Twist
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
 from apfnav.common.transport import Request
 from apfnav.common.zenoh_session import add_connection_args
@@ -230,12 +231,14 @@ class MirrorBridge:
         self._cmd = publish(topics["cmd_vel"], cmd_type)
         self._desired = publish("desired_pose", mapping.POSE_STAMPED)
         self._plan = publish("plan", mapping.PATH)
+        self._tracks = publish("tracks", mapping.MARKER_ARRAY)
         keys = shell.keys
         shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
         shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.subscribe(keys.cmd_vel, TWIST, self.on_command)
         shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
         shell.subscribe(keys.route, ROUTE, self.on_route)
+        shell.subscribe(keys.tracks, TRACKS, self.on_tracks)
         shell.set_state("running", f"mirroring {keys.namespace} as ROS 2 node {NODE} (domain {node.domain})")
 
     def on_odom(self, odom: Odometry) -> None:
@@ -256,6 +259,9 @@ class MirrorBridge:
 
     def on_route(self, plan: RoutePlan) -> None:
         self._plan(mapping.route_to_ros(plan), time.time())
+
+    def on_tracks(self, tracks: Tracks) -> None:
+        self._tracks(mapping.tracks_to_ros(tracks), time.time())
 
 
 #: Map servers' QoS: reliable, transient-local, keep-last 1 (a late RViz gets the map).
