@@ -1,0 +1,23 @@
+"""apfnav's crowd scenarios (issue 23): movers tracked from the scan, predicted, and never driven into.
+
+Slow (each run is 2000-7500 lockstep steps with up to 20 movers); CI runs them. The bench's crowds
+section runs the same scenarios with five lidar seeds, beside the planner told the truth.
+"""
+
+import pytest
+
+from apfnav.common.scenario import crowd_scenario_names, load_scenario
+from apfnav.services.graph import GraphSettings, run_in_process
+from tests.envelope import envelope_violations
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("mode", ["scan", "layered"])
+@pytest.mark.parametrize("name", [*crowd_scenario_names(), "next/crowd_crossing6"])
+def test_a_crowd_is_crossed_without_driving_into_anyone(name, mode):
+    """0 collisions (contact the robot drove into) and the scenario's envelope, from the scan and layered."""
+    scenario = load_scenario(name)
+    summary = run_in_process(scenario, GraphSettings(obstacles=mode))
+    assert summary.collisions == 0, summary.detail
+    assert envelope_violations(summary, scenario) == []
