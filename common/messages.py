@@ -274,6 +274,14 @@ class LatencyPercentiles(msgspec.Struct, frozen=True):
     max: float
 
 
+class ErrorPercentiles(msgspec.Struct, frozen=True):
+    """p50, p95 and max of an error over a run, m."""
+
+    p50: float
+    p95: float
+    max: float
+
+
 class Status(msgspec.Struct, tag=True, frozen=True):
     """A service's health, published at 1 Hz and on change on ``<ns>/status/<service>``.
 
@@ -344,6 +352,9 @@ class RunSummary(msgspec.Struct, tag=True, frozen=True):
     #: Contacts a mover began with the robot at rest or moving away from it (each counted once): not the
     #: robot's doing, so they are not ``collisions`` and do not end the run.
     struck: int = 0
+    #: With ``[odometry]`` error: how far the pose the robot was given (its odometry) lay from the truth,
+    #: over every step (None: perfect odometry).
+    localization_error_m: ErrorPercentiles | None = None
 
 
 def summary_to_builtins(summary: RunSummary) -> dict:

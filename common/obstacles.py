@@ -51,6 +51,16 @@ def workspace_walls(workspace: Workspace | None) -> Walls | None:
     return xs, ys, np.roll(xs, -1), np.roll(ys, -1)
 
 
+def map_segments(obstacle_map: ObstacleMap) -> np.ndarray:
+    """The workspace's four edges and the map's walls as (x1, y1, x2, y2) rows: every surface that is a
+    segment (what a pedestrian keeps off, what a scan is matched to)."""
+    edges = np.column_stack(workspace_walls(obstacle_map.workspace))  # type: ignore[arg-type]
+    walls = np.column_stack(
+        [obstacle_map.wall_x1, obstacle_map.wall_y1, obstacle_map.wall_x2, obstacle_map.wall_y2]
+    ).reshape(-1, 4)
+    return np.vstack([edges, walls])
+
+
 class Layer(NamedTuple):
     """An obstacle layer: circles (centres, radii not grown, which of them move; None: none), and (S4p)
     polylines as wall segments with a group per segment (one term per group: its nearest point)."""

@@ -87,6 +87,20 @@ class Mover(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal: Waypoint | None = None
 
 
+class OdometryError(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Wheel odometry's error (``[odometry]``): the sim publishes drifting odometry (D1), as a real
+    TurtleBot3's wheels give it; the summary's poses, clearances and collisions stay ground truth."""
+
+    #: Systematic: odometry distance = true distance × (1 + scale_error).
+    scale_error: Annotated[float, msgspec.Meta(ge=-0.5, le=0.5)] = 0.0
+    #: Random walk of the position, m per √(metre driven), on each axis.
+    noise_m_per_sqrt_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+    #: Random walk of the heading, rad per √(metre driven).
+    heading_noise_rad_per_sqrt_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+    #: Seeded: lockstep stays deterministic.
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 1
+
+
 class Lidar(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The simulated 2-D lidar (defaults: TurtleBot3's LDS-01)."""
 
@@ -180,6 +194,7 @@ class World(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     walls: list[Wall] = []
     movers: list[Mover] = []
     lidar: Lidar = Lidar()
+    odometry: OdometryError | None = None
     keepout: list[KeepoutZone] = []
     speed_zones: list[SpeedZone] = []
     expected: Expected | None = None

@@ -1,10 +1,19 @@
-"""Percentiles of timing samples, and the motion-quality conditions, reported the same way everywhere."""
+"""Percentiles of timing and error samples, and the motion-quality conditions, reported the same way everywhere."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .messages import LatencyPercentiles
+from .messages import ErrorPercentiles, LatencyPercentiles
+
+
+def error_percentiles(samples_m: list[float]) -> ErrorPercentiles | None:
+    """p50/p95/max of errors in metres, to 0.1 mm (None when there are none)."""
+    if not samples_m:
+        return None
+    arr = np.asarray(samples_m)
+    p50, p95 = np.percentile(arr, [50, 95])
+    return ErrorPercentiles(p50=round(float(p50), 4), p95=round(float(p95), 4), max=round(float(arr.max()), 4))
 
 
 def percentiles_us(samples_s: list[float]) -> LatencyPercentiles | None:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import segment_clearances
+from .obstacles import map_segments
 from .scenario import Mover, Scenario
 
 
@@ -133,21 +134,13 @@ class Crowd:
         picked = [(i, m) for i, m in enumerate(scenario.movers) if m.goal is not None]
         if not picked:
             return None
-        ws = scenario.workspace
-        sides = [
-            (ws.x_min, ws.y_min, ws.x_max, ws.y_min),
-            (ws.x_max, ws.y_min, ws.x_max, ws.y_max),
-            (ws.x_max, ws.y_max, ws.x_min, ws.y_max),
-            (ws.x_min, ws.y_max, ws.x_min, ws.y_min),
-        ]
-        walls = [(w.x1, w.y1, w.x2, w.y2) for w in scenario.walls]
         crowd = cls(
             index=np.array([i for i, _ in picked], dtype=np.int64),
             radii=np.array([m.radius for _, m in picked], dtype=float),
             starts=np.array([(m.x, m.y) for _, m in picked], dtype=float),
             goals=np.array([m.goal for _, m in picked], dtype=float),
             speeds=np.array([m.speed for _, m in picked], dtype=float),
-            segments=np.array(sides + walls, dtype=float),
+            segments=map_segments(scenario.obstacle_map()),
             circles=np.array([(c.x, c.y, c.radius) for c in scenario.obstacles], dtype=float).reshape(-1, 3),
         )
         crowd._positions.append(crowd.starts.copy())

@@ -148,3 +148,31 @@ def test_pedestrians_walk_to_their_goals_and_back_keeping_apart_whatever_the_sam
     assert gaps.min() > 2 * 0.25
     ws = scenario.workspace
     assert seen[:, 0].min() > ws.x_min + 0.2 and seen[:, 0].max() < ws.x_max - 0.2
+
+
+def test_wheel_odometry_drifts_as_the_scenario_says_while_the_truth_is_measured():
+    """(D1): with 2 % scale error and no noise, 1 m driven straight reads 1.02 m; with noise the drift is
+    seeded (the same seed, the same odometry); the summary's localization error is odometry to truth."""
+    from apfnav.common.scenario import OdometryError
+
+    def drive(error: OdometryError) -> WaffleSim:
+        scenario = msgspec.structs.replace(load_scenario("paper_no_obstacle"), odometry=error)
+        sim = WaffleSim(scenario, SimConfig(linear_accel_max_mps2=None))
+        for _ in range(round(1.0 / 0.2 / 0.02)):  # 1 m at 0.2 m/s
+            sim.accept_command(Twist(stamp=sim.stamp, v=0.2, omega=0.0))
+            sim.step()
+        return sim
+
+    start = load_scenario("paper_no_obstacle").start
+    scaled = drive(OdometryError(scale_error=0.02))
+    along = (math.cos(start.theta), math.sin(start.theta))
+    true_m = (scaled.state.x - start.x) * along[0] + (scaled.state.y - start.y) * along[1]
+    odom = scaled.odometry()
+    read_m = (odom.x - start.x) * along[0] + (odom.y - start.y) * along[1]
+    assert read_m == pytest.approx(1.02 * true_m, rel=1e-9) and odom.v == pytest.approx(0.204)
+    assert max(scaled.localization_errors) == pytest.approx(0.02 * true_m, rel=1e-6)
+    noisy = OdometryError(noise_m_per_sqrt_m=0.01, heading_noise_rad_per_sqrt_m=0.01, seed=4)
+    a, b = drive(noisy), drive(noisy)
+    assert a.odometry() == b.odometry() and (a.state.x, a.state.y) == (b.state.x, b.state.y)
+    assert a.odometry() != drive(msgspec.structs.replace(noisy, seed=5)).odometry()
+    assert 0.0 < a.localization_errors[-1] < 0.05  # a few cm after a metre at 1 cm/√m

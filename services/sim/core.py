@@ -8,6 +8,12 @@ are limited to the Waffle Pi's 0.26 m/s and 1.82 rad/s and, optionally, to an
 acceleration limit (1.0 m/s² linear, as in the TurtleBot3 Gazebo diff drive).
 A command older than ``cmd_timeout_s`` of sim time is replaced by a stop, like
 the firmware's 500 ms motor timeout.
+
+(D1) Wheel odometry with ``[odometry]`` error: the odometry pose is integrated by the same arc step
+     from its own pose with the measured speed v(1 + ε) (ε the scale error) and the true ω, then
+     a random walk is added: each axis of the position N(0, σ_p² |Δs|), the heading N(0, σ_θ² |Δs|),
+     |Δs| the true distance of the step (σ per √m driven). It starts at the true start pose; it is
+     what ``<ns>/odom`` carries, while the summary measures the truth.
 """
 
 from __future__ import annotations
@@ -19,12 +25,12 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
-from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances
+from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances, wrap_angle
 from apfnav.common.messages import Goal, GoalSummary, LaserScan, Odometry, Outcome, RunSummary, Twist, WaypointResult
 from apfnav.common.obstacles import Obstacles
-from apfnav.common.scenario import Scenario
+from apfnav.common.scenario import OdometryError, Scenario
 from apfnav.common.settings import Positive
-from apfnav.common.stats import percentiles_us, stop_turning
+from apfnav.common.stats import error_percentiles, percentiles_us, stop_turning
 from apfnav.common.world import MoverPaths
 from apfnav.common.zones import ZoneWatch
 from apfnav.services.sim.lidar import LidarModel
@@ -122,6 +128,26 @@ class Proposal:
     clearances: Clearances
 
 
+class WheelOdometry:
+    """(D1): the drifting odometry pose, stepped with the true motion of each period."""
+
+    def __init__(self, error: OdometryError, x: float, y: float, theta: float) -> None:
+        self.error = error
+        self.x, self.y, self.theta = x, y, theta
+        self.v = 0.0
+        self._rng = np.random.default_rng(error.seed)
+
+    def step(self, v: float, omega: float, dt: float) -> None:
+        """One period at true speed ``v`` and turn rate ``omega``."""
+        e = self.error
+        self.v = v * (1.0 + e.scale_error)
+        self.x, self.y, self.theta = arc_step(self.x, self.y, self.theta, self.v, omega, dt)
+        noise = self._rng.standard_normal(3) * math.sqrt(abs(v) * dt)
+        self.x += e.noise_m_per_sqrt_m * float(noise[0])
+        self.y += e.noise_m_per_sqrt_m * float(noise[1])
+        self.theta += e.heading_noise_rad_per_sqrt_m * float(noise[2])
+
+
 #: The other robots of a fleet as seen by one of them: (xs, ys, radii), metres.
 Others = tuple[np.ndarray, np.ndarray, np.ndarray]
 NO_OTHERS: Others = (np.empty(0), np.empty(0), np.empty(0))
@@ -140,6 +166,10 @@ class WaffleSim:
         self.movers = MoverPaths.of(scenario)
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf
+        #: (D1) the wheel odometry when the scenario gives it error (None: odometry is the truth) ...
+        self.wheels = None if scenario.odometry is None else WheelOdometry(scenario.odometry, s.x, s.y, s.theta)
+        #: ... and how far it lay from the truth, at every step.
+        self.localization_errors: list[float] = []
         self.collisions = 0
         #: Contacts a mover began with the body at rest or moving away, each counted once.
         self.struck = 0
@@ -177,7 +207,12 @@ class WaffleSim:
         return self._scan
 
     def odometry(self) -> Odometry:
-        st = self.state
+        """What ``<ns>/odom`` carries: the true state, or (D1) the wheel odometry's pose and speed."""
+        st, wheels = self.state, self.wheels
+        if wheels is not None:
+            return Odometry(
+                stamp=self.stamp, x=wheels.x, y=wheels.y, theta=wrap_angle(wheels.theta), v=wheels.v, omega=st.omega
+            )
         return Odometry(stamp=self.stamp, x=st.x, y=st.y, theta=st.theta, v=st.v, omega=st.omega)
 
     def accept_command(self, command: Twist) -> None:
@@ -260,6 +295,9 @@ class WaffleSim:
             self.struck += struck and not self._struck_now
             p = proposal
             st.x, st.y, st.theta, st.v, st.omega = p.x, p.y, p.theta, p.v, p.omega
+        if self.wheels is not None:
+            self.wheels.step(st.v, st.omega, self.config.period_s)
+            self.localization_errors.append(math.hypot(self.wheels.x - st.x, self.wheels.y - st.y))
         self._struck_now = struck and not collided
         return StepResult(collided=collided, clearances=proposal.clearances, struck=self._struck_now)
 
@@ -499,6 +537,7 @@ class RunRecorder:
             final_y=st.y,
             collisions=sim.collisions,
             struck=sim.struck,
+            localization_error_m=error_percentiles(sim.localization_errors),
             stalls=self.stalls,
             steps=sim.step_index,
             wall_time_s=round(wall_time_s, 3),

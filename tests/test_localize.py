@@ -1,0 +1,51 @@
+"""Scan-to-map matching (Z1) and the map→odom correction (Z2), without Zenoh."""
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+
+from apfnav.common.localize import Localizer, compose, inverse
+from apfnav.common.messages import Odometry
+from apfnav.common.scenario import load_scenario
+from apfnav.services.sim.lidar import LidarModel
+
+
+def test_compose_and_inverse_undo_each_other():
+    a, b = (1.0, -2.0, 0.7), (0.3, 0.4, -1.2)
+    assert compose(a, inverse(a)) == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+    assert compose(inverse(a), compose(a, b)) == pytest.approx(b, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("name", "x", "y", "theta"),
+    [("corridor_walls", 4.6, 1.5, 0.1), ("room_door", 2.0, 2.0, 0.5), ("paper_obstacle", 2.0, 2.5, 0.0)],
+)
+def test_a_scan_from_a_drifted_pose_is_laid_back_on_the_map(name, x, y, theta):
+    """A scan taken at the true pose, given with odometry 8 cm and 0.03 rad off: one match puts the robot
+    back within 1.5 cm and 0.01 rad of the truth, and the correction carries later odometry with it."""
+    scenario = load_scenario(name)
+    scan = LidarModel(scenario).scan(0.0, x, y, theta)
+    drifted = Odometry(stamp=0.0, x=x + 0.06, y=y - 0.05, theta=theta + 0.03)
+    localizer = Localizer(scenario.obstacle_map())
+    match = localizer.on_scan(scan, drifted)
+    assert match.taken and match.inlier_share > 0.8
+    assert math.hypot(match.x - x, match.y - y) < 0.015 and abs(match.theta - theta) < 0.01
+    later = msgspec.structs.replace(
+        drifted, x=drifted.x + 0.5 * math.cos(drifted.theta), y=drifted.y + 0.5 * math.sin(drifted.theta)
+    )
+    on_map = localizer.on_map(later)
+    assert math.hypot(on_map[0] - (x + 0.5 * math.cos(theta)), on_map[1] - (y + 0.5 * math.sin(theta))) < 0.03
+
+
+def test_a_scan_that_fits_nowhere_leaves_the_correction_as_it_was():
+    """Returns off every surface (a world the map does not describe) are no match: the prior stands."""
+    scenario = load_scenario("paper_obstacle")
+    elsewhere = load_scenario("corridor_walls")
+    scan = LidarModel(elsewhere).scan(0.0, 4.0, 1.5, 0.0)
+    localizer = Localizer(scenario.obstacle_map())
+    match = localizer.on_scan(scan, Odometry(stamp=0.0, x=2.0, y=2.5, theta=0.0))
+    assert not match.taken
+    assert localizer.correction == (0.0, 0.0, 0.0)
+    assert np.isfinite([match.x, match.y, match.theta]).all()
