@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "apf": ("apfnav.services.apf.service", "the potential-field planner (odom -> desired pose)"),
     "lyapunov": ("apfnav.services.lyapunov.service", "the motion controller (desired pose -> cmd_vel)"),
     "navigator": ("apfnav.services.navigator.service", "owns each goal's life: accepts, drives, reports, ends"),
+    "localize": ("apfnav.services.localizer.service", "the robot's pose on the map: scans matched to it (map_pose)"),
     "composed": ("apfnav.services.composed", "the whole graph in one process, every message on the bus"),
     "sweep": ("apfnav.tools.sweep", "run a grid of gains over scenarios, composed, in parallel; a table or CSV"),
     "bridge": ("apfnav.services.rerun_bridge.service", "log the robot's topics to Rerun (file, viewer, web)"),

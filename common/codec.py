@@ -154,6 +154,7 @@ CODECS_BY_TOPIC: dict[str, Codec] = {
     "scan": SCAN,
     "route": ROUTE,
     "tracks": TRACKS,
+    "map_pose": ODOMETRY,
     "run/summary": RUN_SUMMARY,
     "navigate/feedback": NAVIGATION_FEEDBACK,
     "navigate/result": NAVIGATION_RESULT,

@@ -27,50 +27,48 @@ def validate_namespace(namespace: str) -> str:
     return namespace
 
 
+class _Topic:
+    """One topic of the contract: on :class:`Keys`, ``<namespace>/<path>`` (the attribute's name unless given)."""
+
+    def __init__(self, path: str | None = None) -> None:
+        self.path = path
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.path = self.path or name
+
+    def __get__(self, keys: Keys | None, owner: type | None = None) -> str:
+        if keys is None:
+            raise AttributeError("a topic's key belongs to a Keys of some namespace")
+        return f"{keys.namespace}/{self.path}"
+
+
 @dataclass(frozen=True)
 class Keys:
-    """The key of every topic of one robot."""
+    """The key of every topic of one robot; ``localized``: its members take its pose from ``map_pose``."""
 
     namespace: str = DEFAULT_NAMESPACE
+    localized: bool = False
+
+    odom = _Topic()
+    desired_pose = _Topic()
+    cmd_vel = _Topic()
+    goal = _Topic()
+    scan = _Topic()
+    route = _Topic()
+    tracks = _Topic()
+    #: The robot's pose on the map (``apfnav localize``): an Odometry in the map frame.
+    map_pose = _Topic()
+    obstacles = _Topic()
+    run_summary = _Topic("run/summary")
 
     def __post_init__(self) -> None:
         validate_namespace(self.namespace)
 
     @property
-    def odom(self) -> str:
-        return f"{self.namespace}/odom"
-
-    @property
-    def desired_pose(self) -> str:
-        return f"{self.namespace}/desired_pose"
-
-    @property
-    def cmd_vel(self) -> str:
-        return f"{self.namespace}/cmd_vel"
-
-    @property
-    def goal(self) -> str:
-        return f"{self.namespace}/goal"
-
-    @property
-    def scan(self) -> str:
-        return f"{self.namespace}/scan"
-
-    @property
-    def route(self) -> str:
-        return f"{self.namespace}/route"
-
-    @property
-    def tracks(self) -> str:
-        return f"{self.namespace}/tracks"
-
-    @property
-    def obstacles(self) -> str:
-        return f"{self.namespace}/obstacles"
-
-    @property
-    def run_summary(self) -> str:
-        return f"{self.namespace}/run/summary"
+    def pose(self) -> str:
+        """Where the planner, the controller and the navigator take the robot's pose from: its odometry, or
+        (``localized``) its pose on the map from ``apfnav localize``."""
+        return self.map_pose if self.localized else self.odom
 
     def status(self, service: str) -> str:
         return f"{self.namespace}/status/{service}"

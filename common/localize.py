@@ -11,6 +11,10 @@ correction that follows (the pure core of issue 23's fourth part; no I/O, no clo
      the map and it moves the pose by less than 0.5 m and 0.3 rad: otherwise the prior stands.
 (Z2) The correction: T = p_map ∘ p_odom⁻¹, the map→odom transform (as ROS's ``map → odom``); the robot's
      pose on the map at any later odometry o is T ∘ o until the next match.
+
+:class:`LocalizedOdometry` turns each odometry into the robot's pose on the map (``<ns>/map_pose``, an
+Odometry in the map frame: its pose is T ∘ o, its v and ω the odometry's): the planner, the controller
+and the navigator take that instead of ``<ns>/odom``, so everything they do is in the map frame.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .episode import AnswerCache, StampOrder
 from .geometry import segment_clearances, wrap_angle
 from .messages import LaserScan, ObstacleMap, Odometry
 from .obstacles import map_segments
@@ -142,3 +147,44 @@ class Localizer:
     def on_map(self, odom: Odometry) -> tuple[float, float, float]:
         """(Z2): the pose on the map of ``odom``."""
         return compose(self.correction, (odom.x, odom.y, odom.theta))
+
+
+class LocalizedOdometry:
+    """(Z1)/(Z2) between ``<ns>/odom`` and ``<ns>/map_pose``: each odometry (its scan, published before it,
+    matched first) becomes the pose on the map. Answers are cached by stamp (a lockstep sim re-sends an
+    odometry whose answer is late: the same pose again); a stamp back to 0 is a new episode (the
+    correction starts again at the identity). Without a map, the pose is the odometry's."""
+
+    def __init__(self, config: LocalizerConfig | None = None) -> None:
+        self.config = config or LocalizerConfig()
+        self.localizer: Localizer | None = None
+        self._map: ObstacleMap | None = None
+        self._scans: dict[float, LaserScan] = {}
+        self._stamps = StampOrder()
+        self._answers: AnswerCache[Odometry] = AnswerCache()
+
+    def on_map(self, obstacle_map: ObstacleMap) -> None:
+        if obstacle_map != self._map:
+            self._map = obstacle_map
+            self.localizer = Localizer(obstacle_map, self.config)
+
+    def on_scan(self, scan: LaserScan) -> None:
+        self._scans[scan.stamp] = scan
+        while len(self._scans) > 4:  # its odometry follows at once; a few are plenty
+            del self._scans[min(self._scans)]
+
+    def on_odom(self, odom: Odometry) -> Odometry:
+        if self._stamps.observe(odom.stamp):  # a new episode: the correction starts again
+            self._answers.clear()
+            self.localizer = None if self._map is None else Localizer(self._map, self.config)
+        cached = self._answers.get(odom.stamp)
+        if cached is not None:
+            return cached
+        localizer = self.localizer
+        if localizer is None:
+            return self._answers.put(odom)
+        scan = self._scans.pop(odom.stamp, None)
+        if scan is not None:
+            localizer.on_scan(scan, odom)
+        x, y, theta = localizer.on_map(odom)
+        return self._answers.put(Odometry(stamp=odom.stamp, x=x, y=y, theta=theta, v=odom.v, omega=odom.omega))

@@ -426,7 +426,17 @@ def add_member_arguments(parser: argparse.ArgumentParser, settings: type[msgspec
     add_profile_argument(parser)
     add_struct_arguments(parser, settings, skip=("profile",))
     add_obstacle_arguments(parser)
+    add_pose_argument(parser)
     add_connection_args(parser)
+
+
+def add_pose_argument(parser: argparse.ArgumentParser) -> None:
+    """``--localized``: take the robot's pose from ``<ns>/map_pose`` (``apfnav localize``), not ``<ns>/odom``."""
+    parser.add_argument(
+        "--localized",
+        action="store_true",
+        help="take the robot's pose on the map from <ns>/map_pose (apfnav localize) instead of <ns>/odom",
+    )
 
 
 def run_service(
@@ -446,7 +456,7 @@ def run_service(
             raise ValueError(f"--robot-radius-m {radius} must be in (0, 100) m")
         setup = ServiceSetup(
             options=options_from_args(args, identity=name),
-            keys=Keys(args.ns),
+            keys=Keys(args.ns, localized=getattr(args, "localized", False)),
             scenario=scenario,
             robot_radius_m=radius,
             goal_tolerance_m=scenario.goal_tolerance_m if scenario else 0.05,

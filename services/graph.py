@@ -19,6 +19,7 @@ import msgspec
 import numpy as np
 
 from apfnav.common.fleet import FleetTable
+from apfnav.common.localize import LocalizedOdometry
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.obstacles import ObstacleFeed, ObstacleSource
 from apfnav.common.scenario import Fleet, Scenario
@@ -48,13 +49,15 @@ class GraphSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ``obstacles``: where the planner takes the obstacles from (:mod:`apfnav.common.obstacles`): the map
     (``robot/obstacles``: static circles and walls), the lidar (``robot/scan``: everything, movers too), or
     both layered; None: the planner profile's (:func:`profile_obstacles`). The collision monitor watches
-    the scan whatever the source.
+    the scan whatever the source. ``localize``: the planner, controller and navigator take the robot's
+    pose on the map from ``apfnav localize`` ((Z1)/(Z2), ``robot/map_pose``) instead of its odometry.
     """
 
     sim: SimConfig = SimConfig()
     planner: PlannerSettings = PlannerSettings()
     controller: ControllerSettings = ControllerSettings()
     obstacles: ObstacleSource | None = None
+    localize: bool = False
 
     @property
     def obstacle_source(self) -> ObstacleSource:
@@ -93,6 +96,8 @@ class RobotLoop:
     monitor: ObstacleFeed
     navigator: Navigator
     target: Goal
+    #: With ``localize``: odometry → the pose on the map, as ``apfnav localize`` gives it (None: odometry).
+    localized: LocalizedOdometry | None = None
     #: Sees the navigator's feedback and results as they come (the composed graph puts them on the bus).
     on_news: Callable[[Update], None] | None = None
 
@@ -121,6 +126,9 @@ class RobotLoop:
         loop._apply(loop.target)
         loop.planning.on_map(obstacle_map)  # the sim's map, as the shells query it (taken where wanted)
         loop.monitor.on_map(obstacle_map)
+        if settings.localize:
+            loop.localized = LocalizedOdometry()
+            loop.localized.on_map(obstacle_map)
         return loop
 
     @property
@@ -138,7 +146,12 @@ class RobotLoop:
     def answer(self, odom: Odometry, scan: LaserScan | None) -> tuple[DesiredPose | None, Twist, RoutePlan | None]:
         """Step k's scan (when the lidar fired) and odometry → the desired pose (None while no goal is
         driven), the command and the route when it changed, by the calls the shells make on those
-        messages; then the navigator's target for the next step (:attr:`target`)."""
+        messages; then the navigator's target for the next step (:attr:`target`). With :attr:`localized`,
+        ``odom`` is first turned into the pose on the map, which everything else takes."""
+        if self.localized is not None:
+            if scan is not None:
+                self.localized.on_scan(scan)
+            odom = self.localized.on_odom(odom)
         if scan is not None:
             self.planning.on_scan(scan)
             self.monitor.on_scan(scan)
@@ -218,7 +231,10 @@ def run_in_process(
             odom, scan = odoms[name], scans.get(name)
             if scan is not None and scan_observer is not None:
                 scan_observer(name, scan)
-            desired, command, plan = loops[name].answer(odom, scan)
+            loop = loops[name]
+            desired, command, plan = loop.answer(odom, scan)
+            if loop.localized is not None:  # its pose on the map, as the sim measures it from map_pose
+                sim.robots[name].pose_errors.note_map_pose(loop.localized.on_odom(odom))
             if observer is not None:
                 observer(name, odom, desired, command, loops[name].target)
             if plan is not None and route_observer is not None:
@@ -237,6 +253,11 @@ def add_settings_arguments(parser: argparse.ArgumentParser | argparse._ArgumentG
     add_struct_arguments(parser, PlannerSettings, skip=("profile",))
     add_struct_arguments(parser, ControllerSettings, skip=("profile",))
     add_obstacle_arguments(parser)
+    parser.add_argument(
+        "--localize",
+        action="store_true",
+        help="match the scans to the map (apfnav localize): plan and drive on the pose on the map, not odometry",
+    )
 
 
 def settings_from_args(args: argparse.Namespace, *, sim: bool) -> GraphSettings:
@@ -246,4 +267,5 @@ def settings_from_args(args: argparse.Namespace, *, sim: bool) -> GraphSettings:
         planner=struct_from_args(PlannerSettings, args, profile=args.profile),
         controller=struct_from_args(ControllerSettings, args, profile=args.profile),
         obstacles=args.obstacles,
+        localize=getattr(args, "localize", False),
     )

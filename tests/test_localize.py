@@ -49,3 +49,43 @@ def test_a_scan_that_fits_nowhere_leaves_the_correction_as_it_was():
     assert not match.taken
     assert localizer.correction == (0.0, 0.0, 0.0)
     assert np.isfinite([match.x, match.y, match.theta]).all()
+
+
+def test_each_odometry_becomes_the_pose_on_the_map_once_and_a_new_episode_starts_afresh():
+    """:class:`LocalizedOdometry`: without a map the pose is the odometry's; with one, the scan of a stamp is
+    matched before its odometry is answered; a re-sent odometry gets the same answer; stamp 0 again
+    forgets the correction."""
+    from apfnav.common.localize import LocalizedOdometry
+
+    scenario = load_scenario("paper_obstacle")
+    x, y, theta = 2.0, 2.5, 0.0
+    scan = LidarModel(scenario).scan(0.2, x, y, theta)
+    drifted = Odometry(stamp=0.2, x=x + 0.06, y=y - 0.05, theta=theta + 0.03)
+    localized = LocalizedOdometry()
+    first = Odometry(stamp=0.0, x=1.0, y=1.0, theta=0.0)
+    assert localized.on_odom(first) == first
+    localized.on_map(scenario.obstacle_map())
+    localized.on_scan(scan)
+    pose = localized.on_odom(drifted)
+    assert math.hypot(pose.x - x, pose.y - y) < 0.015 and (pose.v, pose.omega) == (drifted.v, drifted.omega)
+    assert localized.on_odom(drifted) == pose  # re-sent: the same answer, the scan not matched twice
+    later = msgspec.structs.replace(drifted, stamp=0.22)
+    assert localized.on_odom(later).x == pytest.approx(pose.x)  # the correction carries on between scans
+    again = localized.on_odom(Odometry(stamp=0.0, x=x + 0.06, y=y - 0.05, theta=theta + 0.03))
+    assert (again.x, again.y) == pytest.approx((x + 0.06, y - 0.05))  # a new episode: the identity again
+
+
+def test_drifting_odometry_misses_the_corridor_s_goal_and_the_localizer_brings_it_back():
+    """next/drift_corridor (TurtleBot3-like drift, 2 % and a random walk), from the map: on odometry alone the
+    robot stops 16 cm from the goal (its tolerance is 10 cm); localized, it meets the envelope and the pose
+    it drives on is within 3 cm of the truth at the 95th percentile."""
+    from apfnav.services.graph import GraphSettings, run_in_process
+    from tests.envelope import envelope_violations
+
+    scenario = load_scenario("next/drift_corridor")
+    alone = run_in_process(scenario, GraphSettings(obstacles="map"))
+    assert alone.final_position_error_m > scenario.expected.goal_tolerance_m
+    assert alone.localization_error_m.p95 > 0.1
+    localized = run_in_process(scenario, GraphSettings(obstacles="map", localize=True))
+    assert envelope_violations(localized, scenario) == []
+    assert localized.localization_error_m.p95 <= 0.03

@@ -230,3 +230,19 @@ def test_a_ros2dds_node_puts_plain_topic_keys_without_attachments_or_tokens():
         and len(bus.log) - 1 in bus.attachments
     )
     assert any("/NN/" in k for k in watched) and any("/MP/" in k for k in watched)
+
+
+def test_a_localizer_s_pose_on_the_map_is_tf_map_to_odom():
+    """(Z2) as tf: T = map_pose ∘ odom⁻¹, parent map, child odom; T ∘ odom is the pose on the map again."""
+    from apfnav.common.localize import compose
+
+    odom = Odometry(stamp=3.0, x=2.0, y=1.0, theta=0.4)
+    map_pose = Odometry(stamp=3.0, x=2.1, y=0.95, theta=0.43)
+    correction = mapping.map_to_odom(map_pose, odom)
+    assert compose((correction.x, correction.y, correction.theta), (odom.x, odom.y, odom.theta)) == pytest.approx(
+        (map_pose.x, map_pose.y, map_pose.theta)
+    )
+    tf = deserialize(serialize(mapping.tf_to_ros(correction, "map", "odom"), mapping.TF_MESSAGE), mapping.TF_MESSAGE)
+    (stamped,) = tf.transforms
+    assert (stamped.header.frame_id, stamped.child_frame_id) == ("map", "odom")
+    assert stamped.transform.translation.x == pytest.approx(correction.x)

@@ -170,9 +170,9 @@ def test_wheel_odometry_drifts_as_the_scenario_says_while_the_truth_is_measured(
     odom = scaled.odometry()
     read_m = (odom.x - start.x) * along[0] + (odom.y - start.y) * along[1]
     assert read_m == pytest.approx(1.02 * true_m, rel=1e-9) and odom.v == pytest.approx(0.204)
-    assert max(scaled.localization_errors) == pytest.approx(0.02 * true_m, rel=1e-6)
+    assert max(scaled.pose_errors.odometry) == pytest.approx(0.02 * true_m, rel=1e-6)
     noisy = OdometryError(noise_m_per_sqrt_m=0.01, heading_noise_rad_per_sqrt_m=0.01, seed=4)
     a, b = drive(noisy), drive(noisy)
     assert a.odometry() == b.odometry() and (a.state.x, a.state.y) == (b.state.x, b.state.y)
     assert a.odometry() != drive(msgspec.structs.replace(noisy, seed=5)).odometry()
-    assert 0.0 < a.localization_errors[-1] < 0.05  # a few cm after a metre at 1 cm/√m
+    assert 0.0 < a.pose_errors.odometry[-1] < 0.05  # a few cm after a metre at 1 cm/√m

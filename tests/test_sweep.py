@@ -35,8 +35,8 @@ def test_every_planner_controller_and_sim_flag_is_a_set_field():
     add_settings_arguments(parser, sim=True)
     flags = [o for a in parser._actions for o in a.option_strings if a.help != argparse.SUPPRESS]
     for flag in flags:
-        if flag in ("-h", "--help", "--profile", "--obstacles"):
-            continue  # --profile is sweep's own flag as well; the obstacle source is a graph setting
+        if flag in ("-h", "--help", "--profile", "--obstacles", "--localize"):
+            continue  # --profile is sweep's own flag as well; the obstacle source and localizing are graph settings
         value = "true" if flag.startswith("--no-") else "1"
         field = flag.removeprefix("--no-") if flag.startswith("--no-") else flag
         assert parse_set(f"{field}={value}").field == field.removeprefix("--").replace("-", "_"), flag

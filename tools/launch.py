@@ -37,23 +37,27 @@ def start_router(group: ProcessGroup, secure_dir: str | None = None) -> Router:
 
 
 def member_argv(name: str, scenario: str, connection: Sequence[str], settings: GraphSettings, *extra: str) -> list[str]:
-    """argv of one graph member (``sim``, ``apf``, ``lyapunov``, ``navigator``) for ``settings``, plus
-    ``extra`` flags."""
+    """argv of one graph member (``sim``, ``apf``, ``lyapunov``, ``navigator``, ``localize``) for ``settings``,
+    plus ``extra`` flags (with ``settings.localize`` the planner, controller and navigator are ``--localized``)."""
     if name == "sim":
         return apfnav_argv("sim", scenario, *struct_argv(settings.sim), *extra, *connection)
+    localized = ("--localized",) if settings.localize else ()
+    if name == "localize":
+        return apfnav_argv("localize", scenario, *extra, *connection)
     if name == "navigator":
-        return apfnav_argv("navigator", scenario, *extra, *connection)
+        return apfnav_argv("navigator", scenario, *localized, *extra, *connection)
     source = ["--obstacles", settings.obstacle_source]
     if name == "composed":  # all three in one process (services/composed.py), one profile for both
         if settings.planner.profile != settings.controller.profile:
             raise ValueError("a composed graph runs one profile: the planner's and the controller's differ")
         controller = struct_argv(settings.controller, skip=("profile",))  # the planner's --profile is both's
         own = [*struct_argv(settings.sim), *struct_argv(settings.planner), *controller]
-        return apfnav_argv("composed", scenario, *own, *source, *extra, *connection)
+        localize = ("--localize",) if settings.localize else ()
+        return apfnav_argv("composed", scenario, *own, *source, *localize, *extra, *connection)
     own = {"apf": struct_argv(settings.planner), "lyapunov": struct_argv(settings.controller)}
     if name not in own:
         raise ValueError(f"{name!r} is not a graph member (sim, apf, lyapunov, navigator, composed)")
-    return apfnav_argv(name, scenario, *own[name], *source, *extra, *connection)
+    return apfnav_argv(name, scenario, *own[name], *source, *localized, *extra, *connection)
 
 
 def start_graph(
@@ -71,6 +75,9 @@ def start_graph(
     ``sim_args`` say so)."""
     settings = settings or GraphSettings()
     lockstep = "--lockstep" in sim_args if lockstep is None else lockstep
+    if settings.localize:  # the localizer's map_pose is what the others take: the sim waits for it too
+        members = ("localize", *members)
+        sim_args = (*sim_args, "--wait-for", "localize")
     extra = {"sim": tuple(sim_args), "navigator": ("--lockstep",) if lockstep else ()}
     return {
         name: group.start(name, member_argv(name, scenario, connection, settings, *extra.get(name, ())))

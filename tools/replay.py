@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import signal
 import sys
@@ -31,7 +32,7 @@ import msgspec
 
 from apfnav.common.argtypes import float_in, renamed
 from apfnav.common.bag import Bag, BagError, BagMessage, read_bag, remap, select
-from apfnav.common.codec import DESIRED_POSE, GOAL, ODOMETRY, TWIST, InvalidMessageError, codec_for_key, encode
+from apfnav.common.codec import DESIRED_POSE, GOAL, ODOMETRY, SCAN, TWIST, InvalidMessageError, codec_for_key, encode
 from apfnav.common.keys import Keys
 from apfnav.common.processes import ProcessGroup
 from apfnav.common.scenario import ScenarioError, parse_world
@@ -80,6 +81,17 @@ def schedule(
 
 #: What a regression replay feeds the fresh planner and controller, in recorded order.
 STEP_TOPICS = ("goal", "scan", "odom")
+
+
+def causal_order(topic: str, payload: bytes) -> tuple[float, int]:
+    """Where a step message goes in a regression replay: (its step, scan 0 · odometry 1 · target 2); a
+    target by the step it was decided at, the others by their stamp. An undecodable one goes last."""
+    try:
+        if topic == "goal":
+            return GOAL.decode(payload).decided_s, 2
+        return (SCAN if topic == "scan" else ODOMETRY).decode(payload).stamp, 0 if topic == "scan" else 1
+    except InvalidMessageError:
+        return math.inf, 3
 
 
 def as_real_time(message: BagMessage) -> BagMessage:
@@ -269,13 +281,16 @@ class Lockstep:
         self.namespace = bag.namespace or "robot"
 
     def inputs(self) -> tuple[list[BagMessage], list[BagMessage]]:
-        """(map messages, then the navigator's targets, scans and odometry in recorded order). A target is
-        put as real time's (its ``lockstep`` off): each comes before the odometry it was in force for,
-        in the bag's order, and no navigator answers the replayed steps."""
+        """(map messages, then the navigator's targets, scans and odometry in causal order: scan k,
+        odometry k, then the targets decided at k, which are in force from odometry k + 1; the bag's order
+        among equals). A target is put as real time's (its ``lockstep`` off): no navigator answers the
+        replayed steps. The recorder hears the sim and the navigator over different links, so a target
+        decided at k may lie before odometry k in the bag; put so, odometry k would wait for a target
+        that never comes."""
         topic = lambda m: m.key.removeprefix(self.namespace + "/")  # noqa: E731
         first = [m for m in self.bag.messages if topic(m) in self.INPUTS]
         steps = [as_real_time(m) if topic(m) == "goal" else m for m in self.bag.messages if topic(m) in STEP_TOPICS]
-        return first, steps
+        return first, sorted(steps, key=lambda m: causal_order(topic(m), m.payload))
 
     def run(self, group: ProcessGroup, options, scenario: Path) -> tuple[int, Difference | None]:  # noqa: ANN001
         keys = Keys(options.namespace)

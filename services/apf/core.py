@@ -587,12 +587,8 @@ class ApfPlanner:
         if cached is not None:
             return cached
         previous = self._stamps.newest
-        if self._stamps.observe(odom.stamp):
-            self._stall.reset()  # sim time starts again at 0: a new episode
-            if self.route is not None:
-                self.route.reset()
-            if self.movers is not None:
-                self.movers.reset()
+        if self._stamps.observe(odom.stamp):  # sim time starts again at 0: a new episode
+            self._new_episode()
             previous = None
         cfg = self.config
         tau = period_from_stamps(previous, odom.stamp, cfg.nominal_period_s, cfg.max_period_factor)
@@ -639,6 +635,13 @@ class ApfPlanner:
                 **self._route_fields(attractor),
             )
         )
+
+    def _new_episode(self) -> None:
+        self._stall.reset()
+        if self.route is not None:
+            self.route.reset()
+        if self.movers is not None:
+            self.movers.reset()
 
     def _with_neighbours(self, forces: Forces, odom: Odometry) -> Forces:
         """The field plus (F1)–(F3) from the other robots; a neighbour moving within reach restarts the

@@ -48,7 +48,7 @@ class ApfService:
         if feed.wants_scan:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
         shell.subscribe(keys.goal, GOAL, self._targets.take_target)
-        shell.subscribe(keys.odom, ODOMETRY, self._targets.take_odom)
+        shell.subscribe(keys.pose, ODOMETRY, self._targets.take_odom)
         self._update_state()
         if feed.wants_map:
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)

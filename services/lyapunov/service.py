@@ -50,7 +50,7 @@ class LyapunovService:
             shell.subscribe(keys.scan, SCAN, self.on_scan)
             shell.subscribe(keys.tracks, TRACKS, self.on_tracks)
         shell.watch_alive(self.on_alive)
-        shell.subscribe(keys.odom, ODOMETRY, self._targets.take_odom)
+        shell.subscribe(keys.pose, ODOMETRY, self._targets.take_odom)
         shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
         shell.fetch(keys.goal, GOAL, self._targets.take_target)
 

@@ -40,7 +40,7 @@ from apfnav.common.episode import StampOrder, remember
 from apfnav.common.keys import NavigateKeys
 from apfnav.common.messages import Goal, ObstacleMap, Odometry, RoutePlan, Twist
 from apfnav.common.scenario import Scenario
-from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, run_service
+from apfnav.common.service import ServiceSetup, ServiceShell, add_pose_argument, add_scenario_arguments, run_service
 from apfnav.common.transport import Responder
 from apfnav.common.zenoh_session import add_connection_args
 from apfnav.services.fleet import add_fleet_arguments, names_a_fleet, run_fleet_member
@@ -98,7 +98,7 @@ class NavigatorService:
             shell.fetch(keys.obstacles, OBSTACLE_MAP, self.on_obstacles)
         shell.subscribe(keys.route, ROUTE, self.on_route)
         shell.watch_alive(self.on_alive)
-        shell.subscribe(keys.odom, ODOMETRY, self.on_odom)
+        shell.subscribe(keys.pose, ODOMETRY, self.on_odom)
         shell.subscribe(keys.cmd_vel, TWIST, self.on_command)
         self._put_target()
         self._update_state()
@@ -264,6 +264,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controller", default="lyapunov", metavar="SERVICE", help="the controller it follows (default lyapunov)"
     )
+    add_pose_argument(parser)
     add_fleet_arguments(parser)
     add_connection_args(parser)
 

@@ -10,6 +10,7 @@
 | ObstacleMap | nav_msgs/msg/OccupancyGrid (topic ``map``, the route grid (P1)) | ``odom`` |
 | Tracks | visualization_msgs/msg/MarkerArray (topic ``tracks``: a cylinder and a velocity arrow per mover) | ``odom`` |
 | (sim time) | rosgraph_msgs/msg/Clock, tf2_msgs/msg/TFMessage | ``odom`` → ``base_footprint`` |
+| map_pose (``apfnav localize``) | tf2_msgs/msg/TFMessage on ``tf`` | ``map`` → ``odom`` (the correction T) |
 
 Sim time maps to ROS time as seconds + nanoseconds from 0. A real robot's
 stamps are wall-clock (epoch) times: :class:`StampRebaser` turns them into
@@ -254,15 +255,24 @@ def clock_to_ros(stamp_s: float) -> Any:
     return _t(CLOCK)(clock=ros_time(stamp_s))
 
 
-def tf_to_ros(odom: Odometry) -> Any:
-    """tf odom → base_footprint at the odometry's pose, so RViz can place the robot."""
+def tf_to_ros(odom: Odometry, parent: str = "odom", child: str = "base_footprint") -> Any:
+    """tf ``parent`` → ``child`` at the pose of ``odom`` (by default odom → base_footprint, so RViz can place
+    the robot; map → odom for a localizer's correction)."""
     transform = _t("geometry_msgs/msg/Transform")(
         translation=_vector(odom.x, odom.y, 0.0), rotation=_yaw_quaternion(odom.theta)
     )
     stamped = _t("geometry_msgs/msg/TransformStamped")(
-        header=_header(odom.stamp, "odom"), child_frame_id="base_footprint", transform=transform
+        header=_header(odom.stamp, parent), child_frame_id=child, transform=transform
     )
     return _t(TF_MESSAGE)(transforms=[stamped])
+
+
+def map_to_odom(map_pose: Odometry, odom: Odometry) -> Odometry:
+    """(Z2)'s correction T = map_pose ∘ odom⁻¹ of one stamp, as a pose (for tf map → odom)."""
+    from apfnav.common.localize import compose, inverse
+
+    x, y, theta = compose((map_pose.x, map_pose.y, map_pose.theta), inverse((odom.x, odom.y, odom.theta)))
+    return Odometry(stamp=odom.stamp, x=x, y=y, theta=theta)
 
 
 class StampRebaser:

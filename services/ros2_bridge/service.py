@@ -213,6 +213,10 @@ class RosNode:
             self.shell.transport.declare_token(token)
 
 
+#: Odometry kept by stamp to pair with map_pose (it comes a step or so after its odometry).
+MAP_POSE_PAIRING = 16
+
+
 class MirrorBridge:
     """apfnav's keys → ROS 2 topics (``--role mirror``)."""
 
@@ -239,9 +243,14 @@ class MirrorBridge:
         shell.subscribe(keys.desired_pose, DESIRED_POSE, self.on_desired)
         shell.subscribe(keys.route, ROUTE, self.on_route)
         shell.subscribe(keys.tracks, TRACKS, self.on_tracks)
+        shell.subscribe(keys.map_pose, ODOMETRY, self.on_map_pose)
+        self._odoms: dict[float, Odometry] = {}  # recent odometry by stamp, for map → odom
         shell.set_state("running", f"mirroring {keys.namespace} as ROS 2 node {NODE} (domain {node.domain})")
 
     def on_odom(self, odom: Odometry) -> None:
+        self._odoms[odom.stamp] = odom
+        while len(self._odoms) > MAP_POSE_PAIRING:
+            del self._odoms[next(iter(self._odoms))]
         now = time.time()
         self._clock(mapping.clock_to_ros(odom.stamp), now)
         self._odom(mapping.odometry_to_ros(odom), now)
@@ -262,6 +271,12 @@ class MirrorBridge:
 
     def on_tracks(self, tracks: Tracks) -> None:
         self._tracks(mapping.tracks_to_ros(tracks), time.time())
+
+    def on_map_pose(self, map_pose: Odometry) -> None:
+        """tf map → odom from a localizer's pose on the map and the odometry of the same stamp."""
+        odom = self._odoms.get(map_pose.stamp)
+        if odom is not None:
+            self._tf(mapping.tf_to_ros(mapping.map_to_odom(map_pose, odom), "map", "odom"), time.time())
 
 
 #: Map servers' QoS: reliable, transient-local, keep-last 1 (a late RViz gets the map).

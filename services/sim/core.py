@@ -26,7 +26,17 @@ import msgspec
 import numpy as np
 
 from apfnav.common.geometry import arc_step, bounds_clearance, circle_clearances, wrap_angle
-from apfnav.common.messages import Goal, GoalSummary, LaserScan, Odometry, Outcome, RunSummary, Twist, WaypointResult
+from apfnav.common.messages import (
+    ErrorPercentiles,
+    Goal,
+    GoalSummary,
+    LaserScan,
+    Odometry,
+    Outcome,
+    RunSummary,
+    Twist,
+    WaypointResult,
+)
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.scenario import OdometryError, Scenario
 from apfnav.common.settings import Positive
@@ -126,6 +136,38 @@ class Proposal:
     v: float
     omega: float
     clearances: Clearances
+    #: What touching means on this step (:meth:`WaffleSim._contact`): ``collision``, ``struck`` or None.
+    contact: Literal["collision", "struck"] | None = None
+
+
+#: True positions kept by stamp for a localizer's poses on the map to be measured against (they come a step
+#: or two after their odometry).
+TRUTHS_KEPT = 64
+
+
+class PoseErrors:
+    """How far the poses a robot was given lay from the truth: its odometry's at every step (with (D1)), and
+    a localizer's poses on the map (``<ns>/map_pose``), each against the truth at its stamp (they come a
+    step or two after their odometry; the last few truths are kept). The summary reports the localizer's
+    when there are any."""
+
+    def __init__(self) -> None:
+        self.odometry: list[float] = []
+        self.map_pose: list[float] = []
+        self._truths: dict[float, tuple[float, float]] = {}
+
+    def truth(self, stamp: float, x: float, y: float) -> None:
+        self._truths[stamp] = (x, y)
+        if len(self._truths) > TRUTHS_KEPT:
+            del self._truths[next(iter(self._truths))]
+
+    def note_map_pose(self, pose: Odometry) -> None:
+        truth = self._truths.get(pose.stamp)
+        if truth is not None:
+            self.map_pose.append(math.hypot(pose.x - truth[0], pose.y - truth[1]))
+
+    def percentiles(self) -> ErrorPercentiles | None:
+        return error_percentiles(self.map_pose or self.odometry)
 
 
 class WheelOdometry:
@@ -168,8 +210,8 @@ class WaffleSim:
         self._last_command_at_s = -math.inf
         #: (D1) the wheel odometry when the scenario gives it error (None: odometry is the truth) ...
         self.wheels = None if scenario.odometry is None else WheelOdometry(scenario.odometry, s.x, s.y, s.theta)
-        #: ... and how far it lay from the truth, at every step.
-        self.localization_errors: list[float] = []
+        #: ... and how far the poses the robot was given lay from the truth.
+        self.pose_errors = PoseErrors()
         self.collisions = 0
         #: Contacts a mover began with the body at rest or moving away, each counted once.
         self.struck = 0
@@ -210,6 +252,7 @@ class WaffleSim:
         """What ``<ns>/odom`` carries: the true state, or (D1) the wheel odometry's pose and speed."""
         st, wheels = self.state, self.wheels
         if wheels is not None:
+            self.pose_errors.truth(self.stamp, st.x, st.y)
             return Odometry(
                 stamp=self.stamp, x=wheels.x, y=wheels.y, theta=wrap_angle(wheels.theta), v=wheels.v, omega=st.omega
             )
@@ -260,9 +303,11 @@ class WaffleSim:
         v = _slew(v_cmd, st.v, lin)
         omega = _slew(omega_cmd, st.omega, ang)
         x, y, theta = arc_step(st.x, st.y, st.theta, v, omega, dt)
-        return Proposal(x, y, theta, v, omega, self.clearances(x, y, (self.step_index + 1) * dt))
+        proposal = Proposal(x, y, theta, v, omega, self.clearances(x, y, (self.step_index + 1) * dt))
+        proposal.contact = self._contact(proposal)
+        return proposal
 
-    def contact(self, proposal: Proposal) -> Literal["collision", "struck"] | None:
+    def _contact(self, proposal: Proposal) -> Literal["collision", "struck"] | None:
         """What touching ``proposal``'s clearances mean: a collision (the robot moved into something), struck
         (only movers touch, and the step does not bring the body closer to any of them: at rest or moving
         away, a mover walked into it, and so on until they part), or None (no contact)."""
@@ -284,7 +329,7 @@ class WaffleSim:
 
     def commit(self, proposal: Proposal, collided: bool, struck: bool = False) -> StepResult:
         """Take the proposed step, or, on contact, stop where the body was (the last free pose). ``struck``
-        (see :meth:`contact`) is counted on its first step and the step is taken: it closes on nothing."""
+        (see :attr:`Proposal.contact`) is counted on its first step and the step is taken: it closes on nothing."""
         st = self.state
         self.step_index += 1
         if collided:
@@ -297,7 +342,7 @@ class WaffleSim:
             st.x, st.y, st.theta, st.v, st.omega = p.x, p.y, p.theta, p.v, p.omega
         if self.wheels is not None:
             self.wheels.step(st.v, st.omega, self.config.period_s)
-            self.localization_errors.append(math.hypot(self.wheels.x - st.x, self.wheels.y - st.y))
+            self.pose_errors.odometry.append(math.hypot(self.wheels.x - st.x, self.wheels.y - st.y))
         self._struck_now = struck and not collided
         return StepResult(collided=collided, clearances=proposal.clearances, struck=self._struck_now)
 
@@ -309,8 +354,7 @@ class WaffleSim:
     def step(self) -> StepResult:
         """Advance one period under the command in force; a collision stops the robot at contact."""
         proposal = self.propose()
-        contact = self.contact(proposal)
-        return self.commit(proposal, contact == "collision", contact == "struck")
+        return self.commit(proposal, proposal.contact == "collision", proposal.contact == "struck")
 
 
 #: The end of a goal, as the run's outcome and detail (a succeeded goal ends the run ``reached``).
@@ -537,7 +581,7 @@ class RunRecorder:
             final_y=st.y,
             collisions=sim.collisions,
             struck=sim.struck,
-            localization_error_m=error_percentiles(sim.localization_errors),
+            localization_error_m=sim.pose_errors.percentiles(),
             stalls=self.stalls,
             steps=sim.step_index,
             wall_time_s=round(wall_time_s, 3),

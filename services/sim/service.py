@@ -39,11 +39,11 @@ import msgspec
 
 from apfnav.common.argtypes import add_clock_arguments, float_in, positive_float
 from apfnav.common.clock import RealTimePacer
-from apfnav.common.codec import GOAL, TWIST, InvalidMessageError, encode
+from apfnav.common.codec import GOAL, ODOMETRY, TWIST, InvalidMessageError, encode
 from apfnav.common.episode import remember
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
-from apfnav.common.messages import Goal, RunSummary, Twist, summary_to_json, write_summary
+from apfnav.common.messages import Goal, Odometry, RunSummary, Twist, summary_to_json, write_summary
 from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.settings import add_struct_arguments, struct_from_args
@@ -227,6 +227,7 @@ class SimService:
         shell.transport.serve(shell.keys.run_summary, lambda: self._summary_payload)
         shell.subscribe(self.keys.every("cmd_vel"), TWIST, self._on_command, keyed=True)
         shell.subscribe(self.keys.every("goal"), GOAL, self._on_target, keyed=True)
+        shell.subscribe(self.keys.every("map_pose"), ODOMETRY, self._on_map_pose, keyed=True)
         self._step_targets: dict[str, Goal] = {}
         self._controllers: set[str] = set()
         self._gone: set[str] = set()  # robots whose controller's token was seen going down (until it is back)
@@ -255,6 +256,14 @@ class SimService:
         inbox = self.targets.get(name) if name is not None and topic == "goal" else None
         if inbox is not None:
             inbox.offer(target)
+
+    def _on_map_pose(self, key: str, pose: Odometry) -> None:
+        """A localizer's pose on the map: measured against the truth at its stamp (the summary's
+        localization error)."""
+        name, topic = self.keys.split(key)
+        robot = self.sim.robots.get(name) if name is not None and topic == "map_pose" else None
+        if robot is not None:
+            robot.pose_errors.note_map_pose(pose)
 
     def _on_controller(self, key: str, alive: bool) -> None:
         name = self.keys.robot_of(key)

@@ -152,8 +152,7 @@ class WorldSim:
             return
         # Body to body is judged below, against where the others go.
         proposals: dict[str, Proposal] = {name: self.robots[name].propose() for name in running}
-        contacts = {name: self.robots[name].contact(p) for name, p in proposals.items()}
-        collided = {name for name, kind in contacts.items() if kind == "collision"}
+        collided = {name for name, p in proposals.items() if p.contact == "collision"}
         self._robot_contacts(proposals, collided)
         before = {name: replace(self.robots[name].state) for name in running}
         for name in self.names:
@@ -161,7 +160,7 @@ class WorldSim:
             if name not in proposals:
                 sim.hold()
                 continue
-            result = sim.commit(proposals[name], name in collided, contacts[name] == "struck")
+            result = sim.commit(proposals[name], name in collided, proposals[name].contact == "struck")
             self.recorders[name].record_step(before[name], sim.state, result, sim.stamp)
         self.step_index += 1
         self._check_end()

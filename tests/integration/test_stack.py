@@ -64,6 +64,19 @@ def test_lockstep_runs_are_identical_and_equal_the_in_process_loop(env, tmp_path
     assert summary_from_json((tmp_path / "a.json").read_bytes()) == first
 
 
+@pytest.mark.slow
+def test_a_localized_lockstep_run_equals_the_in_process_loop_and_meets_the_drift_envelope(env):
+    """``apfnav run --localize``: apfnav localize puts map_pose, which the planner, controller and navigator
+    take; over Zenoh the run is the in-process loop's, and it meets drift_corridor's envelope."""
+    name = "next/drift_corridor"
+    _, summary, errors = run_launcher(env, name, "--lockstep", "--obstacles", "map", "--localize")
+    reference = run_in_process(load_scenario(name), GraphSettings(obstacles="map", localize=True))
+    assert summary.outcome == "reached", (summary.detail, errors[-3000:])
+    assert motion_of(summary) == motion_of(reference)
+    assert envelope_violations(summary, load_scenario(name)) == []
+    assert summary.localization_error_m is not None and summary.localization_error_m.p95 <= 0.03
+
+
 def test_bad_scenario_exits_2_and_names_the_problem(env, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\n[workspace]\nx_min = 0.0\n')

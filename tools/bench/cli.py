@@ -70,8 +70,9 @@ SECTIONS = (
     "worlds",
     "crowds",
 )
-#: Sections run only when named (``--only worlds``: 900 runs; ``--only crowds``: 100).
-NAMED_ONLY = ("worlds", "crowds")
+#: Sections run only when named (``--only worlds``: 900 runs; ``--only crowds``: 100), each a function of
+#: the bench's ``quick``.
+NAMED_ONLY = {"worlds": worlds, "crowds": crowds}
 #: Run unless --only says otherwise: all but those.
 DEFAULT_SECTIONS = tuple(name for name in SECTIONS if name not in NAMED_ONLY)
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
@@ -308,11 +309,6 @@ class Bench:
         return fleets(self.env, self.quick)
 
     # 9 --------------------------------------------------------------------
-    def worlds(self) -> dict:
-        return worlds(self.quick)
-
-    def crowds(self) -> dict:
-        return crowds(self.quick)
 
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:
@@ -414,6 +410,8 @@ def main(args: argparse.Namespace) -> int:
             sections["control_loop"], sections["pacing"] = bench.control_loop()
         elif name == "navigation":
             sections["navigation"] = bench.navigation(suite)
+        elif name in NAMED_ONLY:
+            sections[name] = NAMED_ONLY[name](args.quick)
         else:
             sections[name] = getattr(bench, name)()
     if "transport" in sections and "control_loop" in sections:
