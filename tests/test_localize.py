@@ -89,3 +89,43 @@ def test_drifting_odometry_misses_the_corridor_s_goal_and_the_localizer_brings_i
     localized = run_in_process(scenario, GraphSettings(obstacles="map", localize=True))
     assert envelope_violations(localized, scenario) == []
     assert localized.localization_error_m.p95 <= 0.03
+
+
+#: The issue's TurtleBot3-like wheel odometry, as a scenario's table.
+TURTLEBOT3_DRIFT = """
+[odometry]
+scale_error = 0.02
+noise_m_per_sqrt_m = 0.01
+heading_noise_rad_per_sqrt_m = 0.01
+seed = 3
+"""
+
+
+def _drifting(name: str):
+    from apfnav.common.scenario import parse_scenario, scenario_path
+
+    return parse_scenario(scenario_path(name).read_text() + TURTLEBOT3_DRIFT, name, "toml")
+
+
+def _map_sources():
+    from apfnav.common.scenario import bundled_scenario_names
+
+    for name in bundled_scenario_names():
+        for mode in load_scenario(name).expected.modes:
+            if mode != "scan":
+                yield name, mode
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "mode"), list(_map_sources()))
+def test_the_suite_with_turtlebot3_drift_meets_its_envelopes_once_localized(name, mode):
+    """Issue 23's target: every suite scenario, with 2 % scale error and a random walk of 0.01 m and
+    0.01 rad per √m, meets its envelope from the map and layered with the localizer, its localization
+    error p95 within 3 cm."""
+    from apfnav.services.graph import GraphSettings, run_in_process
+    from tests.envelope import envelope_violations
+
+    scenario = _drifting(name)
+    summary = run_in_process(scenario, GraphSettings(obstacles=mode, localize=True))
+    assert envelope_violations(summary, scenario) == []
+    assert summary.localization_error_m.p95 <= 0.03
