@@ -147,7 +147,7 @@ class Tracker:
             for t, d in pairs:
                 track = self.tracks[t]
                 self._correct(track, detections[d], r)
-                track.radius += (sizes[d] - track.radius) / track.hits
+                track.radius += float(sizes[d] - track.radius) / track.hits
                 taken.add(d)
             matched = {t for t, _ in pairs}
             for t, track in enumerate(self.tracks):
@@ -335,7 +335,7 @@ class MoverTracks:
                     y=float(t.state[1]),
                     vx=float(t.state[2]),
                     vy=float(t.state[3]),
-                    radius=t.radius,
+                    radius=float(t.radius),
                     covariance=t.covariance.ravel().tolist(),
                 )
                 for t in taken

@@ -154,4 +154,7 @@ def test_tracks_standing_still_or_jumping_do_not_act_as_movers():
         tracks.observe(t, Returns(np.array(xs), np.array(ys), beam, 360, np.ones(27, bool), (2.0, -1.0)))
     message = tracks.take()
     assert message is not None and len(message.tracks) >= 2
+    from apfnav.common.codec import TRACKS, encode
+
+    assert TRACKS.decode(encode(message)) == message  # what the planner puts on <ns>/tracks
     assert len(tracks.rows) == 1 and tracks.rows[0, 2] == pytest.approx(0.3, abs=0.1)

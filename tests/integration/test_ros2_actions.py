@@ -228,7 +228,8 @@ def test_navigate_to_pose_feedback_result_cancel_and_goal_pose_from_a_client_wri
     # rise at most, when the route replaces the line (however many feedbacks went before it).
     rises = [i for i, (a, b) in enumerate(zip(distances, distances[1:], strict=False)) if b > a + 0.01]
     assert len(rises) <= 1, distances
-    assert all(d <= 1.7 + 1e-6 for d in distances[: rises[0] + 1] if rises), distances
+    if rises:
+        assert all(d <= 1.7 + 1e-6 for d in distances[: rises[0] + 1]), distances
     final = drive.odoms[-1]
     assert math.hypot(final.x - 1.7, final.y) <= 0.05
     # The result goes before the status (rclcpp_action's order), on another key.
