@@ -95,6 +95,11 @@ def scan_points(
     return ox + r * np.cos(angles), oy + r * np.sin(angles), beam
 
 
+def sensor_at(scan: LaserScan, pose: Odometry) -> tuple[float, float]:
+    """Where the lidar sat when ``scan`` was taken at ``pose``: ``offset_x_m`` ahead of the body's centre."""
+    return pose.x + scan.offset_x_m * math.cos(pose.theta), pose.y + scan.offset_x_m * math.sin(pose.theta)
+
+
 def _piece_minima(d: np.ndarray, lo: int, hi: int, prominence_m: float, out: list[tuple[int, int, int]]) -> None:
     """(S3)/(S4) on d[lo:hi]: its nearest return and the piece it is nearest on, (i, start, end); then the same
     on what lies beyond a prominent fall."""

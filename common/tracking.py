@@ -245,13 +245,17 @@ def detections(returns: Returns, config: TrackerConfig) -> tuple[np.ndarray, np.
     return mx + push * ux, my + push * uy, radii
 
 
+def carried(tracks: np.ndarray, stamp: float) -> tuple[np.ndarray, np.ndarray]:
+    """(T1) at constant velocity: where (x, y, vx, vy, radius, stamp) rows put their movers at ``stamp``."""
+    return tracks[:, 0] + tracks[:, 2] * (stamp - tracks[:, 5]), tracks[:, 1] + tracks[:, 3] * (stamp - tracks[:, 5])
+
+
 def predicted_clearances(
     x: float, y: float, vx: float, vy: float, tracks: np.ndarray, stamp: float, config: TrackerConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(T5) beyond the bodies' radii: (d_j + r_b, n_x, n_y) per track for a robot at (x, y) moving at (vx, vy)
     at ``stamp``; ``tracks`` are (x, y, vx, vy, radius, stamp) rows (the caller takes off r_b)."""
-    cx = tracks[:, 0] + tracks[:, 2] * (stamp - tracks[:, 5])
-    cy = tracks[:, 1] + tracks[:, 3] * (stamp - tracks[:, 5])
+    cx, cy = carried(tracks, stamp)
     dpx, dpy = x - cx, y - cy
     dvx, dvy = vx - tracks[:, 2], vy - tracks[:, 3]
     rel2 = dvx * dvx + dvy * dvy
@@ -316,8 +320,7 @@ class MoverTracks:
         rows = self.rows
         if not len(rows) or not len(xs):
             return np.zeros(len(xs), dtype=bool)
-        cx = rows[:, 0] + rows[:, 2] * (stamp - rows[:, 5])
-        cy = rows[:, 1] + rows[:, 3] * (stamp - rows[:, 5])
+        cx, cy = carried(rows, stamp)
         gap = np.hypot(np.asarray(xs)[:, None] - cx[None, :], np.asarray(ys)[:, None] - cy[None, :])
         return np.any(gap <= (rows[:, 4] + self.config.margin_m)[None, :], axis=1)
 

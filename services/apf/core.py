@@ -49,7 +49,7 @@ from apfnav.common.messages import (
     Workspace,
 )
 from apfnav.common.obstacles import Layer, ObstacleFeed, Obstacles, ObstacleSource
-from apfnav.common.scan import PlacedScan, scan_points
+from apfnav.common.scan import PlacedScan, scan_points, sensor_at
 from apfnav.common.settings import DEFAULT_PROFILE, Positive, Profile
 from apfnav.common.tracking import MoverTracks, Returns, TrackerConfig
 from apfnav.common.zones import Zones
@@ -431,8 +431,7 @@ class ApfPlanner:
         moving = self.route.moving_at(xs, ys)  # type: ignore[union-attr]
         if robots is not None:
             moving &= ~inside_circles(xs, ys, robots)
-        sensor = (pose.x + scan.offset_x_m * math.cos(pose.theta), pose.y + scan.offset_x_m * math.sin(pose.theta))
-        self.movers.observe(placed.stamp, Returns(xs, ys, beam, len(scan.ranges_m), moving, sensor))  # type: ignore[union-attr]
+        self.movers.observe(placed.stamp, Returns(xs, ys, beam, len(scan.ranges_m), moving, sensor_at(scan, pose)))  # type: ignore[union-attr]
 
     def set_goal(self, goal: Goal | None) -> None:
         """Drive to ``goal`` (None: no goal; odometry is left unanswered until one comes)."""

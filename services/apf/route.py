@@ -45,6 +45,7 @@ import numpy as np
 
 from apfnav.common.geometry import inside_circles
 from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
+from apfnav.common.scan import sensor_at
 
 
 def _libraries() -> tuple[ModuleType, ModuleType]:
@@ -214,8 +215,7 @@ class ScanGrid(Grid):
         res = self.resolution_m
         ranges = np.asarray(scan.ranges_m, dtype=float)
         angles = pose.theta + scan.angle_min_rad + np.arange(ranges.size) * scan.angle_increment_rad
-        ox = pose.x + scan.offset_x_m * math.cos(pose.theta)
-        oy = pose.y + scan.offset_x_m * math.sin(pose.theta)
+        ox, oy = sensor_at(scan, pose)
         if exclude is not None and exclude.size:
             finite = np.isfinite(ranges)
             hx = ox + np.where(finite, ranges, 0.0) * np.cos(angles)
