@@ -7,6 +7,7 @@ import pytest
 
 from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
 from apfnav.services.apf.route import (
+    EXACT_WITHIN_M,
     Grid,
     RouteConfig,
     RouteGuide,
@@ -47,6 +48,36 @@ def test_the_clearance_is_the_distance_to_the_obstacle_within_a_cell():
         assert clearance[grid.cell(x, y)] == pytest.approx(exact, abs=0.05 * math.sqrt(2))  # a cell diagonal
 
 
+def test_the_clearance_is_measured_to_the_obstacles_surface_not_to_its_cells():
+    """(P2) at every free cell's centre: the exact distance to the circle, the wall or the window's edge."""
+    obstacle_map = ObstacleMap(
+        workspace=WORKSPACE, xs=[2.0], ys=[2.0], radii=[0.3], wall_x1=[3.5], wall_y1=[0.5], wall_x2=[3.5], wall_y2=[3.5]
+    )
+    grid = Grid.from_map(obstacle_map, 0.05)
+    clearance = clearance_m(grid)
+    rows, cols = np.nonzero(~grid.occupied)
+    x, y = grid.centres(rows, cols)
+    to_wall = np.hypot(x - 3.5, y - np.clip(y, 0.5, 3.5))
+    exact = np.minimum.reduce([np.hypot(x - 2.0, y - 2.0) - 0.3, to_wall, x, y, 5.0 - x, 4.0 - y])
+    within = exact <= EXACT_WITHIN_M  # beyond, the distance transform's own (nothing routes that far out)
+    assert within.sum() > 0.8 * within.size and np.abs(clearance[rows, cols] - exact)[within].max() < 1e-9
+    assert np.abs(clearance[rows, cols] - exact).max() < 0.05 * math.sqrt(2) / 2
+
+
+def test_from_the_scan_the_clearance_is_to_the_mean_of_each_cell_s_returns():
+    grid = ScanGrid.over(WORKSPACE, 0.05)
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    rng = np.random.default_rng(5)
+    for _ in range(8):  # a wall 1.5 m ahead (x = 2.5), each scan with 1 cm of range noise
+        scan = scan_of_wall_at(1.5)
+        noisy = [r + rng.normal(0.0, 0.01) if math.isfinite(r) else r for r in scan.ranges_m]
+        grid.add_scan(LaserScan(**{**{f: getattr(scan, f) for f in scan.__struct_fields__}, "ranges_m": noisy}), pose)
+    clearance = clearance_m(grid)
+    x, _ = grid.centres(*np.array(grid.cell(2.0, 2.0), float))
+    # The returns short of the wall fall in the nearer cells: their mean lies about 0.8 σ short of it.
+    assert clearance[grid.cell(2.0, 2.0)] == pytest.approx(2.5 - x, abs=0.012)
+
+
 def test_a_route_goes_through_a_gap_wider_than_the_body_and_keeps_to_its_middle():
     grid = Grid.from_map(wall_map(0.8), 0.05)
     clearance = clearance_m(grid)
@@ -74,6 +105,25 @@ def test_a_route_of_neighbouring_cells_has_no_bottleneck_and_its_plan_is_a_valid
 def test_no_route_through_a_gap_narrower_than_the_body():
     grid = Grid.from_map(wall_map(0.3), 0.05)
     assert plan_route(clearance_m(grid), grid, (1.0, 2.0), (4.0, 2.0), R_B, RouteConfig()) is None
+
+
+def test_no_route_through_a_gap_the_body_fits_but_the_monitor_would_stop_in():
+    from apfnav.services.lyapunov.core import DEFAULT_STOP_DISTANCE_M
+
+    config = RouteConfig()
+    assert config.passage_m >= DEFAULT_STOP_DISTANCE_M  # the route leaves the stop zone its room
+    tight, wide = 2 * R_B + 0.06, 2 * (R_B + config.passage_m + 0.05)  # a cell either side for the wall's sampling
+    for gap, passable in ((tight, False), (wide, True)):
+        grid = Grid.from_map(wall_map(gap), 0.05)
+        route = plan_route(clearance_m(grid), grid, (1.0, 2.0), (4.0, 2.0), R_B, config)
+        assert (route is not None) == passable, gap
+
+
+def test_a_goal_beside_a_wall_needs_only_room_for_the_body():
+    grid = Grid.from_map(wall_map(2.0), 0.05)  # the wall's lower end is at y = 1
+    goal = (3.0, 1.0 - R_B - 0.04)  # 4 cm from the wall: inside the passage room, not the body
+    route = plan_route(clearance_m(grid), grid, (4.0, 0.5), goal, R_B, RouteConfig())
+    assert route is not None and (route.xs[-1], route.ys[-1]) == goal
 
 
 def test_the_route_keeps_its_margin_round_an_obstacle_in_open_space():
@@ -127,7 +177,7 @@ def test_the_guide_engages_a_route_when_the_line_is_blocked_and_walks_its_subgoa
 def test_a_goal_that_no_route_reaches_is_unreachable_with_the_reason():
     guide = guide_with_map(wall_map(0.3))
     guide.attractor(1.0, 2.0, 0.0)
-    assert guide.mode == "unreachable" and "narrows below the body's 0.44 m width" in guide.detail
+    assert guide.mode == "unreachable" and "(the body's 0.44 m and" in guide.detail
 
 
 def test_a_goal_inside_an_obstacle_is_unreachable():
@@ -206,13 +256,13 @@ def test_a_goal_outside_the_mapped_area_is_unreachable_and_says_where_the_area_i
 
 
 def two_gap_map() -> ObstacleMap:
-    """A wall across the workspace at x = 2.5 with a 0.5 m gap at y = 2 (on the way) and a 1.2 m gap at y = 3.3."""
+    """A wall across the workspace at x = 2.5 with a 0.74 m gap at y = 2 (on the way) and a 1.2 m gap at y = 3.3."""
     return ObstacleMap(
         workspace=WORKSPACE,
         wall_x1=[2.5, 2.5, 2.5],
-        wall_y1=[0.0, 2.25, 3.9],
+        wall_y1=[0.0, 2.37, 3.9],
         wall_x2=[2.5, 2.5, 2.5],
-        wall_y2=[1.75, 2.7, 4.0],
+        wall_y2=[1.63, 2.7, 4.0],
     )
 
 
@@ -239,7 +289,7 @@ def test_a_stall_on_a_route_plans_it_again_round_its_narrowest_stretch_and_witho
     guide.attractor(1.8, 2.0, 2.0)
     assert abs(crosses_wall_at(guide.route) - 2.0) < 0.05
 
-    only = guide_with_map(wall_map(0.5), goal=(4.0, 2.0))
+    only = guide_with_map(wall_map(0.74), goal=(4.0, 2.0))
     only.attractor(1.8, 2.0, 0.0)
     route, version = only.route, only.version
     assert only.mode == "route" and not only.bypass(1.9, 2.0)

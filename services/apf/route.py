@@ -75,6 +75,14 @@ class RouteConfig:
     #: (P3) the clearance beyond the body the route keeps where it can, and the cost's weight.
     margin_m: float = 0.45
     cost_weight: float = 12.0
+    #: (P3) the clearance beyond the body a way must have to be a way: the collision monitor's stop zone
+    #: (0.05 m, lyapunov's default), which refuses any motion towards something nearer, so a gap that
+    #: only just fits the body is one the robot would stop in; and a σ of the lidar's range noise
+    #: (0.01 m), since the monitor also watches the raw returns.
+    passage_m: float = 0.06
+    #: ... except this near the start and the goal, where the body only has to fit (it is there, or
+    #: its goal was checked against the exact geometry).
+    ends_m: float = 0.3
     #: (P5) how far along the route the sub-goal runs ahead of the robot.
     lookahead_m: float = 1.0
     #: Half-width of the moving average that turns A*'s staircase into a curve.
@@ -93,16 +101,25 @@ class RouteConfig:
 
 @dataclass
 class Grid:
-    """(P1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2."""
+    """(P1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2.
+
+    ``surface``: per occupied cell, the shape whose surface put it there, as a capsule (x1, y1, x2, y2,
+    radius): a map circle (x1 = x2, y1 = y2), a wall or the window's edge (radius 0), a lidar return (a
+    point); NaN where none is known.
+    (P2) measures the clearance to it, not to the cell's centre, so the grid's cells do not add their
+    size to what a gap seems to allow.
+    """
 
     x0: float
     y0: float
     resolution_m: float
     shape: tuple[int, int]
     occupied: np.ndarray = field(init=False)
+    surface: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.occupied = np.zeros(self.shape, dtype=bool)
+        self.surface = np.full((*self.shape, 5), np.nan)
         self.mark_border()
 
     @classmethod
@@ -120,8 +137,14 @@ class Grid:
         return self.y0 + self.shape[0] * self.resolution_m
 
     def mark_border(self) -> None:
+        """The window's outer ring of cells is a wall; its surface is the window's edge."""
         self.occupied[0, :] = self.occupied[-1, :] = True
         self.occupied[:, 0] = self.occupied[:, -1] = True
+        x0, y0, x1, y1 = self.x0, self.y0, self.x_max, self.y_max
+        self.surface[0, :] = (x0, y0, x1, y0, 0.0)
+        self.surface[-1, :] = (x0, y1, x1, y1, 0.0)
+        self.surface[:, 0] = (x0, y0, x0, y1, 0.0)
+        self.surface[:, -1] = (x1, y0, x1, y1, 0.0)
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         """The (row, column) of the cell holding (x, y), clipped into the grid."""
@@ -155,7 +178,9 @@ class Grid:
             px, py = self.centres(rows, cols)
             covered = np.hypot(px - np.asarray(xs, float)[group, None], py - np.asarray(ys, float)[group, None])
             covered = covered <= np.asarray(radii, float)[group, None]
-            self._set(rows[covered], cols[covered])
+            cx, cy, r = (np.asarray(v, float)[group] for v in (xs, ys, radii))
+            shapes = np.stack([cx, cy, cx, cy, r], axis=1)
+            self._set(rows[covered], cols[covered], np.broadcast_to(shapes[:, None, :], (*covered.shape, 5))[covered])
 
     def mark_walls(self, x1: np.ndarray, y1: np.ndarray, x2: np.ndarray, y2: np.ndarray) -> None:
         """Occupy the cells a wall passes through: the segment sampled every half cell."""
@@ -167,11 +192,14 @@ class Grid:
         starts = np.cumsum(counts) - counts
         t = (np.arange(wall.size) - starts[wall]) / np.maximum(counts[wall] - 1, 1)
         rows, cols, inside = self.cells(x1[wall] + t * (x2 - x1)[wall], y1[wall] + t * (y2 - y1)[wall])
-        self._set(rows[inside], cols[inside])
+        walls = np.stack([x1, y1, x2, y2, np.zeros(x1.size)], axis=1)[wall]
+        self._set(rows[inside], cols[inside], walls[inside])
 
-    def _set(self, rows: np.ndarray, cols: np.ndarray) -> None:
+    def _set(self, rows: np.ndarray, cols: np.ndarray, shapes: np.ndarray) -> None:
+        """Occupy these cells, each by its shape (:attr:`surface`)."""
         inside = (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
         self.occupied[rows[inside], cols[inside]] = True
+        self.surface[rows[inside], cols[inside]] = shapes[inside]
 
     @classmethod
     def from_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> Grid:
@@ -187,24 +215,34 @@ class Grid:
 class ScanGrid(Grid):
     """(P1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it).
 
-    ``static``: the map's occupied cells (the layered source), occupied whatever the scans say.
+    ``static``: the map's occupied cells (the layered source), occupied whatever the scans say, and
+    ``static_surface`` their shapes (:attr:`Grid.surface`). Any other cell a return fell in takes the mean
+    of its returns as its shape (a point): the lidar's range noise (σ = 1 cm) averages out over the scans
+    that make it an obstacle, instead of the nearest noisy return setting a gap's clearance.
     """
 
     static: np.ndarray | None = None
+    static_surface: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.log_odds = np.zeros(self.shape)
         #: Cells a beam has passed through: something there now came into space seen empty (a mover).
         self.seen_free = np.zeros(self.shape, dtype=bool)
+        #: Per cell, the sums of its returns' x and y, and their count.
+        self._returns = np.zeros((self.shape[0] * self.shape[1], 3))
         super().__post_init__()
         if self.static is not None:
             self.occupied |= self.static
+            if self.static_surface is not None:
+                self.surface[self.static] = self.static_surface[self.static]
 
     @classmethod
     def over_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> ScanGrid:
         """The map's grid as the static layer, to which the scans add what the map does not list."""
         grid = Grid.from_map(obstacle_map, resolution_m)
-        return cls(grid.x0, grid.y0, resolution_m, grid.shape, static=grid.occupied.copy())
+        return cls(
+            grid.x0, grid.y0, resolution_m, grid.shape, static=grid.occupied.copy(), static_surface=grid.surface.copy()
+        )
 
     def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
         """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns.
@@ -234,9 +272,16 @@ class ScanGrid(Grid):
         self.log_odds.flat[flat] -= MISS
         self.seen_free.flat[flat] = True
         near = np.maximum(ranges[hit], scan.range_min_m)
-        rows, cols, inside = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
-        flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
+        hx, hy = ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit])
+        rows, cols, inside = self.cells(hx, hy)
+        every = rows[inside] * self.shape[1] + cols[inside]
+        flat = np.unique(every)
         self.log_odds.flat[flat] += HIT
+        np.add.at(self._returns, every, np.stack([hx[inside], hy[inside], np.ones(every.size)], axis=1))
+        mine = flat if self.static is None else flat[~self.static.flat[flat]]  # the map's cells keep its shapes
+        sums = self._returns[mine]
+        mx, my = sums[:, 0] / sums[:, 2], sums[:, 1] / sums[:, 2]
+        self.surface.reshape(-1, 5)[mine] = np.stack([mx, my, mx, my, np.zeros(mine.size)], axis=1)
         np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
         self.occupied = self.log_odds >= STATIC_LOG_ODDS
         if self.static is not None:
@@ -254,17 +299,59 @@ def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: fl
     )
 
 
+#: (P2) beyond this the clearance is the distance transform's alone (to the nearest occupied cell's centre,
+#: within half a cell's diagonal of the surface): nothing the route decides looks that far.
+EXACT_WITHIN_M = 1.0
+
+
+def _to_shapes(x: np.ndarray, y: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+    """The distance from each (x, y) to the surface of its capsule row (x1, y1, x2, y2, radius), m."""
+    x1, y1, x2, y2, r = shapes.T
+    dx, dy = x2 - x1, y2 - y1
+    t = np.clip(((x - x1) * dx + (y - y1) * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
+    return np.hypot(x - x1 - t * dx, y - y1 - t * dy) - r
+
+
 def clearance_m(grid: Grid) -> np.ndarray:
-    """(P2): per cell, the distance to the nearest occupied cell's centre, m."""
+    """(P2): per cell, the distance from its centre to the surface of the shape (:attr:`Grid.surface`)
+    of its nearest occupied cell, m: 0 in occupied cells; to that cell's centre where it has no shape,
+    or beyond :data:`EXACT_WITHIN_M`.
+
+    The distance transform finds the nearest occupied cell by the cells' centres. Where two shapes are
+    about as near (the middle of a gap) it may pick the one whose surface is farther; a cell whose four
+    neighbours picked other cells is measured to their shapes too, and the nearest counts.
+    """
     ndimage, _ = _libraries()
-    return ndimage.distance_transform_edt(~grid.occupied) * grid.resolution_m
+    to_centre, (rows, cols) = ndimage.distance_transform_edt(~grid.occupied, return_indices=True)
+    clearance = to_centre * grid.resolution_m
+    n_rows, n_cols = grid.shape
+    owner = rows * n_cols + cols
+    near = np.flatnonzero((clearance <= EXACT_WITHIN_M) & ~grid.occupied)
+    surface = grid.surface.reshape(-1, 5)
+    x, y = grid.centres(*np.divmod(near, n_cols))
+    exact = _to_shapes(x, y, surface[owner.flat[near]])
+    flat_owner = owner.ravel()
+    for step, edge in (
+        (1, near % n_cols == n_cols - 1),
+        (-1, near % n_cols == 0),
+        (n_cols, near >= owner.size - n_cols),
+        (-n_cols, near < n_cols),
+    ):
+        other = np.where(edge, near, near + step)
+        differs = np.flatnonzero(flat_owner[other] != flat_owner[near])
+        if differs.size:
+            theirs = _to_shapes(x[differs], y[differs], surface[flat_owner[other[differs]]])
+            exact[differs] = np.fmin(exact[differs], theirs)
+    known = ~np.isnan(exact)
+    clearance.flat[near[known]] = np.maximum(exact[known], 0.0)
+    return clearance
 
 
 def route_cost(clearance: np.ndarray, robot_radius_m: float, config: RouteConfig) -> np.ndarray:
-    """(P3): float32 costs for A*, ∞ where the body does not fit."""
+    """(P3): float32 costs for A*, ∞ where the body and the passage room beside it do not fit."""
     shortfall = np.clip((robot_radius_m + config.margin_m - clearance) / config.margin_m, 0.0, None)
     cost = 1.0 + config.cost_weight * shortfall * shortfall
-    cost[clearance < robot_radius_m] = np.inf
+    cost[clearance < robot_radius_m + config.passage_m] = np.inf
     return cost.astype(np.float32)
 
 
@@ -305,12 +392,19 @@ def plan_route(
         cost[closed] = np.inf
     si, sj = grid.cell(*start)
     gi, gj = grid.cell(*goal)
+    dearest = 1.0 + config.cost_weight
     # The robot is where it is: the free cells round it are a way out even where the body would not fit a
     # route through them (it drifted close to something), at the dearest finite cost.
     k = max(1, math.ceil(config.bypass_keep_m / grid.resolution_m))
     rows, cols = slice(max(0, si - k), si + k + 1), slice(max(0, sj - k), sj + k + 1)
     near = cost[rows, cols]
-    near[np.isinf(near) & (clearance[rows, cols] > 0.0)] = 1.0 + config.cost_weight
+    near[np.isinf(near) & (clearance[rows, cols] > 0.0)] = dearest
+    # Near the ends the body only has to fit, without the passage room (a goal beside a wall).
+    for ci, cj in ((si, sj), (gi, gj)):
+        k = max(1, math.ceil(config.ends_m / grid.resolution_m))
+        rows, cols = slice(max(0, ci - k), ci + k + 1), slice(max(0, cj - k), cj + k + 1)
+        near = cost[rows, cols]
+        near[np.isinf(near) & (clearance[rows, cols] >= robot_radius_m)] = dearest
     cost[si, sj] = max(1.0, float(cost[si, sj])) if math.isfinite(cost[si, sj]) else 1.0
     cost[gi, gj] = max(1.0, float(cost[gi, gj])) if math.isfinite(cost[gi, gj]) else 1.0
     path = _libraries()[1].astar_path(cost, (si, sj), (gi, gj), allow_diagonal=True)
@@ -427,6 +521,7 @@ class RouteGuide:
             grid.mark_walls(*self.keepout)
             if isinstance(grid, ScanGrid):
                 grid.static = grid.occupied.copy() if grid.static is None else grid.static | grid.occupied
+                grid.static_surface = grid.surface.copy()
         return grid
 
     def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
@@ -473,7 +568,9 @@ class RouteGuide:
         """A new episode (sim time back to 0): the scans seen so far are of the old one."""
         if isinstance(self.grid, ScanGrid):
             grid = self.grid
-            self.grid = ScanGrid(grid.x0, grid.y0, grid.resolution_m, grid.shape, static=grid.static)
+            self.grid = ScanGrid(
+                grid.x0, grid.y0, grid.resolution_m, grid.shape, static=grid.static, static_surface=grid.static_surface
+            )
         if self.goal is not None:
             self.set_goal(*self.goal, overlap_m=self.goal_overlap_m)
         self._dirty = True
@@ -578,10 +675,11 @@ class RouteGuide:
             route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
         if route is None:
             # From the scan too at once: its grid holds only what stood still for four scans (a mover does not).
-            width = 2.0 * self.robot_radius_m
+            width = 2.0 * (self.robot_radius_m + self.config.passage_m)
             return self._unreachable(
                 direct,
-                f"no route to the goal: every way between robot and goal narrows below the body's {width:.2f} m width",
+                f"no route to the goal: every way between robot and goal narrows below {width:.2f} m "
+                f"(the body's {2.0 * self.robot_radius_m:.2f} m and {self.config.passage_m:.3f} m either side)",
             )
         self.mode, self.route, self._progress = "route", route, 0
         self.version += 1
@@ -624,10 +722,19 @@ class RouteGuide:
         return self._progress
 
     def _blocked(self, route: Route, nearest: int) -> bool:
-        """Something now lies on the rest of the route: a cell of it where the body no longer fits."""
+        """Something now lies on the rest of the route: a cell of it where the body and its passage room
+        (P3) no longer fit, or within ``ends_m`` of the route's ends, where the body only has to."""
         assert self.grid is not None and self._clearance is not None
-        rows, cols, _ = self.grid.cells(route.xs[nearest + 1 : -1], route.ys[nearest + 1 : -1])
-        return bool(rows.size) and float(np.min(self._clearance[rows, cols])) < self.robot_radius_m
+        rest = slice(nearest + 1, -1)
+        xs, ys = route.xs[rest], route.ys[rest]
+        near_ends = (np.hypot(xs - route.xs[-1], ys - route.ys[-1]) <= self.config.ends_m) | (
+            np.hypot(xs - route.xs[0], ys - route.ys[0]) <= self.config.ends_m
+        )
+        rows, cols, _ = self.grid.cells(xs, ys)
+        if not rows.size:
+            return False
+        need = np.where(near_ends, self.robot_radius_m, self.robot_radius_m + self.config.passage_m)
+        return bool(np.any(self._clearance[rows, cols] < need))
 
     def _subgoal(self, x: float, y: float, nearest: int) -> Attractor:
         """(P5) and (P6), from the robot's projection onto the route."""

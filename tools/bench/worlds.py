@@ -35,7 +35,7 @@ DENSITIES = (0.05, 0.10, 0.15, 0.20)
 #: Forest fill probabilities before smoothing (after it, 5-30 % of the cells stay occupied).
 FILLS = (0.40, 0.45, 0.50)
 FOREST_CELL_M = 0.15
-#: Door widths of the rooms family: the body's 0.44 m needs more than 0.5 m to pass on the grid.
+#: Door widths of the rooms family: the body's 0.44 m and its passage room (P3) need 0.61 m.
 DOORS_M = (0.4, 0.8, 1.0)
 
 
@@ -96,7 +96,7 @@ def circles_world(spec: WorldSpec) -> Scenario:
 
 def forest_world(spec: WorldSpec) -> Scenario:
     """A BARN-style forest: a 30 x 30 grid of 0.15 m cells filled at random with probability
-    ``spec.variant``, smoothed four times, a winding 0.9 m corridor carved from below to beyond; every
+    ``spec.variant``, smoothed four times, a winding 1.05 m corridor carved from below to beyond; every
     occupied cell a 0.15 m cylinder (radius 0.075 m). Start below the forest, goal beyond it."""
     rng = np.random.default_rng(spec.seed)
     n, cell = 30, FOREST_CELL_M
@@ -105,11 +105,12 @@ def forest_world(spec: WorldSpec) -> Scenario:
         padded = np.pad(filled, 1)
         count = sum(padded[1 + di : n + 1 + di, 1 + dj : n + 1 + dj] for di in (-1, 0, 1) for dj in (-1, 0, 1))
         filled = count >= 5
-    # A winding corridor six cells (0.9 m) wide, bottom row to top row: where it steps sideways, the
-    # way between the cylinders narrows to about 0.64 m, 0.1 m each side of the 0.44 m body.
+    # A winding corridor seven cells (1.05 m) wide, bottom row to top row: where it steps sideways, the
+    # way between the cylinders narrows to about 0.70 m, 0.13 m each side of the 0.44 m body (more than
+    # the route's passage room, P3).
     col = n // 2
     for row in range(n):
-        filled[row, max(0, col - 3) : col + 3] = False
+        filled[row, max(0, col - 3) : col + 4] = False
         col = int(np.clip(col + rng.integers(-1, 2), 4, n - 4))
     side = n * cell
     margin = 1.0
