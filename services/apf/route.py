@@ -104,8 +104,8 @@ class Grid:
     """(P1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2.
 
     ``surface``: per occupied cell, the shape whose surface put it there, as a capsule (x1, y1, x2, y2,
-    radius): a map circle (x1 = x2, y1 = y2), a wall or the window's edge (radius 0), a lidar return (a
-    point); NaN where none is known.
+    radius), one (rows, cols) layer per coordinate: a map circle (x1 = x2, y1 = y2), a wall or the
+    window's edge (radius 0), a lidar return (a point); NaN where none is known.
     (P2) measures the clearance to it, not to the cell's centre, so the grid's cells do not add their
     size to what a gap seems to allow.
     """
@@ -119,7 +119,7 @@ class Grid:
 
     def __post_init__(self) -> None:
         self.occupied = np.zeros(self.shape, dtype=bool)
-        self.surface = np.full((*self.shape, 5), np.nan)
+        self.surface = np.full((5, *self.shape), np.nan)
         self.mark_border()
 
     @classmethod
@@ -127,6 +127,13 @@ class Grid:
         cols = max(3, math.ceil((workspace.x_max - workspace.x_min) / resolution_m))
         rows = max(3, math.ceil((workspace.y_max - workspace.y_min) / resolution_m))
         return cls(workspace.x_min, workspace.y_min, resolution_m, (rows, cols))
+
+    @property
+    def indices(self) -> np.ndarray:
+        """The cells' (row, column) indices, as ``np.indices`` gives them (made once per grid)."""
+        if getattr(self, "_indices", None) is None:
+            self._indices = np.indices(self.shape, dtype=np.int32)
+        return self._indices
 
     @property
     def x_max(self) -> float:
@@ -141,10 +148,10 @@ class Grid:
         self.occupied[0, :] = self.occupied[-1, :] = True
         self.occupied[:, 0] = self.occupied[:, -1] = True
         x0, y0, x1, y1 = self.x0, self.y0, self.x_max, self.y_max
-        self.surface[0, :] = (x0, y0, x1, y0, 0.0)
-        self.surface[-1, :] = (x0, y1, x1, y1, 0.0)
-        self.surface[:, 0] = (x0, y0, x0, y1, 0.0)
-        self.surface[:, -1] = (x1, y0, x1, y1, 0.0)
+        self.surface[:, 0, :] = np.array([x0, y0, x1, y0, 0.0])[:, None]
+        self.surface[:, -1, :] = np.array([x0, y1, x1, y1, 0.0])[:, None]
+        self.surface[:, :, 0] = np.array([x0, y0, x0, y1, 0.0])[:, None]
+        self.surface[:, :, -1] = np.array([x1, y0, x1, y1, 0.0])[:, None]
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         """The (row, column) of the cell holding (x, y), clipped into the grid."""
@@ -199,7 +206,7 @@ class Grid:
         """Occupy these cells, each by its shape (:attr:`surface`)."""
         inside = (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
         self.occupied[rows[inside], cols[inside]] = True
-        self.surface[rows[inside], cols[inside]] = shapes[inside]
+        self.surface[:, rows[inside], cols[inside]] = shapes[inside].T
 
     @classmethod
     def from_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> Grid:
@@ -234,7 +241,7 @@ class ScanGrid(Grid):
         if self.static is not None:
             self.occupied |= self.static
             if self.static_surface is not None:
-                self.surface[self.static] = self.static_surface[self.static]
+                self.surface[:, self.static] = self.static_surface[:, self.static]
 
     @classmethod
     def over_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> ScanGrid:
@@ -281,7 +288,7 @@ class ScanGrid(Grid):
         mine = flat if self.static is None else flat[~self.static.flat[flat]]  # the map's cells keep its shapes
         sums = self._returns[mine]
         mx, my = sums[:, 0] / sums[:, 2], sums[:, 1] / sums[:, 2]
-        self.surface.reshape(-1, 5)[mine] = np.stack([mx, my, mx, my, np.zeros(mine.size)], axis=1)
+        self.surface.reshape(5, -1)[:, mine] = np.stack([mx, my, mx, my, np.zeros(mine.size)])
         np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
         self.occupied = self.log_odds >= STATIC_LOG_ODDS
         if self.static is not None:
@@ -301,15 +308,22 @@ def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: fl
 
 #: (P2) beyond this the clearance is the distance transform's alone (to the nearest occupied cell's centre,
 #: within half a cell's diagonal of the surface): nothing the route decides looks that far.
-EXACT_WITHIN_M = 1.0
+EXACT_WITHIN_M = 0.8
 
 
-def _to_shapes(x: np.ndarray, y: np.ndarray, shapes: np.ndarray) -> np.ndarray:
-    """The distance from each (x, y) to the surface of its capsule row (x1, y1, x2, y2, radius), m."""
-    x1, y1, x2, y2, r = shapes.T
-    dx, dy = x2 - x1, y2 - y1
-    t = np.clip(((x - x1) * dx + (y - y1) * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
-    return np.hypot(x - x1 - t * dx, y - y1 - t * dy) - r
+def _to_shapes(x: np.ndarray, y: np.ndarray, surface: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The distance from each (x, y) to the surface of its cell's capsule (:attr:`Grid.surface`, flat
+    ``cells``), m."""
+    x1, y1, x2, y2, r = (surface[k].ravel()[cells] for k in range(5))
+    px, py = x - x1, y - y1
+    long = np.flatnonzero((x2 != x1) | (y2 != y1))  # segments; the rest are circles and points
+    if long.size:
+        dx, dy = x2[long] - x1[long], y2[long] - y1[long]
+        t = (px[long] * dx + py[long] * dy) / (dx * dx + dy * dy)
+        np.clip(t, 0.0, 1.0, out=t)
+        px[long] -= t * dx
+        py[long] -= t * dy
+    return np.hypot(px, py) - r
 
 
 def clearance_m(grid: Grid) -> np.ndarray:
@@ -322,26 +336,39 @@ def clearance_m(grid: Grid) -> np.ndarray:
     neighbours picked other cells is measured to their shapes too, and the nearest counts.
     """
     ndimage, _ = _libraries()
-    to_centre, (rows, cols) = ndimage.distance_transform_edt(~grid.occupied, return_indices=True)
-    clearance = to_centre * grid.resolution_m
+    rows, cols = ndimage.distance_transform_edt(~grid.occupied, return_distances=False, return_indices=True)
     n_rows, n_cols = grid.shape
-    owner = rows * n_cols + cols
-    near = np.flatnonzero((clearance <= EXACT_WITHIN_M) & ~grid.occupied)
-    surface = grid.surface.reshape(-1, 5)
+    i, j = grid.indices
+    rows -= i
+    cols -= j
+    cells2 = rows * rows + cols * cols  # squared distance to the nearest occupied cell, in cells
+    clearance = np.sqrt(cells2) * grid.resolution_m
+    rows += i
+    cols += j
+    owner = (rows * n_cols + cols).ravel()
+    near = np.flatnonzero((cells2 <= (EXACT_WITHIN_M / grid.resolution_m) ** 2) & ~grid.occupied)
     x, y = grid.centres(*np.divmod(near, n_cols))
-    exact = _to_shapes(x, y, surface[owner.flat[near]])
-    flat_owner = owner.ravel()
+    exact = _to_shapes(x, y, grid.surface, owner[near])
+    column = near % n_cols
+    x1, y1, x2 = (grid.surface[k].ravel() for k in range(3))
+    mine = [key[owner[near]] for key in (x1, y1, x2)]
+    at, theirs = [], []
     for step, edge in (
-        (1, near % n_cols == n_cols - 1),
-        (-1, near % n_cols == 0),
+        (1, column == n_cols - 1),
+        (-1, column == 0),
         (n_cols, near >= owner.size - n_cols),
         (-n_cols, near < n_cols),
     ):
-        other = np.where(edge, near, near + step)
-        differs = np.flatnonzero(flat_owner[other] != flat_owner[near])
-        if differs.size:
-            theirs = _to_shapes(x[differs], y[differs], surface[flat_owner[other[differs]]])
-            exact[differs] = np.fmin(exact[differs], theirs)
+        other = owner[np.where(edge, near, near + step)]
+        # Another cell of the same shape measures the same: only another shape's counts.
+        differs = np.flatnonzero((x1[other] != mine[0]) | (y1[other] != mine[1]) | (x2[other] != mine[2]))
+        at.append(differs)
+        theirs.append(other[differs])
+    at_all = np.concatenate(at)
+    if at_all.size:  # one measure for all four; each direction's cells are distinct, so it is put back by parts
+        measured = _to_shapes(x[at_all], y[at_all], grid.surface, np.concatenate(theirs))
+        for cells, part in zip(at, np.split(measured, np.cumsum([a.size for a in at])[:-1]), strict=True):
+            exact[cells] = np.fmin(exact[cells], part)
     known = ~np.isnan(exact)
     clearance.flat[near[known]] = np.maximum(exact[known], 0.0)
     return clearance
