@@ -49,7 +49,8 @@ def test_the_clearance_is_the_distance_to_the_obstacle_within_a_cell():
 
 
 def test_the_clearance_is_measured_to_the_obstacles_surface_not_to_its_cells():
-    """(P2) at every free cell's centre: the exact distance to the circle, the wall or the window's edge."""
+    """(P2) at every free cell's centre: the exact distance to the circle or the wall; to the window's border
+    cells, whose centres lie half a cell inside its edge."""
     obstacle_map = ObstacleMap(
         workspace=WORKSPACE, xs=[2.0], ys=[2.0], radii=[0.3], wall_x1=[3.5], wall_y1=[0.5], wall_x2=[3.5], wall_y2=[3.5]
     )
@@ -58,24 +59,14 @@ def test_the_clearance_is_measured_to_the_obstacles_surface_not_to_its_cells():
     rows, cols = np.nonzero(~grid.occupied)
     x, y = grid.centres(rows, cols)
     to_wall = np.hypot(x - 3.5, y - np.clip(y, 0.5, 3.5))
-    exact = np.minimum.reduce([np.hypot(x - 2.0, y - 2.0) - 0.3, to_wall, x, y, 5.0 - x, 4.0 - y])
-    within = exact <= EXACT_WITHIN_M - 0.05  # beyond, the distance transform's own (nothing routes that far out)
-    assert within.sum() > 0.8 * within.size and np.abs(clearance[rows, cols] - exact)[within].max() < 1e-9
-    assert np.abs(clearance[rows, cols] - exact).max() < 0.05 * math.sqrt(2) / 2
-
-
-def test_from_the_scan_the_clearance_is_to_the_mean_of_each_cell_s_returns():
-    grid = ScanGrid.over(WORKSPACE, 0.05)
-    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
-    rng = np.random.default_rng(5)
-    for _ in range(8):  # a wall 1.5 m ahead (x = 2.5), each scan with 1 cm of range noise
-        scan = scan_of_wall_at(1.5)
-        noisy = [r + rng.normal(0.0, 0.01) if math.isfinite(r) else r for r in scan.ranges_m]
-        grid.add_scan(LaserScan(**{**{f: getattr(scan, f) for f in scan.__struct_fields__}, "ranges_m": noisy}), pose)
-    clearance = clearance_m(grid)
-    x, _ = grid.centres(*np.array(grid.cell(2.0, 2.0), float))
-    # The returns short of the wall fall in the nearer cells: their mean lies about 0.8 σ short of it.
-    assert clearance[grid.cell(2.0, 2.0)] == pytest.approx(2.5 - x, abs=0.012)
+    shapes = np.minimum(np.hypot(x - 2.0, y - 2.0) - 0.3, to_wall)
+    border = np.minimum.reduce([x, y, 5.0 - x, 4.0 - y]) - 0.025
+    exact = np.minimum(shapes, border)
+    error = np.abs(clearance[rows, cols] - exact)
+    # Within reach (beyond it, the distance transform's own) and where a shape is nearer than the border.
+    measured = (exact <= EXACT_WITHIN_M - 0.05) & (shapes < border - 0.05)
+    assert measured.sum() > 0.3 * measured.size and error[measured].max() < 1e-9
+    assert error.max() < 0.05 * math.sqrt(2) / 2  # elsewhere within half a cell's diagonal
 
 
 def test_a_route_goes_through_a_gap_wider_than_the_body_and_keeps_to_its_middle():
@@ -213,6 +204,22 @@ def test_the_scan_grid_holds_what_stood_still_for_four_scans_and_clears_what_mov
     for _ in range(10):  # the "wall" moved 0.5 m further: beams now pass through its old cells
         grid.add_scan(scan_of_wall_at(2.0), pose)
     assert not grid.occupied[wall_cell] and grid.occupied[grid.cell(3.0, 2.0)]
+
+
+def test_layered_a_return_on_the_map_s_surface_adds_nothing_and_one_off_it_does():
+    """(O1) on the grid: the map's wall seen by the lidar leaves the grid the map's; a wall the map does
+    not list becomes an obstacle."""
+    grid = ScanGrid.over_map(
+        ObstacleMap(workspace=WORKSPACE, wall_x1=[2.5], wall_y1=[0.5], wall_x2=[2.5], wall_y2=[3.5]), 0.05
+    )
+    mapped = grid.occupied.copy()
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    for _ in range(6):
+        grid.add_scan(scan_of_wall_at(1.5, half_angle_rad=math.radians(30)), pose)
+    assert np.array_equal(grid.occupied, mapped)
+    for _ in range(6):
+        grid.add_scan(scan_of_wall_at(1.0, half_angle_rad=math.radians(30)), pose)
+    assert grid.occupied[grid.cell(2.0, 2.0)] and not mapped[grid.cell(2.0, 2.0)]
 
 
 def test_from_the_scan_a_route_is_planned_again_when_something_standing_still_blocks_it():

@@ -37,7 +37,7 @@ search, about 3 × faster than scikit-image's ``MCP_Geometric`` (Dijkstra) on th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import ModuleType
 from typing import Literal
 
@@ -103,9 +103,9 @@ class RouteConfig:
 class Grid:
     """(P1) a grid over a window: cell (i, j) is row i (y), column j (x), centre at origin + (j, i)·res + res/2.
 
-    ``surface``: per occupied cell, the shape whose surface put it there, as a capsule (x1, y1, x2, y2,
-    radius), one (rows, cols) layer per coordinate: a map circle (x1 = x2, y1 = y2), a wall or the
-    window's edge (radius 0), a lidar return (a point); NaN where none is known.
+    ``surface``: per occupied cell, the map's shape whose surface put it there, as a capsule (x1, y1, x2,
+    y2, radius), one (rows, cols) layer per coordinate: a circle (x1 = x2, y1 = y2) or a wall (radius 0);
+    NaN where there is none (the window's border, the scans' cells).
     (P2) measures the clearance to it, not to the cell's centre, so the grid's cells do not add their
     size to what a gap seems to allow.
     """
@@ -144,14 +144,9 @@ class Grid:
         return self.y0 + self.shape[0] * self.resolution_m
 
     def mark_border(self) -> None:
-        """The window's outer ring of cells is a wall; its surface is the window's edge."""
+        """The window's outer ring of cells is a wall (measured to its cells' centres: half a cell inside)."""
         self.occupied[0, :] = self.occupied[-1, :] = True
         self.occupied[:, 0] = self.occupied[:, -1] = True
-        x0, y0, x1, y1 = self.x0, self.y0, self.x_max, self.y_max
-        self.surface[:, 0, :] = np.array([x0, y0, x1, y0, 0.0])[:, None]
-        self.surface[:, -1, :] = np.array([x0, y1, x1, y1, 0.0])[:, None]
-        self.surface[:, :, 0] = np.array([x0, y0, x0, y1, 0.0])[:, None]
-        self.surface[:, :, -1] = np.array([x1, y0, x1, y1, 0.0])[:, None]
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         """The (row, column) of the cell holding (x, y), clipped into the grid."""
@@ -223,9 +218,8 @@ class ScanGrid(Grid):
     """(P1) from scans: log-odds evidence per cell (returns raise it, beams passing through lower it).
 
     ``static``: the map's occupied cells (the layered source), occupied whatever the scans say, and
-    ``static_surface`` their shapes (:attr:`Grid.surface`). Any other cell a return fell in takes the mean
-    of its returns as its shape (a point): the lidar's range noise (σ = 1 cm) averages out over the scans
-    that make it an obstacle, instead of the nearest noisy return setting a gap's clearance.
+    ``static_surface`` their shapes (:attr:`Grid.surface`). A cell the returns made an obstacle has no
+    shape: its clearance is measured to its centre, within half a cell's diagonal of the returns.
     """
 
     static: np.ndarray | None = None
@@ -235,13 +229,14 @@ class ScanGrid(Grid):
         self.log_odds = np.zeros(self.shape)
         #: Cells a beam has passed through: something there now came into space seen empty (a mover).
         self.seen_free = np.zeros(self.shape, dtype=bool)
-        #: Per cell, the sums of its returns' x and y, and their count.
-        self._returns = np.zeros((self.shape[0] * self.shape[1], 3))
         super().__post_init__()
+        #: The map's cells and their neighbours: where a return lies on a surface the map lists.
+        self.static_near: np.ndarray | None = None
         if self.static is not None:
             self.occupied |= self.static
             if self.static_surface is not None:
                 self.surface[:, self.static] = self.static_surface[:, self.static]
+            self.static_near = _libraries()[0].binary_dilation(self.static, structure=np.ones((3, 3), dtype=bool))
 
     @classmethod
     def over_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> ScanGrid:
@@ -279,16 +274,11 @@ class ScanGrid(Grid):
         self.log_odds.flat[flat] -= MISS
         self.seen_free.flat[flat] = True
         near = np.maximum(ranges[hit], scan.range_min_m)
-        hx, hy = ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit])
-        rows, cols, inside = self.cells(hx, hy)
-        every = rows[inside] * self.shape[1] + cols[inside]
-        flat = np.unique(every)
+        rows, cols, inside = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
+        flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
+        if self.static_near is not None:  # (O1): a return on the map's surface is the map's, which is exact
+            flat = flat[~self.static_near.flat[flat]]
         self.log_odds.flat[flat] += HIT
-        np.add.at(self._returns, every, np.stack([hx[inside], hy[inside], np.ones(every.size)], axis=1))
-        mine = flat if self.static is None else flat[~self.static.flat[flat]]  # the map's cells keep its shapes
-        sums = self._returns[mine]
-        mx, my = sums[:, 0] / sums[:, 2], sums[:, 1] / sums[:, 2]
-        self.surface.reshape(5, -1)[:, mine] = np.stack([mx, my, mx, my, np.zeros(mine.size)])
         np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
         self.occupied = self.log_odds >= STATIC_LOG_ODDS
         if self.static is not None:
@@ -349,6 +339,7 @@ def clearance_m(grid: Grid) -> np.ndarray:
     near = np.flatnonzero((cells2 <= (EXACT_WITHIN_M / grid.resolution_m) ** 2) & ~grid.occupied)
     x, y = grid.centres(*np.divmod(near, n_cols))
     exact = _to_shapes(x, y, grid.surface, owner[near])
+    exact = np.where(np.isnan(exact), clearance.flat[near], exact)  # no shape: to the cell's centre
     column = near % n_cols
     x1, y1, x2 = (grid.surface[k].ravel() for k in range(3))
     mine = [key[owner[near]] for key in (x1, y1, x2)]
@@ -360,8 +351,12 @@ def clearance_m(grid: Grid) -> np.ndarray:
         (-n_cols, near < n_cols),
     ):
         other = owner[np.where(edge, near, near + step)]
-        # Another cell of the same shape measures the same: only another shape's counts.
-        differs = np.flatnonzero((x1[other] != mine[0]) | (y1[other] != mine[1]) | (x2[other] != mine[2]))
+        # Another cell of the same shape measures the same, and one without a shape is no nearer than the
+        # distance transform said: only another shape counts.
+        theirs_x1 = x1[other]
+        differs = np.flatnonzero(
+            ~np.isnan(theirs_x1) & ((theirs_x1 != mine[0]) | (y1[other] != mine[1]) | (x2[other] != mine[2]))
+        )
         at.append(differs)
         theirs.append(other[differs])
     at_all = np.concatenate(at)
@@ -369,8 +364,7 @@ def clearance_m(grid: Grid) -> np.ndarray:
         measured = _to_shapes(x[at_all], y[at_all], grid.surface, np.concatenate(theirs))
         for cells, part in zip(at, np.split(measured, np.cumsum([a.size for a in at])[:-1]), strict=True):
             exact[cells] = np.fmin(exact[cells], part)
-    known = ~np.isnan(exact)
-    clearance.flat[near[known]] = np.maximum(exact[known], 0.0)
+    clearance.flat[near] = np.maximum(exact, 0.0)
     return clearance
 
 
@@ -525,6 +519,8 @@ class RouteGuide:
         self._line_from: tuple[float, float, float] | None = None
         #: Keep-out zones' edges (x1, y1, x2, y2): walls of every grid, a scan grid's static layer.
         self.keepout: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: The config routes are planned with: the map's grids keep (P3)'s passage room, a scan-only grid not.
+        self._plan_config = config
         #: (P8) the cells closed to this goal's routes (None: none), and how many bypasses it has had.
         self._closed: np.ndarray | None = None
         self._bypasses = 0
@@ -535,11 +531,15 @@ class RouteGuide:
         res = self.config.resolution_m
         grid = ScanGrid.over_map(obstacle_map, res) if learn_from_scans else Grid.from_map(obstacle_map, res)
         self.grid = self._with_keepout(grid)
+        self._plan_config = self.config
         self._dirty = True
 
     def set_window(self, workspace: Workspace) -> None:
         """Scan mode: the window the scans are gathered over (the grid starts empty but for keep-out zones)."""
         self.grid = self._with_keepout(ScanGrid.over(workspace, self.config.resolution_m))
+        # (P3)'s passage room needs the map's exact surfaces: the scans' cells are measured to their centres,
+        # up to 3.5 cm off, and holding a scan grid to 6 cm moved the suite's routes nearer what they avoid.
+        self._plan_config = replace(self.config, passage_m=0.0)
         self._dirty = True
 
     def _with_keepout(self, grid: Grid) -> Grid:
@@ -668,7 +668,7 @@ class RouteGuide:
         ri, rj = grid.cell(x, y)
         stretch[max(0, ri - keep) : ri + keep + 1, max(0, rj - keep) : rj + keep + 1] = False
         closed = stretch if self._closed is None or self._closed.shape != grid.shape else self._closed | stretch
-        new = plan_route(clearance, grid, (x, y), self.goal, self.robot_radius_m, cfg, closed)
+        new = plan_route(clearance, grid, (x, y), self.goal, self.robot_radius_m, self._plan_config, closed)
         if new is None:
             return False
         self._closed, self._bypasses = closed, self._bypasses + 1
@@ -696,17 +696,18 @@ class RouteGuide:
     def _engage(self, x: float, y: float, stamp: float, direct: Attractor) -> Attractor:
         assert self.grid is not None and self._clearance is not None and self.goal is not None
         closed = self._closed if self._closed is not None and self._closed.shape == self.grid.shape else None
-        route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config, closed)
+        cfg = self._plan_config
+        route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, cfg, closed)
         if route is None and closed is not None:  # (P8)'s closures are a preference: the way they shut is a way
             self._closed = None
-            route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, self.config)
+            route = plan_route(self._clearance, self.grid, (x, y), self.goal, self.robot_radius_m, cfg)
         if route is None:
             # From the scan too at once: its grid holds only what stood still for four scans (a mover does not).
-            width = 2.0 * (self.robot_radius_m + self.config.passage_m)
+            width = 2.0 * (self.robot_radius_m + cfg.passage_m)
             return self._unreachable(
                 direct,
                 f"no route to the goal: every way between robot and goal narrows below {width:.2f} m "
-                f"(the body's {2.0 * self.robot_radius_m:.2f} m and {self.config.passage_m:.3f} m either side)",
+                f"(the body's {2.0 * self.robot_radius_m:.2f} m and {cfg.passage_m:.3f} m either side)",
             )
         self.mode, self.route, self._progress = "route", route, 0
         self.version += 1
@@ -749,19 +750,12 @@ class RouteGuide:
         return self._progress
 
     def _blocked(self, route: Route, nearest: int) -> bool:
-        """Something now lies on the rest of the route: a cell of it where the body and its passage room
-        (P3) no longer fit, or within ``ends_m`` of the route's ends, where the body only has to."""
+        """Something now lies on the rest of the route: a cell of it where the body no longer fits. (Not
+        the passage room (P3): the scan grid's clearance wavers by centimetres as it learns a surface, and
+        each re-plan from beside an obstacle would start within the ends' relaxed room.)"""
         assert self.grid is not None and self._clearance is not None
-        rest = slice(nearest + 1, -1)
-        xs, ys = route.xs[rest], route.ys[rest]
-        near_ends = (np.hypot(xs - route.xs[-1], ys - route.ys[-1]) <= self.config.ends_m) | (
-            np.hypot(xs - route.xs[0], ys - route.ys[0]) <= self.config.ends_m
-        )
-        rows, cols, _ = self.grid.cells(xs, ys)
-        if not rows.size:
-            return False
-        need = np.where(near_ends, self.robot_radius_m, self.robot_radius_m + self.config.passage_m)
-        return bool(np.any(self._clearance[rows, cols] < need))
+        rows, cols, _ = self.grid.cells(route.xs[nearest + 1 : -1], route.ys[nearest + 1 : -1])
+        return bool(rows.size) and float(np.min(self._clearance[rows, cols])) < self.robot_radius_m
 
     def _subgoal(self, x: float, y: float, nearest: int) -> Attractor:
         """(P5) and (P6), from the robot's projection onto the route."""
