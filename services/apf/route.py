@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from types import ModuleType
 from typing import Literal
 
@@ -128,12 +129,10 @@ class Grid:
         rows = max(3, math.ceil((workspace.y_max - workspace.y_min) / resolution_m))
         return cls(workspace.x_min, workspace.y_min, resolution_m, (rows, cols))
 
-    @property
+    @cached_property
     def indices(self) -> np.ndarray:
         """The cells' (row, column) indices, as ``np.indices`` gives them (made once per grid)."""
-        if getattr(self, "_indices", None) is None:
-            self._indices = np.indices(self.shape, dtype=np.int32)
-        return self._indices
+        return np.indices(self.shape, dtype=np.int32)
 
     @property
     def x_max(self) -> float:
@@ -327,7 +326,7 @@ def clearance_m(grid: Grid) -> np.ndarray:
     """
     ndimage, _ = _libraries()
     rows, cols = ndimage.distance_transform_edt(~grid.occupied, return_distances=False, return_indices=True)
-    n_rows, n_cols = grid.shape
+    n_cols = grid.shape[1]
     i, j = grid.indices
     rows -= i
     cols -= j
@@ -421,8 +420,8 @@ def plan_route(
     near = cost[rows, cols]
     near[np.isinf(near) & (clearance[rows, cols] > 0.0)] = dearest
     # Near the ends the body only has to fit, without the passage room (a goal beside a wall).
+    k = max(1, math.ceil(config.ends_m / grid.resolution_m))
     for ci, cj in ((si, sj), (gi, gj)):
-        k = max(1, math.ceil(config.ends_m / grid.resolution_m))
         rows, cols = slice(max(0, ci - k), ci + k + 1), slice(max(0, cj - k), cj + k + 1)
         near = cost[rows, cols]
         near[np.isinf(near) & (clearance[rows, cols] >= robot_radius_m)] = dearest
