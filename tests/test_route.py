@@ -242,7 +242,7 @@ def test_from_the_scan_a_route_is_planned_again_when_something_standing_still_bl
     guide.grid.log_odds[grid.occupied & ~grid_border(grid)] = 4.0
     guide.grid.occupied = guide.grid.log_odds >= 3.0
     guide.grid.mark_border()
-    guide._dirty = True  # what add_scan sets: the grid changed
+    guide._dirty = guide._occupancy_changed = True  # what add_scan sets: the grid and its occupancy changed
     version = guide.version
     guide.attractor(1.0, 2.0, 1.0)
     assert guide.version > version and guide.route is not first
@@ -326,3 +326,21 @@ def test_a_surface_first_seen_stands_still_but_one_in_space_seen_empty_is_a_move
     guide.add_scan(scan_of_wall_at(1.5), pose)  # now something 0.5 m nearer, where the beams had passed
     assert guide.moving_at(np.array([2.5]), np.array([2.0]))[0]
     assert not guide.static_at(np.array([2.5]), np.array([2.0]))[0]
+
+
+def test_a_scan_that_changes_no_cell_s_occupancy_keeps_the_clearance_as_it_was():
+    guide = RouteGuide(RouteConfig(), R_B)
+    guide.set_window(WORKSPACE)
+    guide.set_goal(4.0, 2.0)
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    scan = scan_of_wall_at(1.5, half_angle_rad=math.radians(20))
+    changed = [guide.grid.add_scan(scan, pose) for _ in range(12)]
+    # The wall's cells become occupied from the fourth scan on (a cell both hit and passed, later); then the
+    # same scan changes nothing.
+    assert changed[:4] == [False, False, False, True] and not any(changed[8:])
+    guide.attractor(1.0, 2.0, 0.0)
+    measured = guide._clearance
+    guide.add_scan(scan, pose)
+    guide.attractor(1.0, 2.0, 0.2)
+    assert guide._clearance is measured
+    np.testing.assert_array_equal(measured, clearance_m(guide.grid))

@@ -245,8 +245,9 @@ class ScanGrid(Grid):
             grid.x0, grid.y0, resolution_m, grid.shape, static=grid.occupied.copy(), static_surface=grid.surface.copy()
         )
 
-    def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
-        """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns.
+    def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> bool:
+        """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns. True when
+        it changed which cells are occupied (else the clearance (P2) stands as it was).
 
         ``exclude``: (x, y, radius) rows of bodies known otherwise (a fleet's other robots): a beam whose
         return lies on one tells nothing of the map, as if it had returned nothing in range (−inf).
@@ -269,20 +270,28 @@ class ScanGrid(Grid):
         r = np.broadcast_to(steps[None, :], along.shape)[along]
         a = np.broadcast_to(angles[:, None], along.shape)[along]
         rows, cols, inside = self.cells(ox + r * np.cos(a), oy + r * np.sin(a))
-        flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
-        self.log_odds.flat[flat] -= MISS
-        self.seen_free.flat[flat] = True
+        passed = self._touched(rows[inside] * self.shape[1] + cols[inside])  # each cell once, however many beams
+        self.log_odds[passed] -= MISS
+        self.seen_free |= passed
         near = np.maximum(ranges[hit], scan.range_min_m)
         rows, cols, inside = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
-        flat = np.unique(rows[inside] * self.shape[1] + cols[inside])
+        returned = self._touched(rows[inside] * self.shape[1] + cols[inside])
         if self.static_near is not None:  # (O1): a return on the map's surface is the map's, which is exact
-            flat = flat[~self.static_near.flat[flat]]
-        self.log_odds.flat[flat] += HIT
+            returned &= ~self.static_near
+        self.log_odds[returned] += HIT
         np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
-        self.occupied = self.log_odds >= STATIC_LOG_ODDS
+        occupied = self.log_odds >= STATIC_LOG_ODDS
         if self.static is not None:
-            self.occupied |= self.static
+            occupied |= self.static
+        self.occupied, before = occupied, self.occupied
         self.mark_border()
+        return not np.array_equal(self.occupied, before)
+
+    def _touched(self, flat: np.ndarray) -> np.ndarray:
+        """A (rows, cols) mask of these flat cell indices."""
+        mask = np.zeros(self.shape, dtype=bool)
+        mask.flat[flat] = True
+        return mask
 
 
 def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: float = 4.0) -> Workspace:
@@ -511,7 +520,8 @@ class RouteGuide:
         self.detail = ""
         self.goal_overlap_m = 0.0  # > 0: the body at the goal overlaps an obstacle by this much (map)
         self._clearance: np.ndarray | None = None
-        self._dirty = False
+        self._dirty = False  # a new grid or scan: the route is checked against the grid again
+        self._occupancy_changed = False  # ... and the clearance (P2) measured again
         self._progress = 0
         self._along_m = 0.0
         #: (x, y, clearance) of the last straight line to the goal measured on this clearance grid.
@@ -531,7 +541,7 @@ class RouteGuide:
         grid = ScanGrid.over_map(obstacle_map, res) if learn_from_scans else Grid.from_map(obstacle_map, res)
         self.grid = self._with_keepout(grid)
         self._plan_config = self.config
-        self._dirty = True
+        self._dirty = self._occupancy_changed = True
 
     def set_window(self, workspace: Workspace) -> None:
         """Scan mode: the window the scans are gathered over (the grid starts empty but for keep-out zones)."""
@@ -539,7 +549,7 @@ class RouteGuide:
         # (P3)'s passage room needs the map's exact surfaces: the scans' cells are measured to their centres,
         # up to 3.5 cm off, and holding a scan grid to 6 cm moved the suite's routes nearer what they avoid.
         self._plan_config = replace(self.config, passage_m=0.0)
-        self._dirty = True
+        self._dirty = self._occupancy_changed = True
 
     def _with_keepout(self, grid: Grid) -> Grid:
         """``grid`` with the keep-out edges occupied (in a scan grid, for good: whatever the scans say)."""
@@ -553,7 +563,7 @@ class RouteGuide:
     def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> None:
         """A scan for a grid that learns from scans (``exclude``: see :meth:`ScanGrid.add_scan`)."""
         if isinstance(self.grid, ScanGrid):
-            self.grid.add_scan(scan, pose, exclude)
+            self._occupancy_changed |= self.grid.add_scan(scan, pose, exclude)
             self._dirty = True
 
     def static_at(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -599,7 +609,7 @@ class RouteGuide:
             )
         if self.goal is not None:
             self.set_goal(*self.goal, overlap_m=self.goal_overlap_m)
-        self._dirty = True
+        self._dirty = self._occupancy_changed = True
 
     # -- per step ----------------------------------------------------------------
     def attractor(self, x: float, y: float, stamp: float, stalled: bool = False) -> Attractor:
@@ -623,7 +633,9 @@ class RouteGuide:
             )
         changed = self._dirty
         if changed:
-            self._clearance = clearance_m(self.grid)
+            if self._occupancy_changed or self._clearance is None:
+                self._clearance = clearance_m(self.grid)
+                self._occupancy_changed = False
             self._line_from = None
             self._dirty = False
             if isinstance(self.grid, ScanGrid) and self._goal_cell_occupied():
