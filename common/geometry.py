@@ -25,6 +25,10 @@ from .messages import Workspace
 #: Below this a distance counts as zero when a direction is taken from it.
 _TINY_M = 1e-12
 
+#: ``np.clip`` without its wrapper's argument checks (the same ufunc, so the same bits), a few µs less a call
+#: on the one- to few-element arrays a step works on.
+clip = np._core.umath.clip
+
 
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle to [-pi, pi)."""
@@ -60,7 +64,7 @@ def segment_clearances(
     """
     sx, sy = x2 - x1, y2 - y1
     length_sq = sx * sx + sy * sy
-    t = np.clip(((x - x1) * sx + (y - y1) * sy) / np.maximum(length_sq, _TINY_M), 0.0, 1.0)
+    t = clip(((x - x1) * sx + (y - y1) * sy) / np.maximum(length_sq, _TINY_M), 0.0, 1.0)
     dx = x - (x1 + t * sx)
     dy = y - (y1 + t * sy)
     dist = np.sqrt(dx * dx + dy * dy)

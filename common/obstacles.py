@@ -19,8 +19,9 @@ wiring, as an :class:`ObstacleFeed`:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -37,9 +38,80 @@ OBSTACLE_SOURCES: tuple[ObstacleSource, ...] = ("map", "scan", "layered")
 EXPLAINED_BY_MAP_M = 0.05
 
 _EMPTY = np.empty(0)
+_NO_INDICES = np.empty(0, dtype=np.intp)
+
+#: Obstacle sets with more circles and walls than this are bucketed (:class:`NearIndex`); below it one numpy
+#: pass over them all costs less than the lookup.
+INDEX_FROM = 64
+#: The buckets' side, m: a few cells per circle at the field's reach.
+BUCKET_M = 1.0
+#: The exact nearest clearance is looked for this near first, then this far (:meth:`Obstacles.circle_clearance`).
+NEAREST_REACHES_M = (1.0, 5.0)
 
 
 Walls = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+class NearIndex:
+    """Grid buckets over circles and walls: for a point, the few whose clearance may be below ``reach_m``.
+
+    Each circle is listed in every bucket that the box of its disc grown by ``reach_m`` touches, each wall in
+    every bucket that its segment's box grown by the body radius and ``reach_m`` touches. A point's
+    candidates are its bucket's lists, in ascending index order: every circle with (G1) clearance below
+    ``reach_m`` and every wall with (G2) clearance below it is among them. The candidates are a superset, so
+    a core that evaluates them as it would evaluate all, and keeps the same terms, gets the same bits; its
+    cost follows what is near, not how much there is.
+    """
+
+    def __init__(self, obstacles: Obstacles, reach_m: float, bucket_m: float = BUCKET_M) -> None:
+        o, margin = obstacles, 1e-6  # the boxes' rounding: never a bucket short
+        grow_c = o.grown + reach_m + margin
+        grow_w = o.body_radius_m + reach_m + margin
+        boxes_c = (o.cx - grow_c, o.cy - grow_c, o.cx + grow_c, o.cy + grow_c)
+        boxes_w = (
+            np.minimum(o.x1, o.x2) - grow_w,
+            np.minimum(o.y1, o.y2) - grow_w,
+            np.maximum(o.x1, o.x2) + grow_w,
+            np.maximum(o.y1, o.y2) + grow_w,
+        )
+        lo_x, lo_y, hi_x, hi_y = (np.concatenate([c, w]) for c, w in zip(boxes_c, boxes_w, strict=True))
+        self.reach_m = reach_m
+        self.bucket_m = bucket_m
+        self.x0 = float(lo_x.min()) if lo_x.size else 0.0
+        self.y0 = float(lo_y.min()) if lo_y.size else 0.0
+        self.cols = int((float(hi_x.max()) - self.x0) // bucket_m) + 1 if lo_x.size else 1
+        self.rows = int((float(hi_y.max()) - self.y0) // bucket_m) + 1 if lo_y.size else 1
+        self._circles = self._buckets(*boxes_c)
+        self._walls = self._buckets(*boxes_w)
+
+    def _buckets(self, lo_x: np.ndarray, lo_y: np.ndarray, hi_x: np.ndarray, hi_y: np.ndarray) -> tuple:
+        """(offsets, items): bucket k lists items[offsets[k]:offsets[k + 1]], ascending."""
+        n_buckets = self.rows * self.cols
+        if not lo_x.size:
+            return np.zeros(n_buckets + 1, dtype=np.intp), _NO_INDICES
+        j0, j1 = ((v - self.x0) // self.bucket_m for v in (lo_x, hi_x))
+        i0, i1 = ((v - self.y0) // self.bucket_m for v in (lo_y, hi_y))
+        j0, j1 = np.clip(j0, 0, self.cols - 1).astype(np.intp), np.clip(j1, 0, self.cols - 1).astype(np.intp)
+        i0, i1 = np.clip(i0, 0, self.rows - 1).astype(np.intp), np.clip(i1, 0, self.rows - 1).astype(np.intp)
+        width = j1 - j0 + 1
+        counts = width * (i1 - i0 + 1)
+        item = np.repeat(np.arange(lo_x.size, dtype=np.intp), counts)
+        local = np.arange(item.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        bucket = (i0[item] + local // width[item]) * self.cols + j0[item] + local % width[item]
+        order = np.lexsort((item, bucket))
+        offsets = np.zeros(n_buckets + 1, dtype=np.intp)
+        np.cumsum(np.bincount(bucket, minlength=n_buckets), out=offsets[1:])
+        return offsets, item[order]
+
+    def near(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """(circles, walls): the indices, ascending, of those whose clearance at (x, y) may be below the reach."""
+        j = math.floor((x - self.x0) / self.bucket_m)
+        i = math.floor((y - self.y0) / self.bucket_m)
+        if not (0 <= i < self.rows and 0 <= j < self.cols):  # beyond every box: nothing is that near
+            return _NO_INDICES, _NO_INDICES
+        k = i * self.cols + j
+        (c_off, c_items), (w_off, w_items) = self._circles, self._walls
+        return c_items[c_off[k] : c_off[k + 1]], w_items[w_off[k] : w_off[k + 1]]
 
 
 def workspace_walls(workspace: Workspace | None) -> Walls | None:
@@ -61,6 +133,25 @@ def map_segments(obstacle_map: ObstacleMap) -> np.ndarray:
     return np.vstack([edges, walls])
 
 
+class LayeredIndex:
+    """A static set's :class:`NearIndex` serving that set with a few more circles and walls after its own
+    (:meth:`Obstacles.with_layer`): those are candidates everywhere."""
+
+    def __init__(self, static_index: NearIndex, static: Obstacles, merged: Obstacles) -> None:
+        self._static_index = static_index
+        self._more_circles = np.arange(len(static.cx), len(merged.cx), dtype=np.intp)
+        self._more_walls = np.arange(len(static.x1), len(merged.x1), dtype=np.intp)
+
+    def near(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`NearIndex.near`: the static set's near ones, then the layer's, ascending."""
+        circles, walls = self._static_index.near(x, y)
+        if self._more_circles.size:
+            circles = np.concatenate([circles, self._more_circles])
+        if self._more_walls.size:
+            walls = np.concatenate([walls, self._more_walls])
+        return circles, walls
+
+
 class Layer(NamedTuple):
     """An obstacle layer: circles (centres, radii not grown, which of them move; None: none), and (S4p)
     polylines as wall segments with a group per segment (one term per group: its nearest point)."""
@@ -74,12 +165,12 @@ class Layer(NamedTuple):
 
     def unexplained(self, static: Obstacles, within_m: float) -> Layer:
         """(O1): the layer without what ``static`` explains (a segment goes when both its ends are explained)."""
-        keep = ~static.explains(self.xs, self.ys, within_m)
+        keep = ~explained(static, self.xs, self.ys, within_m)
         moving = None if self.moving is None else self.moving[keep]
         segments, groups = self.segments, self.groups
         if segments is not None and len(segments[0]):
             x1, y1, x2, y2 = segments
-            stay = ~(static.explains(x1, y1, within_m) & static.explains(x2, y2, within_m))
+            stay = ~(explained(static, x1, y1, within_m) & explained(static, x2, y2, within_m))
             segments = (x1[stay], y1[stay], x2[stay], y2[stay])
             groups = None if groups is None else groups[stay]
         return Layer(self.xs[keep], self.ys[keep], self.radii[keep], moving, segments, groups)
@@ -103,6 +194,10 @@ class Obstacles:
     moving: np.ndarray | None = None
     #: Per wall, its group: walls of one group are one term, at the nearest of them (S4p); None: each its own.
     wall_group: np.ndarray | None = None
+    #: :meth:`_index_for`'s, by reach (made when first asked for; a changed copy starts without).
+    _indices: dict[float, NearIndex | LayeredIndex] = field(default_factory=dict, init=False, repr=False, compare=False)
+    #: Set by :meth:`with_layer`: the obstacles whose circles and walls come first here (their buckets serve).
+    _static: Obstacles | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def none(cls, body_radius_m: float) -> Obstacles:
@@ -149,7 +244,9 @@ class Obstacles:
             more = np.arange(len(layer.segments[0])) if layer.groups is None else layer.groups
             walls = tuple(np.concatenate([a, b]) for a, b in zip(walls, layer.segments, strict=True))  # type: ignore[assignment]
             group = np.concatenate([mine, first + more])
-        return Obstacles(cx, cy, grown, *walls, self.body_radius_m, self.workspace, moving, group)
+        merged = Obstacles(cx, cy, grown, *walls, self.body_radius_m, self.workspace, moving, group)
+        object.__setattr__(merged, "_static", self)
+        return merged
 
     @property
     def count(self) -> int:
@@ -160,40 +257,95 @@ class Obstacles:
     def walls(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.x1, self.y1, self.x2, self.y2
 
-    def circle_clearances(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(G1) to every circle: (clearance, n_x, n_y)."""
-        return circle_clearances(x - self.cx, y - self.cy, self.grown)
+    def _index_for(self, reach_m: float) -> NearIndex | LayeredIndex | None:
+        """The buckets for ``reach_m`` (:class:`NearIndex`), or None when there are too few to pay for them.
+        A few circles and walls layered onto many (a scan's onto a big map) keep the many's buckets and add
+        theirs to every answer (:class:`LayeredIndex`), so a new scan builds nothing."""
+        if self.count <= INDEX_FROM:
+            return None
+        index = self._indices.get(reach_m)
+        if index is None:
+            static = self._static
+            if static is not None and static.count > INDEX_FROM and self.count - static.count <= INDEX_FROM:
+                index = LayeredIndex(static._index_for(reach_m), static, self)  # type: ignore[arg-type]
+            else:
+                index = NearIndex(self, reach_m)
+            self._indices[reach_m] = index
+        return index
 
-    def wall_clearances(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(G2) to every wall: (clearance, n_x, n_y)."""
-        return segment_clearances(x, y, *self.walls, self.body_radius_m)
+    def near(self, x: float, y: float, reach_m: float) -> tuple[np.ndarray | slice, np.ndarray | slice]:
+        """(circles, walls) that may be within ``reach_m`` of the body at (x, y): indices from the buckets,
+        or every one (a slice) when there are too few for them."""
+        index = self._index_for(reach_m)
+        return (slice(None), slice(None)) if index is None else index.near(x, y)
+
+    def circle_clearances(
+        self, x: float, y: float, which: np.ndarray | slice = slice(None)
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(G1) to every circle (or those ``which`` picks): (clearance, n_x, n_y)."""
+        return circle_clearances(x - self.cx[which], y - self.cy[which], self.grown[which])
+
+    def wall_clearances(
+        self, x: float, y: float, which: np.ndarray | slice = slice(None)
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(G2) to every wall (or those ``which`` picks): (clearance, n_x, n_y)."""
+        x1, y1, x2, y2 = (v[which] for v in self.walls)
+        return segment_clearances(x, y, x1, y1, x2, y2, self.body_radius_m)
 
     def circle_clearance(self, x: float, y: float) -> float:
         """Smallest (G1) clearance to a circle (inf: none)."""
-        return float(np.min(self.circle_clearances(x, y)[0])) if self.cx.size else float("inf")
+        return self._smallest(x, y, 0, self.circle_clearances)
 
     def wall_clearance(self, x: float, y: float) -> float:
         """Smallest (G2) clearance to a wall (inf: none)."""
-        return float(np.min(self.wall_clearances(x, y)[0])) if self.x1.size else float("inf")
+        return self._smallest(x, y, 1, self.wall_clearances)
+
+    def _smallest(self, x: float, y: float, kind: int, clearances: Callable[..., tuple]) -> float:
+        """The smallest of ``clearances`` (circles: ``kind`` 0, walls: 1): of the near ones within the first of
+        :data:`NEAREST_REACHES_M` that holds one nearer than it (any nearer would be among them), else of all."""
+        if not (self.cx, self.x1)[kind].size:
+            return float("inf")
+        for reach in NEAREST_REACHES_M:
+            which = self.near(x, y, reach)[kind]
+            if isinstance(which, slice):
+                break
+            if which.size:
+                nearest = float(np.min(clearances(x, y, which)[0]))
+                if nearest < reach:
+                    return nearest
+        return float(np.min(clearances(x, y)[0]))
 
     def overlap_at(self, x: float, y: float) -> float:
         """How far the body at (x, y) would overlap the nearest circle or wall (0: it fits)."""
         return max(0.0, -min(self.circle_clearance(x, y), self.wall_clearance(x, y)))
 
-    def explains(self, xs: np.ndarray, ys: np.ndarray, within_m: float = EXPLAINED_BY_MAP_M) -> np.ndarray:
-        """(O1): per point, does it lie within ``within_m`` of a surface of these obstacles?"""
-        xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
-        near = np.zeros(xs.shape, dtype=bool)
-        if not xs.size:
-            return near
-        if self.cx.size:
-            dist = np.hypot(xs[:, None] - self.cx[None, :], ys[:, None] - self.cy[None, :])
-            radii = self.grown - self.body_radius_m
-            near |= np.any(np.abs(dist - radii[None, :]) < within_m, axis=1)
-        for j in range(len(self.x1)):  # walls are few; each is one vectorised pass over the points
-            d, _, _ = segment_clearances(xs, ys, self.x1[j], self.y1[j], self.x2[j], self.y2[j], 0.0)  # type: ignore[arg-type]
-            near |= d < within_m
+
+def explained(obstacles: Obstacles, xs: np.ndarray, ys: np.ndarray, within_m: float = EXPLAINED_BY_MAP_M) -> np.ndarray:
+    """(O1): per point, does it lie within ``within_m`` of a surface of ``obstacles``?"""
+    xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    near = np.zeros(xs.shape, dtype=bool)
+    if not xs.size:
         return near
+    # Only what reaches into the points' box can explain one of them (a scan's, on a big map: a few).
+    grow = within_m + 1e-9  # the box's rounding: never one short
+    lo_x, hi_x, lo_y, hi_y = xs.min() - grow, xs.max() + grow, ys.min() - grow, ys.max() + grow
+    radii = obstacles.grown - obstacles.body_radius_m
+    cx, cy = obstacles.cx, obstacles.cy
+    c = np.flatnonzero((cx + radii >= lo_x) & (cx - radii <= hi_x) & (cy + radii >= lo_y) & (cy - radii <= hi_y))
+    if c.size:
+        dist = np.hypot(xs[:, None] - obstacles.cx[None, c], ys[:, None] - obstacles.cy[None, c])
+        near |= np.any(np.abs(dist - radii[None, c]) < within_m, axis=1)
+    x1, y1, x2, y2 = obstacles.walls
+    walls = np.flatnonzero(
+        (np.maximum(x1, x2) >= lo_x)
+        & (np.minimum(x1, x2) <= hi_x)
+        & (np.maximum(y1, y2) >= lo_y)
+        & (np.minimum(y1, y2) <= hi_y)
+    )
+    for j in walls:  # walls are few; each is one vectorised pass over the points
+        d, _, _ = segment_clearances(xs, ys, obstacles.x1[j], obstacles.y1[j], obstacles.x2[j], obstacles.y2[j], 0.0)  # type: ignore[arg-type]
+        near |= d < within_m
+    return near
 
 
 #: What a core makes of a placed scan: the obstacle layer's circles.

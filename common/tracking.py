@@ -36,6 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .geometry import clip
 from .messages import TrackedMover, Tracks
 from .scan import object_pieces
 
@@ -260,7 +261,7 @@ def predicted_clearances(
     dvx, dvy = vx - tracks[:, 2], vy - tracks[:, 3]
     rel2 = dvx * dvx + dvy * dvy
     closest = np.where(rel2 > 1e-9, -(dpx * dvx + dpy * dvy) / np.maximum(rel2, 1e-9), 0.0)
-    t_star = np.clip(closest, 0.0, config.horizon_s)
+    t_star = clip(closest, 0.0, config.horizon_s)
     wx, wy = dpx + dvx * t_star, dpy + dvy * t_star
     # Dead on a collision course w is ~0 and its direction noise: lean it to the right of the relative motion.
     lean = np.where(t_star > 0.0, config.lean_m / np.sqrt(np.maximum(rel2, 1e-18)), 0.0)

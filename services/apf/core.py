@@ -286,24 +286,33 @@ class FieldTerms:
     def in_reach(self, x: float, y: float) -> InReach:
         """(A1): (clamped clearance d_i, n_x, n_y, moving_i or None) of the obstacles whose d_i < q*.
 
-        One pass of in-place numpy over all N circles (squared distances against
-        precomputed squared reaches) selects the few in reach; (G1) is evaluated on those.
+        A few obstacles: one pass of in-place numpy over all N circles (squared distances against
+        precomputed squared reaches) selects those in reach. Many: the buckets' candidates near (x, y)
+        (:class:`~apfnav.common.obstacles.NearIndex`) are measured the same way, so the same terms come out,
+        bit for bit. (G1) and (G2) are evaluated on those.
         """
         obstacles = self.obstacles
-        dx, dy, d2 = self._dx, self._dy, self._d2
-        np.subtract(x, obstacles.cx, out=dx)
-        np.subtract(y, obstacles.cy, out=dy)
-        np.multiply(dx, dx, out=d2)
-        np.multiply(dy, dy, out=self._tmp)
-        np.add(d2, self._tmp, out=d2)
-        np.less(d2, self._reach_sq, out=self._mask)
-        idx = np.flatnonzero(self._mask)
-        clearance, nx, ny = circle_clearances(dx[idx], dy[idx], obstacles.grown[idx], d2[idx])
+        circles, walls = obstacles.near(x, y, self.q_star_m)
+        if isinstance(circles, slice):
+            dx, dy, d2 = self._dx, self._dy, self._d2
+            np.subtract(x, obstacles.cx, out=dx)
+            np.subtract(y, obstacles.cy, out=dy)
+            np.multiply(dx, dx, out=d2)
+            np.multiply(dy, dy, out=self._tmp)
+            np.add(d2, self._tmp, out=d2)
+            np.less(d2, self._reach_sq, out=self._mask)
+            idx = pick = np.flatnonzero(self._mask)
+        else:
+            dx, dy = x - obstacles.cx[circles], y - obstacles.cy[circles]
+            d2 = dx * dx + dy * dy
+            pick = np.flatnonzero(d2 < self._reach_sq[circles])
+            idx = circles[pick]
+        clearance, nx, ny = circle_clearances(dx[pick], dy[pick], obstacles.grown[idx], d2[pick])
         moving = None if obstacles.moving is None else obstacles.moving[idx]
-        if obstacles.x1.size:
-            wall_clearance, wall_nx, wall_ny = obstacles.wall_clearances(x, y)
+        if obstacles.x1.size and (isinstance(walls, slice) or walls.size):
+            wall_clearance, wall_nx, wall_ny = obstacles.wall_clearances(x, y, walls)
             if obstacles.wall_group is not None:  # (S4p): one term per group, at its nearest segment
-                pick = nearest_of_each(wall_clearance, obstacles.wall_group)
+                pick = nearest_of_each(wall_clearance, obstacles.wall_group[walls])
                 wall_clearance, wall_nx, wall_ny = wall_clearance[pick], wall_nx[pick], wall_ny[pick]
             clearance = np.concatenate([clearance, wall_clearance])
             nx, ny = np.concatenate([nx, wall_nx]), np.concatenate([ny, wall_ny])

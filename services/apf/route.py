@@ -44,7 +44,7 @@ from typing import Literal
 
 import numpy as np
 
-from apfnav.common.geometry import inside_circles
+from apfnav.common.geometry import clip, inside_circles
 from apfnav.common.messages import LaserScan, ObstacleMap, Odometry, Workspace
 from apfnav.common.scan import sensor_at
 
@@ -269,29 +269,39 @@ class ScanGrid(Grid):
         along = steps[None, :] < (free_to[:, None] - res)  # stop a cell short of the return
         r = np.broadcast_to(steps[None, :], along.shape)[along]
         a = np.broadcast_to(angles[:, None], along.shape)[along]
-        rows, cols, inside = self.cells(ox + r * np.cos(a), oy + r * np.sin(a))
-        passed = self._touched(rows[inside] * self.shape[1] + cols[inside])  # each cell once, however many beams
-        self.log_odds[passed] -= MISS
-        self.seen_free |= passed
+        # Every cell this scan touches lies within its range of the sensor: only that window changes.
+        reach = scan.range_max_m + res
+        (i0, j0), (i1, j1) = self.cell(ox - reach, oy - reach), self.cell(ox + reach, oy + reach)
+        window = (slice(i0, i1 + 1), slice(j0, j1 + 1))
+        shape = (i1 + 1 - i0, j1 + 1 - j0)
+        log_odds = self.log_odds[window]
+        passed = _touched(shape, *self.cells(ox + r * np.cos(a), oy + r * np.sin(a)), i0, j0)
+        log_odds[passed] -= MISS
+        self.seen_free[window] |= passed
         near = np.maximum(ranges[hit], scan.range_min_m)
-        rows, cols, inside = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
-        returned = self._touched(rows[inside] * self.shape[1] + cols[inside])
+        returns = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
+        returned = _touched(shape, *returns, i0, j0)
         if self.static_near is not None:  # (O1): a return on the map's surface is the map's, which is exact
-            returned &= ~self.static_near
-        self.log_odds[returned] += HIT
-        np.clip(self.log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=self.log_odds)
-        occupied = self.log_odds >= STATIC_LOG_ODDS
+            returned &= ~self.static_near[window]
+        log_odds[returned] += HIT
+        np.clip(log_odds, -LOG_ODDS_LIMIT, LOG_ODDS_LIMIT, out=log_odds)
+        occupied = log_odds >= STATIC_LOG_ODDS
         if self.static is not None:
-            occupied |= self.static
-        self.occupied, before = occupied, self.occupied
+            occupied |= self.static[window]
+        before = self.occupied[window].copy()
+        self.occupied[window] = occupied
         self.mark_border()
-        return not np.array_equal(self.occupied, before)
+        return not np.array_equal(self.occupied[window], before)
 
-    def _touched(self, flat: np.ndarray) -> np.ndarray:
-        """A (rows, cols) mask of these flat cell indices."""
-        mask = np.zeros(self.shape, dtype=bool)
-        mask.flat[flat] = True
-        return mask
+
+def _touched(
+    shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray, inside: np.ndarray, i0: int, j0: int
+) -> np.ndarray:
+    """A mask over the window of ``shape`` at cell (i0, j0) of the cells (rows, cols) inside the grid: each once,
+    however many beams fall in it."""
+    mask = np.zeros(shape, dtype=bool)
+    mask[rows[inside] - i0, cols[inside] - j0] = True
+    return mask
 
 
 def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: float = 4.0) -> Workspace:
@@ -318,7 +328,7 @@ def _to_shapes(x: np.ndarray, y: np.ndarray, surface: np.ndarray, cells: np.ndar
     if long.size:
         dx, dy = x2[long] - x1[long], y2[long] - y1[long]
         t = (px[long] * dx + py[long] * dy) / (dx * dx + dy * dy)
-        np.clip(t, 0.0, 1.0, out=t)
+        clip(t, 0.0, 1.0, out=t)
         px[long] -= t * dx
         py[long] -= t * dy
     return np.hypot(px, py) - r
@@ -575,7 +585,7 @@ class RouteGuide:
         occupied, (n_rows, n_cols) = self.grid.occupied, self.grid.shape
         for di in (-1, 0, 1):  # a return lies on an obstacle's surface, maybe just outside its cell
             for dj in (-1, 0, 1):
-                r, c = np.clip(rows + di, 0, n_rows - 1), np.clip(cols + dj, 0, n_cols - 1)
+                r, c = clip(rows + di, 0, n_rows - 1), clip(cols + dj, 0, n_cols - 1)
                 seen |= occupied[r, c]
         return seen & inside
 
@@ -586,7 +596,7 @@ class RouteGuide:
         grid = self.grid
         if isinstance(grid, ScanGrid) and moving.any():
             rows, cols, inside = grid.cells(np.asarray(xs, float), np.asarray(ys, float))
-            r, c = np.clip(rows, 0, grid.shape[0] - 1), np.clip(cols, 0, grid.shape[1] - 1)
+            r, c = clip(rows, 0, grid.shape[0] - 1), clip(cols, 0, grid.shape[1] - 1)
             moving &= grid.seen_free[r, c] & inside
         return moving
 
@@ -753,7 +763,7 @@ class RouteGuide:
         ax, ay = route.xs[lo:hi], route.ys[lo:hi]
         dx, dy = route.xs[lo + 1 : hi + 1] - ax, route.ys[lo + 1 : hi + 1] - ay
         seg2 = np.maximum(dx * dx + dy * dy, 1e-12)
-        t = np.clip(((x - ax) * dx + (y - ay) * dy) / seg2, 0.0, 1.0)
+        t = clip(((x - ax) * dx + (y - ay) * dy) / seg2, 0.0, 1.0)
         d2 = (ax + t * dx - x) ** 2 + (ay + t * dy - y) ** 2
         k = int(np.argmin(d2))
         self._progress = lo + k

@@ -269,13 +269,14 @@ class CollisionMonitor:
             if np.any((clearance < self.stop_distance_m) & (dx * ux + dy * uy < 0.0)):
                 return True
         obstacles = self.obstacles
-        if obstacles.cx.size:
-            clearance, nx, ny = obstacles.circle_clearances(x, y)
+        circles, walls = obstacles.near(x, y, self.stop_distance_m)  # all of them, or the buckets' near ones
+        if obstacles.cx.size and (isinstance(circles, slice) or circles.size):
+            clearance, nx, ny = obstacles.circle_clearances(x, y, circles)
             # n_i points from the obstacle to the robot: moving against it is moving towards the obstacle.
             if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True
-        if obstacles.x1.size:
-            clearance, nx, ny = obstacles.wall_clearances(x, y)
+        if obstacles.x1.size and (isinstance(walls, slice) or walls.size):
+            clearance, nx, ny = obstacles.wall_clearances(x, y, walls)
             if np.any((clearance < self.stop_distance_m) & (nx * ux + ny * uy < 0.0)):
                 return True
         if obstacles.workspace is None:

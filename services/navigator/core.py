@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from apfnav.common.geometry import clip
 from apfnav.common.messages import (
     CancelGoal,
     CancelResponse,
@@ -127,7 +128,7 @@ def along_route(x: float, y: float, route: RoutePlan) -> float:
     dx, dy = np.diff(xs), np.diff(ys)
     lengths = np.hypot(dx, dy)
     with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.clip(((x - xs[:-1]) * dx + (y - ys[:-1]) * dy) / lengths**2, 0.0, 1.0)
+        u = clip(((x - xs[:-1]) * dx + (y - ys[:-1]) * dy) / lengths**2, 0.0, 1.0)
     u = np.nan_to_num(u)  # a zero-length segment: its start
     gaps = np.hypot(xs[:-1] + u * dx - x, ys[:-1] + u * dy - y)
     k = int(np.argmin(gaps))
