@@ -134,8 +134,9 @@ def map_segments(obstacle_map: ObstacleMap) -> np.ndarray:
 
 
 class LayeredIndex:
-    """A static set's :class:`NearIndex` serving that set with a few more circles and walls after its own
-    (:meth:`Obstacles.with_layer`): those are candidates everywhere."""
+    """A static set's :class:`NearIndex` serving that set with a layer's circles and walls after its own
+    (:meth:`Obstacles.with_layer`): the layer's are candidates everywhere. A layer lives one scan, too short
+    for buckets of its own to pay; the static set's are made once."""
 
     def __init__(self, static_index: NearIndex, static: Obstacles, merged: Obstacles) -> None:
         self._static_index = static_index
@@ -258,19 +259,23 @@ class Obstacles:
         return self.x1, self.y1, self.x2, self.y2
 
     def _index_for(self, reach_m: float) -> NearIndex | LayeredIndex | None:
-        """The buckets for ``reach_m`` (:class:`NearIndex`), or None when there are too few to pay for them.
-        A few circles and walls layered onto many (a scan's onto a big map) keep the many's buckets and add
-        theirs to every answer (:class:`LayeredIndex`), so a new scan builds nothing."""
-        if self.count <= INDEX_FROM:
-            return None
+        """The buckets for ``reach_m``, or None where they would not pay: a set of more than
+        :data:`INDEX_FROM` gets a :class:`NearIndex`, one layered onto such a set (a scan's layer on a big map)
+        that set's (:class:`LayeredIndex`), so a new scan builds nothing; a layer onto a few gets none."""
         index = self._indices.get(reach_m)
-        if index is None:
-            static = self._static
-            if static is not None and static.count > INDEX_FROM and self.count - static.count <= INDEX_FROM:
-                index = LayeredIndex(static._index_for(reach_m), static, self)  # type: ignore[arg-type]
-            else:
-                index = NearIndex(self, reach_m)
-            self._indices[reach_m] = index
+        if index is not None:
+            return index
+        static = self._static
+        if static is None:
+            if self.count <= INDEX_FROM:
+                return None
+            index = NearIndex(self, reach_m)
+        else:
+            static_index = static._index_for(reach_m)
+            if static_index is None:
+                return None
+            index = LayeredIndex(static_index, static, self)  # type: ignore[arg-type]
+        self._indices[reach_m] = index
         return index
 
     def near(self, x: float, y: float, reach_m: float) -> tuple[np.ndarray | slice, np.ndarray | slice]:

@@ -55,8 +55,11 @@ def test_nearest_clearances_are_those_of_all_circles_and_walls():
         assert obstacles.wall_clearance(x, y) == np.min(obstacles.wall_clearances(x, y)[0])
 
 
-def _without_buckets(monkeypatch):
+def _without_buckets(monkeypatch, obstacles: Obstacles) -> None:
     monkeypatch.setattr(obstacle_model, "INDEX_FROM", 10**9)
+    obstacles._indices.clear()
+    if obstacles._static is not None:
+        obstacles._static._indices.clear()
 
 
 def _with_layer(obstacles: Obstacles) -> Obstacles:
@@ -77,7 +80,7 @@ def test_the_field_s_terms_from_the_buckets_are_those_of_all_bit_for_bit(monkeyp
     bucketed = FieldTerms(obstacles, 1.0, 0.01)
     assert obstacles.count > INDEX_FROM and obstacles._index_for(1.0) is not None
     answers = [bucketed.in_reach(x, y) for x, y in points(7)]
-    _without_buckets(monkeypatch)
+    _without_buckets(monkeypatch, obstacles)
     plain = FieldTerms(obstacles, 1.0, 0.01)
     assert obstacles._index_for(1.0) is None
     for (x, y), got in zip(points(7), answers, strict=True):
@@ -96,7 +99,7 @@ def test_the_monitor_decides_the_same_from_the_buckets(monkeypatch):
     rng = np.random.default_rng(10)
     poses = [(x, y, rng.uniform(-np.pi, np.pi), rng.choice([-0.2, 0.2])) for x, y in points(11, n=600)]
     bucketed = [monitor.blocks(*pose) for pose in poses]
-    _without_buckets(monkeypatch)
+    _without_buckets(monkeypatch, obstacles)
     assert bucketed == [monitor.blocks(*pose) for pose in poses]
     assert 0 < sum(bucketed) < len(poses)  # both answers occur
 

@@ -34,6 +34,8 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
         "lockstep",
         "sweep",
         "apf",
+        "big_worlds",
+        "startup",
         "sensing",
         "routes",
         "codec",
@@ -55,6 +57,14 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert all(r["outcome"] == "reached" and r["robot_contacts"] == 0 for r in fleets["suite"])
     assert [r["robots"] for r in fleets["scale"]["realtime"]] == [1, 10] and fleets["scale"]["realtime"][0]["steps"] > 0
     assert all(r["robot_steps_per_s"] > 0 for r in fleets["scale"]["lockstep"])
+    big = sections["big_worlds"]
+    assert {(r["profile"], r["outcome"]) for r in big["rows"]} == {("smooth", "timeout"), ("paper", "timeout")}
+    assert min(r["circles"] for r in big["rows"]) == 1 and max(r["circles"] for r in big["rows"]) > 500
+    assert all(r["planner p50_us"] > 0 and r["controller p50_us"] > 0 for r in big["rows"])
+    assert len(big["ratios"]) == 8
+    startup = sections["startup"]["rows"]
+    assert [r["graph"] for r in startup] == ["separate processes", "composed (one process)"]
+    assert all(r["to first command, median s"] > 0 for r in startup)
     suite = [load_scenario(name) for name in bundled_scenario_names()]
     # Every mode of every scenario, both profiles, lockstep.
     assert len(sections["navigation"]["rows"]) == 2 * sum(len(s.expected.modes) for s in suite)
@@ -69,6 +79,8 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
         "Control-loop latency",
         "Lockstep throughput",
         "APF force",
+        "Big worlds",
+        "Start-up",
         "Sensing",
         "Routes",
         "Codec",

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,7 @@ from apfnav.tools.bench.core import (
     ratio,
     render_report,
 )
+from apfnav.tools.bench.cores import big_worlds, startup
 from apfnav.tools.bench.crowds import crowds
 from apfnav.tools.bench.fleet_bench import fleets
 from apfnav.tools.bench.routes import routes
@@ -62,6 +64,8 @@ SECTIONS = (
     "lockstep",
     "sweep",
     "apf",
+    "big_worlds",
+    "startup",
     "sensing",
     "routes",
     "codec",
@@ -73,6 +77,14 @@ SECTIONS = (
 #: Sections run only when named (``--only worlds``: 900 runs; ``--only crowds``: 100), each a function of
 #: the bench's ``quick``.
 NAMED_ONLY = {"worlds": worlds, "crowds": crowds}
+#: Sections whose code lives in their own modules, as functions of the bench (its ``quick`` and ``env``).
+ELSEWHERE: dict[str, Callable[[Bench], object]] = {
+    "big_worlds": lambda bench: big_worlds(bench.quick),
+    "startup": lambda bench: startup(bench.env, bench.quick),
+    "sensing": lambda bench: sensing(bench.quick),
+    "routes": lambda bench: routes(bench.quick),
+    "fleets": lambda bench: fleets(bench.env, bench.quick),
+}
 #: Run unless --only says otherwise: all but those.
 DEFAULT_SECTIONS = tuple(name for name in SECTIONS if name not in NAMED_ONLY)
 APF_SIZES = (1, 10, 100, 1_000, 10_000, 100_000)
@@ -296,20 +308,6 @@ class Bench:
             )
         return rows
 
-    # 4b -------------------------------------------------------------------
-    def sensing(self) -> dict:
-        return sensing(self.quick)
-
-    # 4c -------------------------------------------------------------------
-    def routes(self) -> dict:
-        return routes(self.quick)
-
-    # 8 --------------------------------------------------------------------
-    def fleets(self) -> dict:
-        return fleets(self.env, self.quick)
-
-    # 9 --------------------------------------------------------------------
-
     # 5 --------------------------------------------------------------------
     def codec(self) -> list[dict]:
         samples = [
@@ -412,6 +410,8 @@ def main(args: argparse.Namespace) -> int:
             sections["navigation"] = bench.navigation(suite)
         elif name in NAMED_ONLY:
             sections[name] = NAMED_ONLY[name](args.quick)
+        elif name in ELSEWHERE:
+            sections[name] = ELSEWHERE[name](bench)
         else:
             sections[name] = getattr(bench, name)()
     if "transport" in sections and "control_loop" in sections:

@@ -183,6 +183,14 @@ def _table_section(title: str) -> Callable[[object], list[str]]:
     return lambda data: [title, "", markdown_table(data if isinstance(data, list) else [data]), ""]
 
 
+def _two_tables(title: Callable[[dict], str], first: str, between: str, second: str) -> Callable[[dict], list[str]]:
+    """A section of two tables (the results' ``first`` and ``second``) with a line between them."""
+    return lambda data: [
+        *(title(data), "", markdown_table(data[first]), ""),
+        *(between, "", markdown_table(data[second]), ""),
+    ]
+
+
 def _navigation_section(nav: dict) -> list[str]:
     title = f"## 7. Navigation quality ({nav['suite']}; every obstacle mode a scenario supports)"
     return [title, "", markdown_table(nav["rows"]), "", markdown_table([nav["totals"]]), ""]
@@ -203,14 +211,23 @@ SECTION_RENDERERS: dict[str, Callable] = {
         markdown_table(data["planner_from_scan"]),
         "",
     ],
-    "routes": lambda data: [
-        "## 4c. Routes: planning from an obstacle map (grid, distance transform, A*) at 0.05 m, ms",
-        "",
-        markdown_table(data["planning"]),
-        "",
+    "routes": _two_tables(
+        lambda _: "## 4c. Routes: planning from an obstacle map (grid, distance transform, A*) at 0.05 m, ms",
+        "planning",
         "The search alone on the same cost grid, by library:",
+        "search",
+    ),
+    "big_worlds": _two_tables(
+        lambda data: f"## 4d. Big worlds: a step's planner and controller, in-process lockstep, {data['sim_s']:g} s "
+        f"of sim time (the first {data['warm_up_s']:g} s, with the first route, left out), µs",
+        "rows",
+        "The big world against the paper's sphere (issue 24: within 1.5x):",
+        "ratios",
+    ),
+    "startup": lambda data: [
+        "## 4e. Start-up: `apfnav run --lockstep` from the command to its first command (target ≤ 1.5 s)",
         "",
-        markdown_table(data["search"]),
+        markdown_table(data["rows"]),
         "",
     ],
     "codec": _table_section("## 5. Codec: encode + decode, µs"),
