@@ -196,7 +196,9 @@ class Obstacles:
     #: Per wall, its group: walls of one group are one term, at the nearest of them (S4p); None: each its own.
     wall_group: np.ndarray | None = None
     #: :meth:`_index_for`'s, by reach (made when first asked for; a changed copy starts without).
-    _indices: dict[float, NearIndex | LayeredIndex] = field(default_factory=dict, init=False, repr=False, compare=False)
+    _indices: dict[float, NearIndex | LayeredIndex | None] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
     #: Set by :meth:`with_layer`: the obstacles whose circles and walls come first here (their buckets serve).
     _static: Obstacles | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -262,19 +264,17 @@ class Obstacles:
         """The buckets for ``reach_m``, or None where they would not pay: a set of more than
         :data:`INDEX_FROM` gets a :class:`NearIndex`, one layered onto such a set (a scan's layer on a big map)
         that set's (:class:`LayeredIndex`), so a new scan builds nothing; a layer onto a few gets none."""
-        index = self._indices.get(reach_m)
-        if index is not None:
-            return index
+        if reach_m in self._indices:  # None too: asked every step
+            return self._indices[reach_m]
         static = self._static
+        index: NearIndex | LayeredIndex | None = None
         if static is None:
-            if self.count <= INDEX_FROM:
-                return None
-            index = NearIndex(self, reach_m)
+            if self.count > INDEX_FROM:
+                index = NearIndex(self, reach_m)
         else:
             static_index = static._index_for(reach_m)
-            if static_index is None:
-                return None
-            index = LayeredIndex(static_index, static, self)  # type: ignore[arg-type]
+            if static_index is not None:
+                index = LayeredIndex(static_index, static, self)  # type: ignore[arg-type]
         self._indices[reach_m] = index
         return index
 
