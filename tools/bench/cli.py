@@ -171,15 +171,19 @@ class Bench:
                 time.sleep(1.2)  # one more status from each service after the run, with its handler times
             return summary_from_json(summary_path.read_bytes()), handler_times(statuses)
 
-    def _bare_loop(self, *source_args: str, timeout_s: float, fanout: bool = False) -> dict:
+    def _bare_loop(self, *source_args: str, timeout_s: float, fanout: bool = False, navigator: bool = False) -> dict:
         """The bare-Zenoh loop of the same shape (two relays and a source); the source's samples.
-        ``fanout``: the controller relay also subscribes to odometry, as apfnav's controller does."""
+        ``fanout``: the relays also take what their services take (the controller odometry, both the goals);
+        ``navigator``: a lockstep step also waits for the navigator relay's goal, as apfnav's sim waits for
+        its navigator's target (four hops, not three)."""
+        extra = ["--fanout"] * fanout
         with self._group() as group:
             endpoint = self._router(group)
-            group.start("relay-planner", [*NODES, "relay-planner", "--connect", endpoint])
-            group.start(
-                "relay-controller", [*NODES, "relay-controller", "--connect", endpoint, *(["--fanout"] * fanout)]
-            )
+            group.start("relay-planner", [*NODES, "relay-planner", "--connect", endpoint, *extra])
+            group.start("relay-controller", [*NODES, "relay-controller", "--connect", endpoint, *extra])
+            if navigator:
+                group.start("relay-navigator", [*NODES, "relay-navigator", "--connect", endpoint])
+                source_args = (*source_args, "--navigator")
             return self._node_result(
                 group, "source", [*NODES, "source", "--connect", endpoint, *source_args], timeout_s
             )
@@ -249,6 +253,7 @@ class Bench:
         composed, _ = self._real_graph("--lockstep", timeout_s=120, composed=True)
         plain = self._bare_loop("--lockstep", "--count", str(steps), timeout_s=120)
         bare = self._bare_loop("--lockstep", "--count", str(steps), timeout_s=120, fanout=True)
+        shaped = self._bare_loop("--lockstep", "--count", str(steps), timeout_s=120, fanout=True, navigator=True)
         in_process = run_in_process(load_scenario("paper_obstacle"))
         dora = self.dora(steps, lockstep=True)
         return {
@@ -258,10 +263,13 @@ class Bench:
             "handlers": handlers,
             "bare_plain_steps_per_s": round(plain["steps_per_s"], 1),
             "bare_steps_per_s": round(bare["steps_per_s"], 1),
+            "bare_navigator_steps_per_s": round(shaped["steps_per_s"], 1),
+            "ratio_vs_navigator_loop": ratio(summary.steps_per_s, shaped["steps_per_s"]),
             "dora_steps_per_s": round(dora["steps_per_s"], 1) if dora else None,
             "ratio_vs_dora": ratio(summary.steps_per_s, dora and dora["steps_per_s"]),
             "in_process_steps_per_s": in_process.steps_per_s,
             "ratio": ratio(summary.steps_per_s, bare["steps_per_s"]),
+            "composed_vs_in_process": ratio(composed.steps_per_s, in_process.steps_per_s),
         }
 
     # 3b -------------------------------------------------------------------

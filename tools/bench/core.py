@@ -152,6 +152,10 @@ def _lockstep_section(s: dict) -> list[str]:
             "steps_per_s": s.get("composed_steps_per_s"),
         },
         {"loop": "bare Zenoh loop, apfnav's fan-out", "steps_per_s": s["bare_steps_per_s"]},
+        {
+            "loop": "bare Zenoh loop, apfnav's fan-out and its navigator's hop (four hops a step)",
+            "steps_per_s": s.get("bare_navigator_steps_per_s"),
+        },
         {"loop": "bare Zenoh loop, plain", "steps_per_s": s.get("bare_plain_steps_per_s")},
         {"loop": "dora-rs dataflow, Python nodes", "steps_per_s": s.get("dora_steps_per_s") or "not installed"},
         {"loop": "cores in one process (no transport)", "steps_per_s": s["in_process_steps_per_s"]},
@@ -161,8 +165,10 @@ def _lockstep_section(s: dict) -> list[str]:
         "",
         markdown_table(rows),
         "",
-        f"ratio apfnav / bare (same fan-out): {_fmt(s['ratio'])} (target ≥ 0.8); composed / separate: "
-        f"{_fmt(s.get('composed_ratio'))} (target ≥ 5); apfnav / dora-rs: {_fmt(s.get('ratio_vs_dora'))}",
+        f"ratio apfnav / bare (same fan-out): {_fmt(s['ratio'])} (target ≥ 0.8); apfnav / bare with the "
+        f"navigator's hop: {_fmt(s.get('ratio_vs_navigator_loop'))}; composed / separate: "
+        f"{_fmt(s.get('composed_ratio'))} (target ≥ 5); composed / cores alone: "
+        f"{_fmt(s.get('composed_vs_in_process'))} (target ≥ 0.7); apfnav / dora-rs: {_fmt(s.get('ratio_vs_dora'))}",
         "",
         *_handler_lines(s.get("handlers")),
     ]
@@ -218,8 +224,10 @@ SECTION_RENDERERS: dict[str, Callable] = {
         "search",
     ),
     "big_worlds": _two_tables(
-        lambda data: f"## 4d. Big worlds: a step's planner and controller, in-process lockstep, {data['sim_s']:g} s "
-        f"of sim time (the first {data['warm_up_s']:g} s, with the first route, left out), µs",
+        lambda data: (
+            f"## 4d. Big worlds: a step's planner and controller, in-process lockstep, {data['sim_s']:g} s "
+            f"of sim time (the first {data['warm_up_s']:g} s, with the first route, left out), µs"
+        ),
         "rows",
         "The big world against the paper's sphere (issue 24: within 1.5x):",
         "ratios",

@@ -7,8 +7,11 @@ do no work, so they are the floor the real graph is compared against:
 - ``ping``: sends N pings back to back, prints one-way latency (RTT/2) samples.
 - ``relay``: decodes each message on one key and publishes a trivial answer on another
   (``--fanout``: the controller relay also subscribes to odometry, as apfnav's controller does).
+- ``relay-navigator`` (``--navigator``): the navigator's place in a lockstep loop: takes odometry and,
+  on each Twist, puts a Goal decided at its stamp on ``<ns>/goal``, which the other relays take too.
 - ``source``: the sim's place in the loop: publishes odometry (50 Hz paced, or
-  lockstep), waits for the Twist answering it after two relays, prints latency samples.
+  lockstep), waits for the Twist answering it after two relays (``--navigator``: for the Goal the navigator
+  relay decided after it, as apfnav's lockstep sim waits for its navigator), prints latency samples.
 
 Each prints one JSON line on stdout and exits; they are started by ``apfnav bench``.
 """
@@ -25,12 +28,13 @@ import zenoh
 
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import Codec, encode
-from apfnav.common.messages import DesiredPose, Odometry, Twist
+from apfnav.common.messages import DesiredPose, Goal, Odometry, Twist
 from apfnav.common.zenoh_session import add_connection_args, open_session, options_from_args
 
 ODOM = Codec(Odometry)
 DESIRED = Codec(DesiredPose)
 TWIST = Codec(Twist)
+GOAL = Codec(Goal)
 
 
 class Answers:
@@ -87,6 +91,8 @@ def run_ping(session: zenoh.Session, ns: str, count: int) -> dict:
 
 
 def run_relay(session: zenoh.Session, ns: str, stage: str, fanout: bool = False) -> None:
+    """``fanout``: each relay also takes what its apfnav service takes besides its input (the controller the
+    odometry, both the navigator's goals); the navigator relay always does."""
     if stage == "planner":
         pub = session.declare_publisher(f"{ns}/desired_pose", express=True)
 
@@ -95,7 +101,7 @@ def run_relay(session: zenoh.Session, ns: str, stage: str, fanout: bool = False)
             pub.put(encode(DesiredPose(stamp=odom.stamp, x=odom.x, y=odom.y, theta=odom.theta)))
 
         session.declare_subscriber(f"{ns}/odom", on_odom)
-    else:
+    elif stage == "controller":
         pub = session.declare_publisher(f"{ns}/cmd_vel", express=True)
 
         def on_desired(sample: zenoh.Sample) -> None:
@@ -105,13 +111,30 @@ def run_relay(session: zenoh.Session, ns: str, stage: str, fanout: bool = False)
         session.declare_subscriber(f"{ns}/desired_pose", on_desired)
         if fanout:  # apfnav's controller also reads odometry: the same fan-out, the same decode
             session.declare_subscriber(f"{ns}/odom", lambda sample: ODOM.decode(sample.payload.to_bytes()))
+    else:
+        pub = session.declare_publisher(f"{ns}/goal", express=True)
+
+        def on_command(sample: zenoh.Sample) -> None:
+            twist = TWIST.decode(sample.payload.to_bytes())
+            pub.put(encode(Goal(x=1.0, y=1.0, decided_s=twist.stamp, lockstep=True)))
+
+        session.declare_subscriber(f"{ns}/cmd_vel", on_command)
+        session.declare_subscriber(f"{ns}/odom", lambda sample: ODOM.decode(sample.payload.to_bytes()))
+    if fanout and stage != "navigator":
+        session.declare_subscriber(f"{ns}/goal", lambda sample: GOAL.decode(sample.payload.to_bytes()))
     threading.Event().wait()
 
 
-def run_source(session: zenoh.Session, ns: str, steps: int, rate_hz: float, lockstep: bool) -> dict:
+def run_source(
+    session: zenoh.Session, ns: str, steps: int, rate_hz: float, lockstep: bool, navigator: bool = False
+) -> dict:
     answers = Answers()
     pub = session.declare_publisher(f"{ns}/odom", express=True)
-    session.declare_subscriber(f"{ns}/cmd_vel", lambda s: answers.arrived(TWIST.decode(s.payload.to_bytes()).stamp))
+    if navigator:  # the step is answered when the navigator's goal for it came; the command is taken too
+        session.declare_subscriber(f"{ns}/cmd_vel", lambda s: TWIST.decode(s.payload.to_bytes()))
+        session.declare_subscriber(f"{ns}/goal", lambda s: answers.arrived(GOAL.decode(s.payload.to_bytes()).decided_s))
+    else:
+        session.declare_subscriber(f"{ns}/cmd_vel", lambda s: answers.arrived(TWIST.decode(s.payload.to_bytes()).stamp))
     period = 1.0 / rate_hz
     stamp = 0.0
     while True:  # prime: the loop is whole once odom 0 is answered
@@ -137,11 +160,14 @@ def run_source(session: zenoh.Session, ns: str, steps: int, rate_hz: float, lock
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m apfnav.tools.bench.nodes")
-    parser.add_argument("role", choices=("ping", "pong", "relay-planner", "relay-controller", "source"))
+    parser.add_argument(
+        "role", choices=("ping", "pong", "relay-planner", "relay-controller", "relay-navigator", "source")
+    )
     parser.add_argument("--count", type=int, default=1000)
     parser.add_argument("--rate-hz", type=float, default=50.0)
     parser.add_argument("--lockstep", action="store_true")
-    parser.add_argument("--fanout", action="store_true", help="relay-controller also subscribes to odometry")
+    parser.add_argument("--fanout", action="store_true", help="relays also take what their services take")
+    parser.add_argument("--navigator", action="store_true", help="source: a step is answered by the navigator's goal")
     add_connection_args(parser)
     parser.set_defaults(ns="bench")  # its own keys, whatever $APFNAV_NS says
     args = parser.parse_args(argv)
@@ -153,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         elif args.role == "ping":
             print(json.dumps(run_ping(session, args.ns, args.count)), flush=True)
         else:
-            print(json.dumps(run_source(session, args.ns, args.count, args.rate_hz, args.lockstep)), flush=True)
+            result = run_source(session, args.ns, args.count, args.rate_hz, args.lockstep, args.navigator)
+            print(json.dumps(result), flush=True)
     return 0
 
 
