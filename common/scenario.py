@@ -229,13 +229,15 @@ class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
     def __post_init__(self) -> None:
         if self.mission is not None and not self.waypoints:
             raise ValueError("[mission] needs [[waypoints]] - at `$.waypoints`")
-        if self.waypoints and self.goal is not None:
+        last = self.waypoints[-1] if self.waypoints else None
+        derived = None if last is None else GoalSpec(last.x, last.y, last.theta, last.tolerance_m)
+        # A copy (msgspec.structs.replace: a time limit changed) passes the goal derived here back in.
+        if self.waypoints and self.goal is not None and self.goal != derived:
             raise ValueError("give [goal] or [[waypoints]] (whose last is the goal), not both - at `$.goal`")
         if self.goal is None:
-            if not self.waypoints:
+            if derived is None:
                 raise ValueError("a scenario needs [goal] or [[waypoints]] - at `$.goal`")
-            last = self.waypoints[-1]
-            msgspec.structs.force_setattr(self, "goal", GoalSpec(last.x, last.y, last.theta, last.tolerance_m))
+            msgspec.structs.force_setattr(self, "goal", derived)
 
     @property
     def names(self) -> list[str]:

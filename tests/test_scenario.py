@@ -187,3 +187,13 @@ def test_the_scenario_format_page_names_every_field_the_parser_takes():
     walk(scenario.Scenario)
     walk(scenario.Fleet)
     assert len(seen) >= 10 and missing == []
+
+
+def test_a_mission_s_copy_with_another_time_limit_keeps_its_goal_from_the_last_waypoint():
+    mission = load_scenario("mission_square")
+    copy = msgspec.structs.replace(mission, time_limit_s=5.0)
+    assert copy.time_limit_s == 5.0 and copy.goal == mission.goal and copy.waypoints == mission.waypoints
+    last = mission.waypoints[-1]
+    assert (mission.goal.x, mission.goal.y) == (last.x, last.y)
+    with pytest.raises(ValueError, match="not both"):  # another goal beside the waypoints is still refused
+        msgspec.structs.replace(mission, goal=msgspec.structs.replace(mission.goal, x=last.x + 1.0))
