@@ -55,6 +55,7 @@ from apfnav.tools.bench.crowds import crowds
 from apfnav.tools.bench.fleet_bench import fleets
 from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
+from apfnav.tools.bench.soak import soak
 from apfnav.tools.bench.worlds import worlds
 from apfnav.tools.launch import member_argv, start_graph, start_router
 
@@ -73,12 +74,16 @@ SECTIONS = (
     "fleets",
     "worlds",
     "crowds",
+    "soak",
 )
-#: Sections run only when named (``--only worlds``: 900 runs; ``--only crowds``: 100), each a function of
-#: the bench's ``quick``.
-NAMED_ONLY = {"worlds": worlds, "crowds": crowds}
+#: Sections run only when named (``--only worlds``: 900 runs; ``--only crowds``: 100; ``--only soak``: 40
+#: minutes of real time).
+NAMED_ONLY = ("worlds", "crowds", "soak")
 #: Sections whose code lives in their own modules, as functions of the bench (its ``quick`` and ``env``).
 ELSEWHERE: dict[str, Callable[[Bench], object]] = {
+    "worlds": lambda bench: worlds(bench.quick),
+    "crowds": lambda bench: crowds(bench.quick),
+    "soak": lambda bench: soak(bench.quick, bench.env),
     "big_worlds": lambda bench: big_worlds(bench.quick),
     "startup": lambda bench: startup(bench.env, bench.quick),
     "sensing": lambda bench: sensing(bench.quick),
@@ -416,8 +421,6 @@ def main(args: argparse.Namespace) -> int:
             sections["control_loop"], sections["pacing"] = bench.control_loop()
         elif name == "navigation":
             sections["navigation"] = bench.navigation(suite)
-        elif name in NAMED_ONLY:
-            sections[name] = NAMED_ONLY[name](args.quick)
         elif name in ELSEWHERE:
             sections[name] = ELSEWHERE[name](bench)
         else:

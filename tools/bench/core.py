@@ -257,6 +257,22 @@ SECTION_RENDERERS: dict[str, Callable] = {
         markdown_table(data["table"]),
         "",
     ],
+    "soak": lambda data: [
+        f"## 11. Soak: real time at 50 Hz, memory sampled every {data['sample_s']:g} s, latency in windows of "
+        f"{data['window_s'] / 60:g} min",
+        "",
+        markdown_table(data["totals"]),
+        "",
+        "Resident memory per process (after the first window, and at the end; target: growth ≤ 5 MB):",
+        "",
+        markdown_table(data["memory"]),
+        "",
+        "Odometry k → command k as a listener on the bus sees it, per window (target: the last p99 within 1.2x "
+        "of the first):",
+        "",
+        markdown_table(data["windows"]),
+        "",
+    ],
     "fleets": lambda data: [
         "## 8. Fleets: the fleet scenarios beside ORCA (holonomic discs; an anchor, not a like-for-like)",
         "",
