@@ -344,3 +344,30 @@ def test_a_scan_that_changes_no_cell_s_occupancy_keeps_the_clearance_as_it_was()
     guide.attractor(1.0, 2.0, 0.2)
     assert guide._clearance is measured
     np.testing.assert_array_equal(measured, clearance_m(guide.grid))
+
+
+def test_grids_over_equal_maps_share_the_static_layer_and_never_write_it():
+    """A fleet planner's robots get the same map: one static layer, read-only; each robot's scans and
+    keep-out zones stay its own."""
+    world = ObstacleMap(
+        workspace=WORKSPACE, xs=[3.0], ys=[1.0], radii=[0.3], wall_x1=[2.5], wall_y1=[2.0], wall_x2=[2.5], wall_y2=[3.5]
+    )
+    first, second = ScanGrid.over_map(world, 0.05), ScanGrid.over_map(ObstacleMap(**msgspec_fields(world)), 0.05)
+    assert first.static is second.static and first.surface is second.surface is first.static_surface
+    assert not first.static.flags.writeable and not first.surface.flags.writeable
+    before = first.surface.copy()
+    pose = Odometry(stamp=0.0, x=1.0, y=2.0, theta=0.0)
+    for _ in range(6):  # a wall the map does not list, seen by the first robot only
+        first.add_scan(scan_of_wall_at(1.0, half_angle_rad=math.radians(30)), pose)
+    assert first.occupied[first.cell(2.0, 2.0)] and not second.occupied[second.cell(2.0, 2.0)]
+    guide = RouteGuide(RouteConfig(), R_B)
+    guide.keepout = (np.array([0.5]), np.array([0.5]), np.array([0.5]), np.array([3.5]))
+    guide.set_map(world, learn_from_scans=True)  # its keep-out edge is written into a copy of its own
+    assert guide.grid.occupied[guide.grid.cell(0.5, 2.0)] and not second.occupied[second.cell(0.5, 2.0)]
+    np.testing.assert_array_equal(second.surface, before)
+    # The second robot's grid is still the map's, whatever the first saw and the third kept out.
+    np.testing.assert_array_equal(clearance_m(second), clearance_m(Grid.from_map(world, 0.05)))
+
+
+def msgspec_fields(struct) -> dict:
+    return {name: getattr(struct, name) for name in struct.__struct_fields__}

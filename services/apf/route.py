@@ -197,7 +197,9 @@ class Grid:
         self._set(rows[inside], cols[inside], walls[inside])
 
     def _set(self, rows: np.ndarray, cols: np.ndarray, shapes: np.ndarray) -> None:
-        """Occupy these cells, each by its shape (:attr:`surface`)."""
+        """Occupy these cells, each by its shape (:attr:`surface`; one shared read-only is copied first)."""
+        if not self.surface.flags.writeable:
+            self.surface = self.surface.copy()
         inside = (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
         self.occupied[rows[inside], cols[inside]] = True
         self.surface[:, rows[inside], cols[inside]] = shapes[inside].T
@@ -233,17 +235,16 @@ class ScanGrid(Grid):
         self.static_near: np.ndarray | None = None
         if self.static is not None:
             self.occupied |= self.static
-            if self.static_surface is not None:
-                self.surface[:, self.static] = self.static_surface[:, self.static]
+            if self.static_surface is not None:  # scan cells have no shape: NaN there in both
+                self.surface = self.static_surface
             self.static_near = _libraries()[0].binary_dilation(self.static, structure=np.ones((3, 3), dtype=bool))
 
     @classmethod
     def over_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> ScanGrid:
-        """The map's grid as the static layer, to which the scans add what the map does not list."""
-        grid = Grid.from_map(obstacle_map, resolution_m)
-        return cls(
-            grid.x0, grid.y0, resolution_m, grid.shape, static=grid.occupied.copy(), static_surface=grid.surface.copy()
-        )
+        """The map's grid as the static layer, to which the scans add what the map does not list. Grids over
+        equal maps (a fleet's robots) share its arrays, read-only (:func:`static_layer`)."""
+        grid = static_layer(obstacle_map, resolution_m)
+        return cls(grid.x0, grid.y0, resolution_m, grid.shape, static=grid.occupied, static_surface=grid.surface)
 
     def add_scan(self, scan: LaserScan, pose: Odometry, exclude: np.ndarray | None = None) -> bool:
         """One scan taken at ``pose`` (its stamp's): misses along every beam, hits at the returns. True when
@@ -302,6 +303,23 @@ def _touched(
     mask = np.zeros(shape, dtype=bool)
     mask[rows[inside] - i0, cols[inside] - j0] = True
     return mask
+
+
+#: The last map's static layer (map, resolution, grid): :func:`static_layer` gives it again for an equal map.
+_STATIC_LAYER: list[tuple[ObstacleMap, float, Grid]] = []
+
+
+def static_layer(obstacle_map: ObstacleMap, resolution_m: float) -> Grid:
+    """(P1) of the map, its arrays read-only: made once for a run of equal maps (a fleet planner's robots
+    all get the world's map), so N robots hold one static layer, not N (5 MB a robot on a 30 x 10 m map)."""
+    for known, resolution, grid in _STATIC_LAYER:
+        if resolution == resolution_m and known == obstacle_map:
+            return grid
+    grid = Grid.from_map(obstacle_map, resolution_m)
+    grid.occupied.setflags(write=False)
+    grid.surface.setflags(write=False)
+    _STATIC_LAYER[:] = [(obstacle_map, resolution_m, grid)]
+    return grid
 
 
 def window_around(x: float, y: float, goal_x: float, goal_y: float, margin_m: float = 4.0) -> Workspace:
