@@ -7,7 +7,9 @@
   its collision monitor) timed as the shells call them. The first second is left out: a world's first route
   is planned then.
 - ``startup``: ``apfnav run --lockstep`` from the command to the first command on ``robot/cmd_vel`` (every
-  process started, connected and through its first step), and to the end of the run.
+  process started, connected and through its first step), and to the end of the run. The run is given a
+  router the bench started (so the bench can listen), and the router's own start, which ``apfnav run``
+  waits for before anything else, is added.
 """
 
 from __future__ import annotations
@@ -182,9 +184,13 @@ def big_worlds(quick: bool) -> dict:
 
 
 def _first_command_s(env: dict, extra: list[str], timeout_s: float) -> dict:
-    """One ``apfnav run paper_obstacle --lockstep`` on its own router: seconds to the first command, and to its end."""
+    """One ``apfnav run paper_obstacle --lockstep`` on a router of its own: seconds to the router listening, to
+    the first command, and to its end (the router's start counted in both)."""
     with ProcessGroup(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as group:
+        # apfnav run starts its router and waits for it to listen before anything else: timed here the same.
+        router_started = time.perf_counter()
         endpoint = start_router(group).endpoint
+        router_s = time.perf_counter() - router_started
         first = threading.Event()
         with open_session(ConnectionOptions(mode="client", connect=(endpoint,))) as session:
             session.declare_subscriber("robot/cmd_vel", lambda _sample: first.set())
@@ -194,10 +200,14 @@ def _first_command_s(env: dict, extra: list[str], timeout_s: float) -> dict:
                 "run", apfnav_argv("run", "paper_obstacle", "--lockstep", "--quiet", "--connect", endpoint, *extra)
             )
             first.wait(timeout_s)
-            to_first = time.perf_counter() - started if first.is_set() else None
+            to_first = time.perf_counter() - started + router_s if first.is_set() else None
             run.popen.wait(timeout=timeout_s)
-            whole = time.perf_counter() - started
-    return {"to_first_command_s": None if to_first is None else round(to_first, 3), "whole_run_s": round(whole, 2)}
+            whole = time.perf_counter() - started + router_s
+    return {
+        "router_s": round(router_s, 3),
+        "to_first_command_s": None if to_first is None else round(to_first, 3),
+        "whole_run_s": round(whole, 2),
+    }
 
 
 def startup(env: dict, quick: bool) -> dict:
@@ -212,6 +222,7 @@ def startup(env: dict, quick: bool) -> dict:
             {
                 "graph": label,
                 "runs": repeats,
+                "router up, median s": round(statistics.median(r["router_s"] for r in runs), 3),
                 "to first command, median s": median,
                 "max s": max(firsts) if firsts else None,
                 "whole run, median s": round(statistics.median(r["whole_run_s"] for r in runs), 2),
