@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from .stats import LatencySketch
+
 
 class RealTimePacer:
     """Waits for successive absolute deadlines; ``now``/``sleep`` are injectable for tests."""
@@ -30,7 +32,7 @@ class RealTimePacer:
         self._t0 = now()
         self.tick = 0
         self.overruns = 0
-        self.lateness_s: list[float] = []
+        self.lateness = LatencySketch()  # fixed memory, however long the run
 
     def wait_next(self) -> float:
         """Sleep until the next deadline; return how late (s) we woke relative to it."""
@@ -42,6 +44,5 @@ class RealTimePacer:
         lateness = max(0.0, self._now() - deadline)
         if lateness > self.wall_period_s:
             self.overruns += 1
-        if len(self.lateness_s) < 1_000_000:
-            self.lateness_s.append(lateness)
+        self.lateness.add(lateness)
         return lateness

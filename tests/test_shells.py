@@ -190,7 +190,7 @@ def test_the_inbox_takes_only_commands_answering_published_odometry_in_order():
     assert inbox.take_latest() is None  # taken once
     with pytest.raises(InvalidMessageError, match="older than the command in force"):
         inbox.offer(Twist(stamp=0.0, v=0.2, omega=0.0))
-    assert len(inbox.latencies_s) == 1
+    assert len(inbox.latencies) == 1
 
 
 def test_the_inbox_in_lockstep_waits_for_an_answer_from_a_whole_graph():

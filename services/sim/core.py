@@ -40,7 +40,7 @@ from apfnav.common.messages import (
 from apfnav.common.obstacles import Obstacles
 from apfnav.common.scenario import OdometryError, Scenario
 from apfnav.common.settings import Positive
-from apfnav.common.stats import error_percentiles, percentiles_us, stop_turning
+from apfnav.common.stats import LatencySketch, error_percentiles, stop_turning
 from apfnav.common.world import MoverPaths
 from apfnav.common.zones import ZoneWatch
 from apfnav.services.sim.lidar import LidarModel
@@ -468,7 +468,7 @@ class RunRecorder:
     path_length_m: float = 0.0
     min_clearance_m: float = math.inf
     stalls: int = 0
-    latencies_s: list[float] = field(default_factory=list)
+    latencies: LatencySketch = field(default_factory=LatencySketch)
     #: Seconds spent nearly still (|v| < ``dwell_speed_mps``) away from the goal.
     dwell_time_s: float = 0.0
     dwell_speed_mps: float = 0.02
@@ -563,7 +563,7 @@ class RunRecorder:
         speed: float,
         lockstep_timeouts: int = 0,
         overruns: int = 0,
-        pacing_lateness_s: list[float] | None = None,
+        pacing_lateness: LatencySketch | None = None,
     ) -> RunSummary:
         st = sim.state
         goals = [track.summary(st.x, st.y) for track in self.goals]
@@ -586,14 +586,14 @@ class RunRecorder:
             steps=sim.step_index,
             wall_time_s=round(wall_time_s, 3),
             steps_per_s=round(steps_per_s, 1),
-            loop_latency_us=percentiles_us(self.latencies_s),
+            loop_latency_us=self.latencies.percentiles_us(),
             clock=clock,  # type: ignore[arg-type]
             speed=speed,
             lockstep_timeouts=lockstep_timeouts,
             overruns=overruns,
             dwell_time_s=round(self.dwell_time_s, 6),
             mean_abs_accel_mps2=self.total_abs_dv_mps / sim.stamp if sim.stamp > 0 else 0.0,
-            pacing_lateness_us=percentiles_us(pacing_lateness_s or []),
+            pacing_lateness_us=None if pacing_lateness is None else pacing_lateness.percentiles_us(),
             detail=self.detail,
             stop_turn_events=self.stop_turn_events,
             mean_abs_angular_accel_rad_s2=self.total_abs_domega_rad_s / sim.stamp if sim.stamp > 0 else 0.0,

@@ -47,6 +47,7 @@ from apfnav.common.messages import Goal, Odometry, RunSummary, Twist, summary_to
 from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.settings import add_struct_arguments, struct_from_args
+from apfnav.common.stats import LatencySketch
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, options_from_args
 from apfnav.services.fleet import world_namespace
 from apfnav.services.sim.core import SimConfig
@@ -70,7 +71,7 @@ class CommandInbox:
         self._latest: Twist | None = None
         self._published_at: dict[float, float] = {}  # recent odom stamp -> wall time first put
         self._measured: set[float] = set()
-        self.latencies_s: list[float] = []
+        self.latencies = LatencySketch()  # fixed memory, however long the run
         self._taken_stamp = -1.0
         self.latest_arrival_s = 0.0  # perf_counter() when the newest command arrived
 
@@ -92,7 +93,7 @@ class CommandInbox:
                 raise InvalidMessageError(f"cmd_vel stamp {command.stamp} is older than the command in force")
             if command.stamp not in self._measured:
                 self._measured.add(command.stamp)
-                self.latencies_s.append(now - published)
+                self.latencies.add(now - published)
             if self._latest is None or command.stamp >= self._latest.stamp:
                 self._latest = command
                 self.latest_arrival_s = now
@@ -374,7 +375,7 @@ class SimService:
         else:
             shell.set_state("running", "lockstep" if self.episode.lockstep else f"real time x{self.episode.speed:g}")
             for inbox in self.inboxes.values():
-                inbox.latencies_s.clear()  # priming round trips include start-up
+                inbox.latencies.clear()  # priming round trips include start-up
             started = time.perf_counter()
             pacer = None if self.episode.lockstep else RealTimePacer(sim.config.period_s, self.episode.speed)
             while not shell.stop_event.is_set():
@@ -396,10 +397,10 @@ class SimService:
             wall_time_s=time.perf_counter() - started,
             clock="lockstep" if self.episode.lockstep else "realtime",
             speed=0.0 if self.episode.lockstep else self.episode.speed,
-            latencies_s={name: list(inbox.latencies_s) for name, inbox in self.inboxes.items()},
+            latencies={name: inbox.latencies for name, inbox in self.inboxes.items()},
             lockstep_timeouts=self.lockstep_timeouts,
             overruns=pacer.overruns if pacer is not None else 0,
-            pacing_lateness_s=pacer.lateness_s if pacer is not None else None,
+            pacing_lateness=pacer.lateness if pacer is not None else None,
         )
 
     def run_episode(self) -> RunSummary:

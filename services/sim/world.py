@@ -33,7 +33,7 @@ import numpy as np
 
 from apfnav.common.messages import Goal, LaserScan, Odometry, RunSummary, Twist
 from apfnav.common.scenario import SOLO, Fleet, Scenario
-from apfnav.common.stats import percentiles_us
+from apfnav.common.stats import LatencySketch
 from apfnav.services.sim.core import Proposal, RunRecorder, SimConfig, WaffleSim
 
 #: Stalled robots closer than this (bodies' clearance: the planners' neighbour reach) block each other.
@@ -238,17 +238,17 @@ class WorldSim:
         wall_time_s: float,
         clock: str,
         speed: float,
-        latencies_s: dict[str, list[float]],
+        latencies: dict[str, LatencySketch],
         lockstep_timeouts: int = 0,
         overruns: int = 0,
-        pacing_lateness_s: list[float] | None = None,
+        pacing_lateness: LatencySketch | None = None,
     ) -> dict[str, RunSummary]:
         """Each robot's own one-robot summary (its latencies those of its own commands)."""
         steps_per_s = self.step_index / wall_time_s if wall_time_s > 0 else 0.0
         robots: dict[str, RunSummary] = {}
         for name in self.names:
             recorder = self.recorders[name]
-            recorder.latencies_s = list(latencies_s.get(name, ()))
+            recorder.latencies = latencies.get(name, LatencySketch())
             robots[name] = recorder.summary(
                 self.robots[name],
                 wall_time_s=wall_time_s,
@@ -257,7 +257,7 @@ class WorldSim:
                 speed=speed,
                 lockstep_timeouts=lockstep_timeouts,
                 overruns=overruns,
-                pacing_lateness_s=pacing_lateness_s,
+                pacing_lateness=pacing_lateness,
             )
         return robots
 
@@ -267,25 +267,28 @@ class WorldSim:
         wall_time_s: float,
         clock: str,
         speed: float,
-        latencies_s: dict[str, list[float]] | None = None,
+        latencies: dict[str, LatencySketch] | None = None,
         lockstep_timeouts: int = 0,
         overruns: int = 0,
-        pacing_lateness_s: list[float] | None = None,
+        pacing_lateness: LatencySketch | None = None,
     ) -> RunSummary:
         """The world's summary (docs/contract/summary.md): a world of one, that robot's; a fleet's, with
         ``robots``, ``robot_collisions``, and the single-robot
         fields over the fleet: the last arrival, sums of lengths and counts, the smallest clearance, the final
         pose of the robot left farthest from its goal, latency percentiles over every robot's commands."""
-        latencies_s = latencies_s or {}
-        timing = {"lockstep_timeouts": lockstep_timeouts, "overruns": overruns, "pacing_lateness_s": pacing_lateness_s}
+        latencies = latencies or {}
+        timing = {"lockstep_timeouts": lockstep_timeouts, "overruns": overruns, "pacing_lateness": pacing_lateness}
         robots = self.robot_summaries(
-            wall_time_s=wall_time_s, clock=clock, speed=speed, latencies_s=latencies_s, **timing  # type: ignore[arg-type]
+            wall_time_s=wall_time_s, clock=clock, speed=speed, latencies=latencies, **timing  # type: ignore[arg-type]
         )
         if self.solo:
             return robots[SOLO]
-        return self._fleet_summary(robots, latencies_s)
+        every = LatencySketch()
+        for sketch in latencies.values():
+            every.merge(sketch)
+        return self._fleet_summary(robots, every)
 
-    def _fleet_summary(self, robots: dict[str, RunSummary], latencies_s: dict[str, list[float]]) -> RunSummary:
+    def _fleet_summary(self, robots: dict[str, RunSummary], latencies: LatencySketch) -> RunSummary:
         each = list(robots.values())
         # The final pose is the robot's left farthest from its goal; the clock's fields are the same in each.
         worst = max(each, key=lambda s: s.final_position_error_m)
@@ -307,7 +310,7 @@ class WorldSim:
             struck=sum(s.struck for s in each),
             stalls=sum(s.stalls for s in each),
             steps=self.step_index,
-            loop_latency_us=percentiles_us([v for values in latencies_s.values() for v in values]),
+            loop_latency_us=latencies.percentiles_us(),
             dwell_time_s=round(sum(s.dwell_time_s for s in each), 6),
             mean_abs_accel_mps2=sum(s.mean_abs_accel_mps2 for s in each) / len(each),
             detail=detail[:1000],
