@@ -107,7 +107,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--only",
         action="append",
         choices=SECTIONS,
-        help="run only these sections (repeatable; worlds and crowds run only when named)",
+        help="run only these sections (repeatable; worlds, crowds and soak run only when named)",
     )
     parser.add_argument("--suite", type=Path, help="scenario folder for navigation quality (default: shipped suite)")
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write all results as JSON here")
