@@ -48,6 +48,9 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert sections["lockstep"]["composed_steps_per_s"] > 0 and sections["lockstep"]["handlers"]["apf"] is not None
     assert all(block["n"] > 0 for block in sections["transport"].values())
     assert sections["control_loop"]["apfnav"]["n"] > 0 and sections["control_loop"]["bare"]["n"] > 0
+    cpu = sections["control_loop"]["cpu"]
+    assert set(cpu["apfnav_%"]) >= {"sim", "apf", "lyapunov"} and cpu["ratio"] > 0
+    assert sections["lockstep"]["bare_navigator_steps_per_s"] > 0
     assert sections["lockstep"]["apfnav_steps_per_s"] > 0 and sections["lockstep"]["bare_steps_per_s"] > 0
     assert [row["obstacles"] for row in sections["apf"]] == [1, 10, 100, 1000, 10000, 100000]
     assert {row["message"] for row in sections["codec"]} >= {"Odometry", "Twist", "DesiredPose"}

@@ -35,7 +35,7 @@ from apfnav.common.messages import (
     summary_from_json,
 )
 from apfnav.common.obstacles import Obstacles
-from apfnav.common.processes import ProcessGroup, apfnav_argv
+from apfnav.common.processes import ManagedProcess, ProcessGroup, apfnav_argv
 from apfnav.common.scenario import ScenarioError, bundled_scenario_dir, load_scenario, load_world
 from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.common.settings import PROFILES
@@ -52,7 +52,7 @@ from apfnav.tools.bench.core import (
 )
 from apfnav.tools.bench.cores import big_worlds, startup
 from apfnav.tools.bench.crowds import crowds
-from apfnav.tools.bench.fleet_bench import fleets
+from apfnav.tools.bench.fleet_bench import CpuSampler, fleets
 from apfnav.tools.bench.routes import routes
 from apfnav.tools.bench.sensing import sensing
 from apfnav.tools.bench.soak import soak
@@ -131,9 +131,22 @@ class Bench:
     def _router(self, group: ProcessGroup) -> str:
         return start_router(group).endpoint
 
-    def _node_result(self, group: ProcessGroup, name: str, argv: list[str], timeout_s: float) -> dict:
+    def _node_result(
+        self,
+        group: ProcessGroup,
+        name: str,
+        argv: list[str],
+        timeout_s: float,
+        cpu: dict | None = None,
+        others: dict[str, ManagedProcess] | None = None,
+    ) -> dict:
+        """Run a bench node to its end: its JSON line. ``cpu``: filled with the CPU share (% of a core, after
+        start-up) of it and of ``others`` while it ran."""
         process = group.start(name, argv)
+        sampler = None if cpu is None else CpuSampler({**(others or {}), name: process})
         out, _ = process.popen.communicate(timeout=timeout_s)
+        if sampler is not None:
+            cpu.update(sampler.shares())
         return json.loads(out.strip().splitlines()[-1])
 
     # 1 --------------------------------------------------------------------
@@ -153,9 +166,12 @@ class Bench:
             results[label] = latency_block(data["one_way_s"])
         return results
 
-    def _real_graph(self, *sim_args: str, timeout_s: float, composed: bool = False) -> tuple[RunSummary, dict]:
+    def _real_graph(
+        self, *sim_args: str, timeout_s: float, composed: bool = False, cpu: dict | None = None
+    ) -> tuple[RunSummary, dict]:
         """Router, planner, controller and sim on paper_obstacle (or ``composed``: all three in one process);
-        the sim's run summary, and each service's handler times from its last status."""
+        the sim's run summary, and each service's handler times from its last status. ``cpu``: filled with
+        each member's CPU share (separate processes)."""
         with self._group() as group, tempfile.TemporaryDirectory() as tmp:
             summary_path = Path(tmp) / "summary.json"
             endpoint = self._router(group)
@@ -171,12 +187,23 @@ class Bench:
                     sim = group.start("sim", [*argv, "--summary", str(summary_path)])
                 else:
                     sim_args = (*sim_args, "--summary", str(summary_path))
-                    sim = start_graph(group, "paper_obstacle", connection, sim_args=sim_args)["sim"]
+                    members = start_graph(group, "paper_obstacle", connection, sim_args=sim_args)
+                    sim = members["sim"]
+                sampler = CpuSampler(members) if cpu is not None and not composed else None
                 sim.popen.wait(timeout=timeout_s)
+                if sampler is not None:
+                    cpu.update(sampler.shares())
                 time.sleep(1.2)  # one more status from each service after the run, with its handler times
             return summary_from_json(summary_path.read_bytes()), handler_times(statuses)
 
-    def _bare_loop(self, *source_args: str, timeout_s: float, fanout: bool = False, navigator: bool = False) -> dict:
+    def _bare_loop(
+        self,
+        *source_args: str,
+        timeout_s: float,
+        fanout: bool = False,
+        navigator: bool = False,
+        cpu: dict | None = None,
+    ) -> dict:
         """The bare-Zenoh loop of the same shape (two relays and a source); the source's samples.
         ``fanout``: the relays also take what their services take (the controller odometry, both the goals);
         ``navigator``: a lockstep step also waits for the navigator relay's goal, as apfnav's sim waits for
@@ -184,23 +211,27 @@ class Bench:
         extra = ["--fanout"] * fanout
         with self._group() as group:
             endpoint = self._router(group)
-            group.start("relay-planner", [*NODES, "relay-planner", "--connect", endpoint, *extra])
-            group.start("relay-controller", [*NODES, "relay-controller", "--connect", endpoint, *extra])
+            relays = {
+                stage: group.start(stage, [*NODES, stage, "--connect", endpoint, *extra])
+                for stage in ("relay-planner", "relay-controller")
+            }
             if navigator:
                 group.start("relay-navigator", [*NODES, "relay-navigator", "--connect", endpoint])
                 source_args = (*source_args, "--navigator")
-            return self._node_result(
-                group, "source", [*NODES, "source", "--connect", endpoint, *source_args], timeout_s
-            )
+            argv = [*NODES, "source", "--connect", endpoint, *source_args]
+            return self._node_result(group, "source", argv, timeout_s, cpu, relays)
 
     # 2 + 6 ----------------------------------------------------------------
     def control_loop(self) -> tuple[dict, dict]:
         sim_seconds = 6.0 if self.quick else 25.0
         steps = int(sim_seconds * 50)
         timeout = sim_seconds * 4 + 60
-        summary, handlers = self._real_graph("--speed", "1", "--time-limit-s", str(sim_seconds), timeout_s=timeout)
+        graph_cpu: dict = {}
+        bare_cpu: dict = {}
+        limit = ("--time-limit-s", str(sim_seconds))
+        summary, handlers = self._real_graph("--speed", "1", *limit, timeout_s=timeout, cpu=graph_cpu)
         plain = latency_block(self._bare_loop("--count", str(steps), timeout_s=timeout)["latency_s"])
-        bare = self._bare_loop("--count", str(steps), timeout_s=timeout, fanout=True)
+        bare = self._bare_loop("--count", str(steps), timeout_s=timeout, fanout=True, cpu=bare_cpu)
         lat = summary.loop_latency_us
         apfnav = {"p50_us": lat and lat.p50, "p99_us": lat and lat.p99, "max_us": lat and lat.max, "n": summary.steps}
         bare_block = latency_block(bare["latency_s"])
@@ -215,6 +246,7 @@ class Bench:
             "p50_vs_dora": ratio(apfnav["p50_us"], dora_block and dora_block["p50_us"]),
             "p50_ratio": ratio(apfnav["p50_us"], bare_block and bare_block["p50_us"]),
             "p99_ratio": ratio(apfnav["p99_us"], bare_block and bare_block["p99_us"]),
+            "cpu": cpu_block(graph_cpu, bare_cpu),
         }
         late = summary.pacing_lateness_us
         pacing = {
@@ -362,6 +394,19 @@ class Bench:
                     {"scenario": row.pop("scenario"), "profile": profile, "obstacles": mode, "clock": clock, **row}
                 )
         return {"suite": str(suite), "rows": rows, "totals": navigation_totals(rows)}
+
+
+def cpu_block(graph: dict, bare: dict) -> dict:
+    """CPU shares at 50 Hz (% of one core after start-up): apfnav's members, the bare loop's processes, and
+    sim + planner + controller against the bare loop's three (issue 24: at most 2x)."""
+    three = [graph.get(name) for name in ("sim", "apf", "lyapunov")]
+    relays = [bare.get(name) for name in ("source", "relay-planner", "relay-controller")]
+    known = all(v is not None for v in three + relays)
+    return {
+        "apfnav_%": graph,
+        "bare_%": bare,
+        "ratio": ratio(sum(three), sum(relays)) if known else None,  # type: ignore[arg-type]
+    }
 
 
 def handler_times(statuses: dict[str, Status]) -> dict:

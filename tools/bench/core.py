@@ -132,7 +132,21 @@ def _control_loop_section(c: dict) -> list[str]:
         f"p99 {_fmt(c['p99_ratio'])} (target ≤ 1.5); apfnav p50 / ping-pong one-way p50: "
         f"{_fmt(c.get('p50_vs_pingpong'))}; apfnav p50 / dora-rs p50: {_fmt(c.get('p50_vs_dora'))}",
         "",
+        *_cpu_lines(c.get("cpu")),
         *_handler_lines(c.get("handlers")),
+    ]
+
+
+def _cpu_lines(cpu: dict | None) -> list[str]:
+    """CPU at 50 Hz, % of one core after start-up, apfnav's members beside the bare loop's processes."""
+    if not cpu:
+        return []
+    shares = ", ".join(f"{name} {_fmt(v)}" for name, v in sorted(cpu["apfnav_%"].items()))
+    bare = ", ".join(f"{name} {_fmt(v)}" for name, v in sorted(cpu["bare_%"].items()))
+    return [
+        f"CPU at 50 Hz (% of one core after start-up): apfnav {shares}; bare loop {bare}; sim + apf + lyapunov "
+        f"/ the bare loop's three: {_fmt(cpu['ratio'])} (target ≤ 2)",
+        "",
     ]
 
 

@@ -201,12 +201,15 @@ def _first_command_s(env: dict, extra: list[str], timeout_s: float) -> dict:
             )
             first.wait(timeout_s)
             to_first = time.perf_counter() - started + router_s if first.is_set() else None
-            run.popen.wait(timeout=timeout_s)
-            whole = time.perf_counter() - started + router_s
+            try:
+                run.popen.wait(timeout=timeout_s)
+                whole: float | None = time.perf_counter() - started + router_s
+            except subprocess.TimeoutExpired:  # counted as a run that did not end; the group stops it
+                whole = None
     return {
         "router_s": round(router_s, 3),
         "to_first_command_s": None if to_first is None else round(to_first, 3),
-        "whole_run_s": round(whole, 2),
+        "whole_run_s": None if whole is None else round(whole, 2),
     }
 
 
@@ -217,6 +220,7 @@ def startup(env: dict, quick: bool) -> dict:
     for label, extra in (("separate processes", []), ("composed (one process)", ["--composed"])):
         runs = [_first_command_s(env, extra, 120.0) for _ in range(repeats)]
         firsts = [r["to_first_command_s"] for r in runs if r["to_first_command_s"] is not None]
+        ended = [r["whole_run_s"] for r in runs if r["whole_run_s"] is not None]
         median = round(statistics.median(firsts), 3) if firsts else None
         rows.append(
             {
@@ -225,7 +229,8 @@ def startup(env: dict, quick: bool) -> dict:
                 "router up, median s": round(statistics.median(r["router_s"] for r in runs), 3),
                 "to first command, median s": median,
                 "max s": max(firsts) if firsts else None,
-                "whole run, median s": round(statistics.median(r["whole_run_s"] for r in runs), 2),
+                "whole run, median s": round(statistics.median(ended), 2) if ended else None,
+                "runs that did not end": repeats - len(ended),
                 "target s": STARTUP_TARGET_S,
                 "met": median is not None and median <= STARTUP_TARGET_S,
             }
