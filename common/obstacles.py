@@ -75,7 +75,6 @@ class NearIndex:
             np.maximum(o.y1, o.y2) + grow_w,
         )
         lo_x, lo_y, hi_x, hi_y = (np.concatenate([c, w]) for c, w in zip(boxes_c, boxes_w, strict=True))
-        self.reach_m = reach_m
         self.bucket_m = bucket_m
         self.x0 = float(lo_x.min()) if lo_x.size else 0.0
         self.y0 = float(lo_y.min()) if lo_y.size else 0.0
@@ -338,7 +337,7 @@ def explained(obstacles: Obstacles, xs: np.ndarray, ys: np.ndarray, within_m: fl
     cx, cy = obstacles.cx, obstacles.cy
     c = np.flatnonzero((cx + radii >= lo_x) & (cx - radii <= hi_x) & (cy + radii >= lo_y) & (cy - radii <= hi_y))
     if c.size:
-        dist = np.hypot(xs[:, None] - obstacles.cx[None, c], ys[:, None] - obstacles.cy[None, c])
+        dist = np.hypot(xs[:, None] - cx[None, c], ys[:, None] - cy[None, c])
         near |= np.any(np.abs(dist - radii[None, c]) < within_m, axis=1)
     x1, y1, x2, y2 = obstacles.walls
     walls = np.flatnonzero(
@@ -348,7 +347,7 @@ def explained(obstacles: Obstacles, xs: np.ndarray, ys: np.ndarray, within_m: fl
         & (np.minimum(y1, y2) <= hi_y)
     )
     for j in walls:  # walls are few; each is one vectorised pass over the points
-        d, _, _ = segment_clearances(xs, ys, obstacles.x1[j], obstacles.y1[j], obstacles.x2[j], obstacles.y2[j], 0.0)  # type: ignore[arg-type]
+        d, _, _ = segment_clearances(xs, ys, x1[j], y1[j], x2[j], y2[j], 0.0)  # type: ignore[arg-type]
         near |= d < within_m
     return near
 

@@ -120,8 +120,12 @@ class Grid:
 
     def __post_init__(self) -> None:
         self.occupied = np.zeros(self.shape, dtype=bool)
-        self.surface = np.full((5, *self.shape), np.nan)
+        self.surface = self._initial_surface()
         self.mark_border()
+
+    def _initial_surface(self) -> np.ndarray:
+        """No shape anywhere yet (NaN)."""
+        return np.full((5, *self.shape), np.nan)
 
     @classmethod
     def over(cls, workspace: Workspace, resolution_m: float) -> Grid:
@@ -235,9 +239,11 @@ class ScanGrid(Grid):
         self.static_near: np.ndarray | None = None
         if self.static is not None:
             self.occupied |= self.static
-            if self.static_surface is not None:  # scan cells have no shape: NaN there in both
-                self.surface = self.static_surface
             self.static_near = _libraries()[0].binary_dilation(self.static, structure=np.ones((3, 3), dtype=bool))
+
+    def _initial_surface(self) -> np.ndarray:
+        """The static layer's shapes, shared (scan cells have no shape: NaN there in both), or none yet."""
+        return super()._initial_surface() if self.static_surface is None else self.static_surface
 
     @classmethod
     def over_map(cls, obstacle_map: ObstacleMap, resolution_m: float) -> ScanGrid:
