@@ -77,6 +77,8 @@ class DesiredPose(msgspec.Struct, tag=True, frozen=True):
 #: collision monitor vetoed the motion, with the reason in its status).
 #: ``stopping``: no goal is being driven (it ended, or was canceled): the robot is brought to rest.
 TwistState = Literal["tracking", "goal_reached", "stalled", "unreachable", "waiting", "holding", "stopping"]
+#: Command states that mean the graph is not whole yet (:attr:`Twist.answers`).
+NOT_AN_ANSWER = frozenset({"holding", "waiting"})
 
 
 class Twist(msgspec.Struct, tag=True, frozen=True):
@@ -98,6 +100,12 @@ class Twist(msgspec.Struct, tag=True, frozen=True):
     safety_stop: bool = False
     #: Why the robot stopped for good (state ``unreachable``: the planner's reason).
     detail: ShortText = ""
+
+    @property
+    def answers(self) -> bool:
+        """Whether this command comes from a whole graph: ``holding`` (no planner) and ``waiting``
+        (no goal) do not. In lockstep, sim time and the navigator's decisions stand still until one does."""
+        return self.state not in NOT_AN_ANSWER
 
 
 #: What a target says of its goal: ``executing`` (drive there), ``idle`` (no goal yet: wait), or how the

@@ -1,6 +1,7 @@
 """Service shells without Zenoh: the real shells over the in-memory loopback bus, and their pieces."""
 
 import math
+import threading
 import time
 
 import msgspec
@@ -390,3 +391,36 @@ def test_a_command_is_proof_of_its_controller_s_life_before_the_token_arrives():
     summary = sim.run_episode()
     shell.close()
     assert summary.outcome == "timeout" and summary.path_length_m > 0.1  # it drove on those commands
+
+
+def test_a_planner_that_joins_after_the_sim_primes_in_lockstep_still_gets_the_whole_episode():
+    """The sim re-sends odometry 0 while the controller, with no planner yet, answers ``holding``: the
+    navigator must not decide step 0 from that, or the planner joining late finds only a target
+    decided at 0, none for odometry 0, and the graph waits for ever."""
+    scenario = load_scenario("paper_obstacle")
+    settings = GraphSettings(obstacles="map")
+    bus = LoopbackBus()
+    lyap_shell, nav_shell, sim_shell = shell_on(bus, "lyapunov"), shell_on(bus, "navigator"), shell_on(bus, "sim")
+    r, tol = scenario.robot_radius, scenario.goal_tolerance_m
+    LyapunovService(lyap_shell, settings.controller.controller(r, Zones.of(scenario)), "apf", "map")
+    NavigatorService(nav_shell, scenario, "", radius_m=r, lockstep=True)
+    sim = SimService(sim_shell, scenario, settings.sim, EpisodeSettings(lockstep=True, settle_s=0.0))
+    summaries = []
+    stepping = threading.Thread(target=lambda: summaries.append(sim.run_episode()), daemon=True)
+    stepping.start()
+
+    def sent(key, state=b""):
+        return [m for k, m in bus.log if k == key and state in m]
+
+    deadline = time.monotonic() + 30.0
+    while len(sent(KEYS.odom)) < 3 and time.monotonic() < deadline:  # odometry 0, re-sent twice
+        time.sleep(0.01)
+    assert len(sent(KEYS.odom)) >= 3 and sent(KEYS.cmd_vel, b"holding") and not sent(KEYS.desired_pose)
+    apf_shell = shell_on(bus, "apf")
+    ApfService(apf_shell, Planning(settings.planner.planner(r, tol), "map", scenario.workspace))
+    stepping.join(timeout=120.0)
+    sim_shell.stop_event.set()  # a hung graph ends the thread, and the assertion below says so
+    stepping.join(timeout=10.0)
+    for shell in (apf_shell, lyap_shell, nav_shell, sim_shell):
+        shell.close()
+    assert summaries and motion_of(summaries[0]) == motion_of(run_in_process(scenario, settings))

@@ -147,6 +147,10 @@ class NavigatorService:
             if not self.lockstep:
                 self._apply(self.navigator.on_command(command), self._newest)
                 return
+            # Not a whole graph's answer: the sim re-sends odometry k, and a target decided at k now
+            # would replace the one a planner still to answer k needs (decided before k).
+            if not command.answers:
+                return
             odom = self._odoms.get(command.stamp)
             if odom is None:
                 remember(self._commands, command.stamp, command, PAIR_BUFFER)

@@ -54,8 +54,6 @@ from apfnav.services.sim.core import SimConfig
 from apfnav.services.sim.world import WorldSim
 
 SERVICE = "sim"
-#: Command states that mean the graph is not whole yet (no planner, no goal).
-NOT_AN_ANSWER = frozenset({"holding", "waiting"})
 
 
 class CommandInbox:
@@ -116,7 +114,7 @@ class CommandInbox:
         """
         deadline = time.perf_counter() + timeout_s
         with self._cond:
-            while self._latest is None or self._latest.stamp != stamp or self._latest.state in NOT_AN_ANSWER:
+            while self._latest is None or self._latest.stamp != stamp or not self._latest.answers:
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0:
                     return None
