@@ -239,3 +239,17 @@ def test_the_answer_check_finds_the_first_difference_and_says_what_it_is(tmp_pat
     ]
     missing = check.compare(1, 0.02, "desired_pose", None)
     assert missing.replayed == "nothing" and missing.rows()[0][0] == "message" and missing.rows()[0][2] == "nothing"
+
+
+def test_the_answer_check_skips_the_holds_given_while_the_planner_was_not_up(tmp_path):
+    from apfnav.tools.replay import AnswerCheck
+
+    messages = step_messages(3)
+    at = next(i for i, (key, _) in enumerate(messages) if key == KEYS.odom)
+    held = [
+        (KEYS.cmd_vel, Twist(0.0, 0.0, 0.0, state="holding")),
+        (KEYS.cmd_vel, Twist(0.0, 0.0, 0.0, state="waiting")),
+    ]
+    write_bag(tmp_path / "run.mcap", messages[: at + 1] + held + messages[at + 1 :])
+    check = AnswerCheck(bag.read_bag(tmp_path / "run.mcap"))
+    assert check.compare(0, 0.0, "cmd_vel", encode(Twist(0.0, 0.2, 0.3))) is None  # the real answer to odom 0

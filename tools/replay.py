@@ -34,6 +34,7 @@ from apfnav.common.argtypes import float_in, renamed
 from apfnav.common.bag import Bag, BagError, BagMessage, read_bag, remap, select
 from apfnav.common.codec import DESIRED_POSE, GOAL, ODOMETRY, SCAN, TWIST, InvalidMessageError, codec_for_key, encode
 from apfnav.common.keys import Keys
+from apfnav.common.messages import Twist
 from apfnav.common.processes import ProcessGroup
 from apfnav.common.scenario import ScenarioError, parse_world
 from apfnav.common.service import LOG_LEVEL_ENV, AliveServices
@@ -203,10 +204,9 @@ class AnswerCheck:
             topic = message.key.removeprefix(namespace + "/")
             codec = codec_for_key(namespace, message.key)
             if topic in self.expected and codec is not None:
-                try:
-                    self.expected[topic].setdefault(codec.decode(message.payload).stamp, message.payload)
-                except InvalidMessageError:
-                    continue
+                stamp = answered_stamp(codec, message.payload)
+                if stamp is not None:
+                    self.expected[topic].setdefault(stamp, message.payload)
 
     def answered(self, stamp_s: float) -> bool:
         return all(stamp_s in self.expected[topic] for topic in self.OUTPUTS)
@@ -217,6 +217,17 @@ class AnswerCheck:
             return None
         codec = DESIRED_POSE if topic == "desired_pose" else TWIST
         return Difference(step, stamp_s, topic, describe(codec, recorded), describe(codec, payload))
+
+
+def answered_stamp(codec, payload: bytes) -> float | None:  # noqa: ANN001 - any Codec
+    """The odometry stamp a desired pose or command answers; None for garbage, and for a command that
+    is no whole graph's answer (:attr:`~apfnav.common.messages.Twist.answers`: the controller held the
+    robot while the planner was not up yet, and the sim re-sent that odometry)."""
+    try:
+        message = codec.decode(payload)
+    except InvalidMessageError:
+        return None
+    return None if isinstance(message, Twist) and not message.answers else message.stamp
 
 
 def describe(codec, payload: bytes | None) -> Shown:  # noqa: ANN001 - any Codec
@@ -241,9 +252,8 @@ class Answers:
 
     def _handler(self, topic: str, codec) -> Callable[[str, bytes], None]:  # noqa: ANN001 - any Codec
         def on_sample(_key: str, payload: bytes) -> None:
-            try:
-                stamp = codec.decode(payload).stamp
-            except InvalidMessageError:
+            stamp = answered_stamp(codec, payload)
+            if stamp is None:
                 return
             with self._changed:
                 self._got[topic].setdefault(stamp, payload)
