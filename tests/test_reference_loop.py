@@ -42,11 +42,15 @@ def test_scenario_meets_its_envelope_with_the_paper_profile(name, mode):
     assert envelope_violations(run(name, mode, "paper"), load_scenario(name), "paper") == []
 
 
-@pytest.mark.parametrize("key", sorted(PAPER_GOLDEN["summaries"]))
+@pytest.mark.parametrize("key", sorted(PAPER_GOLDEN["records"][0]["summaries"]))
 def test_the_paper_profile_is_bit_identical_to_the_field_before_profiles(key):
+    """Bit for bit as 05dc5aa on a machine of one of the recorded kinds (their last bits differ: see the
+    file's ``_about``); on a kind with no record yet, tests/golden/record.py makes one from 05dc5aa."""
     name, mode = key.split("/")
-    golden, now = PAPER_GOLDEN["summaries"][key], motion_of(run(name, mode, "paper"))
-    assert {field: now[field] for field in golden} == golden
+    now = motion_of(run(name, mode, "paper"))
+    records = [record["summaries"][key] for record in PAPER_GOLDEN["records"]]
+    if not any({field: now[field] for field in golden} == golden for golden in records):
+        assert {field: now[field] for field in records[0]} == records[0]  # shows what differs
 
 
 @pytest.mark.parametrize(("name", "mode"), SUITE_MODES)
