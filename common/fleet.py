@@ -95,6 +95,28 @@ def choose_robots(names: Sequence[str], robots: Iterable[str] | None, shard: tup
     return list(names)
 
 
+#: A fleet member's view of the other robots: (its odometry, a reach) → rows (x, y, vx, vy, radius) holding
+#: at least every robot whose body comes within the reach of its centre (:meth:`FleetTable.neighbours`).
+Neighbours = Callable[[Odometry, float], np.ndarray]
+
+#: Above this many robots a stamp's view builds a KD-tree (``scipy.spatial.cKDTree``) for the reach
+#: queries; below it every robot is a candidate (the callers' exact tests are cheaper than a tree).
+TREE_FROM = 24
+#: The reach queries' margin: the tree's distances need not round as the callers' exact tests do.
+REACH_SLACK_M = 1e-6
+
+
+@dataclass(frozen=True)
+class _View:
+    """The fleet at one sim time: every robot's row carried forward to it (those with an odometry old
+    enough), their slots in the table, and a KD-tree over their positions when there are many."""
+
+    stamp: float
+    rows: np.ndarray  # (m, 5): x, y, vx, vy, radius
+    slots: np.ndarray  # (m,) table slots, ascending
+    tree: object | None  # scipy.spatial.cKDTree over rows[:, :2]
+
+
 class FleetTable:
     """The newest odometry of every robot, as the others' planners see it.
 
@@ -103,6 +125,12 @@ class FleetTable:
     Strictly older is what makes lockstep deterministic: the sim publishes every robot's odometry k
     only after all answered k − 1, so when any odometry k arrives, all of k − 1 have, whatever the
     order within step k. (At step 0 nothing is older: no neighbours yet.)
+
+    The carried rows are computed once per sim time (a :class:`_View`, kept while no odometry changes
+    what is strictly older than it), so a fleet's step costs one pass over the robots, not one per robot;
+    a reach query picks its candidates from the view's KD-tree. Either way a row is computed as it
+    always was and the rows keep the table's order, so what the callers compute from them is the same
+    to the bit as with every robot handed over.
     """
 
     #: Odometry older than this (sim s) is not carried forward: that robot is off the network.
@@ -116,6 +144,7 @@ class FleetTable:
         # out the same on every host): (x, y, vx, vy, stamp) now and one odometry before; NaN: none.
         self._current = np.empty((0, 5))
         self._previous = np.empty((0, 5))
+        self._view: _View | None = None
         # One robot's update never interleaves with another's read (they run on different threads).
         self._lock = threading.Lock()
 
@@ -128,6 +157,7 @@ class FleetTable:
             self._previous = np.vstack([self._previous, blank])[order]
             self._names = names
             self._index = {n: i for i, n in enumerate(names)}
+            self._view = None
         return self._index[name]
 
     def update(self, name: str, odom: Odometry) -> None:
@@ -139,6 +169,10 @@ class FleetTable:
         i = self._slot(name)
         stamp = self._current[i, 4]
         row = (odom.x, odom.y, odom.v * math.cos(odom.theta), odom.v * math.sin(odom.theta), odom.stamp)
+        view = self._view
+        # The view stands when its row of this robot does: the odometry it used stays, now as the previous.
+        if view is not None and not (odom.stamp > stamp and stamp < view.stamp - 1e-9 <= odom.stamp):
+            self._view = None
         if stamp == odom.stamp:
             self._current[i] = row
             return
@@ -148,24 +182,41 @@ class FleetTable:
             self._previous[i] = self._current[i]
         self._current[i] = row
 
-    def neighbours(self, name: str) -> Callable[[Odometry], np.ndarray]:
-        """Robot ``name``'s view of the others: their rows at the time of each of its odometries."""
-        return lambda odom: self.neighbours_of(name, odom.stamp)
+    def neighbours(self, name: str) -> Neighbours:
+        """Robot ``name``'s view of the others at the time of each of its odometries (:data:`Neighbours`)."""
+        return lambda odom, reach_m: self.neighbours_of(name, odom.stamp, odom.x, odom.y, reach_m)
 
-    def neighbours_of(self, name: str, stamp: float) -> np.ndarray:
-        """(n, 5) rows (x, y, vx, vy, radius) of the other robots at sim time ``stamp``."""
+    def neighbours_of(
+        self, name: str, stamp: float, x: float = 0.0, y: float = 0.0, reach_m: float = math.inf
+    ) -> np.ndarray:
+        """(n, 5) rows (x, y, vx, vy, radius) of the other robots at sim time ``stamp``, in the table's
+        order: all of them, or (``reach_m`` finite) a subset holding every one whose centre lies within
+        ``reach_m`` + its radius of (``x``, ``y``)."""
         with self._lock:
-            current, previous, mine = self._current.copy(), self._previous.copy(), self._index.get(name)
+            view = self._view if self._view is not None and self._view.stamp == stamp else self._make_view(stamp)
+            mine = self._index.get(name, -1)
+        if view.tree is not None and math.isfinite(reach_m):
+            picked = view.tree.query_ball_point((x, y), reach_m + self.radius_m + REACH_SLACK_M, return_sorted=True)
+            picked = np.asarray(picked, dtype=np.intp)
+            return view.rows[picked[view.slots[picked] != mine]]
+        return view.rows[view.slots != mine]
+
+    def _make_view(self, stamp: float) -> _View:
+        current, previous = self._current, self._previous
         use_previous = ~(current[:, 4] < stamp - 1e-9)  # NaN compares False: no current, use previous
         rows = np.where(use_previous[:, None], previous, current)
         ahead = stamp - rows[:, 4]
         keep = (ahead > 1e-9) & (ahead <= self.max_age_s)  # NaN: no odometry old enough
-        if mine is not None:
-            keep[mine] = False
         rows, ahead = rows[keep], ahead[keep]
         out = np.empty((len(rows), 5))
         out[:, 0] = rows[:, 0] + rows[:, 2] * ahead
         out[:, 1] = rows[:, 1] + rows[:, 3] * ahead
         out[:, 2:4] = rows[:, 2:4]
         out[:, 4] = self.radius_m
-        return out
+        tree = None
+        if len(out) > TREE_FROM:
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(out[:, :2])
+        self._view = _View(stamp, out, np.flatnonzero(keep), tree)
+        return self._view

@@ -16,9 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import msgspec
-import numpy as np
 
-from apfnav.common.fleet import FleetTable
+from apfnav.common.fleet import FleetTable, Neighbours
 from apfnav.common.localize import LocalizedOdometry
 from apfnav.common.messages import DesiredPose, Goal, LaserScan, Odometry, RoutePlan, RunSummary, Twist
 from apfnav.common.obstacles import ObstacleFeed, ObstacleSource
@@ -106,7 +105,7 @@ class RobotLoop:
         cls,
         scenario: Scenario,
         settings: GraphSettings,
-        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+        neighbours: Neighbours | None = None,
         robot: str = "",
     ) -> RobotLoop:
         """``neighbours``: a fleet member's view of the others (:meth:`FleetTable.neighbours`); ``robot``:

@@ -97,6 +97,62 @@ def test_a_planner_sees_the_others_from_their_odometry_strictly_older_than_its_o
     assert table.neighbours_of("a", 0.04)[0, 0] == pytest.approx(2.996 - 0.2 * 0.02)  # now step 1 is older
 
 
+def _uncached(updates, name, stamp):
+    """What a table that never kept a view says: one fed the same odometry, asked once."""
+    fresh = FleetTable(radius_m=0.22)
+    for robot, odom in updates:
+        fresh.update(robot, odom)
+    return fresh.neighbours_of(name, stamp)
+
+
+def test_the_view_kept_per_sim_time_answers_as_a_fresh_table_whatever_came_between():
+    """Lockstep steps, real-time interleavings, re-sends with new values, a late odometry, a restart:
+    after every update each robot's neighbours equal those of a table fed the same and asked once."""
+    rng = np.random.default_rng(3)
+    names = [f"r{i}" for i in range(30)]  # above TREE_FROM: the view has its KD-tree
+    table, updates, stamps = FleetTable(radius_m=0.22), [], dict.fromkeys(names, -1)
+    for event in range(400):
+        name = names[int(rng.integers(len(names)))]
+        k = stamps[name] + int(rng.choice([1, 1, 1, 0, 2, -1])) if event != 250 else 0  # 250: a restart
+        k = max(k, 0)
+        stamps[name] = k
+        odom = Odometry(k * 0.02, *rng.uniform(0.0, 6.0, 2), float(rng.uniform(-3, 3)), v=float(rng.uniform(0, 0.3)))
+        table.update(name, odom)
+        updates.append((name, odom))
+        asker = names[int(rng.integers(len(names)))]
+        newest = max(stamps.values()) * 0.02  # asked again and again while the laggards' odometry comes
+        for stamp in (newest, odom.stamp, newest):
+            got = table.neighbours_of(asker, stamp)
+            assert np.array_equal(got, _uncached(updates, asker, stamp), equal_nan=True)
+
+
+def test_a_robot_two_odometries_ahead_of_the_time_asked_drops_out_of_its_kept_view():
+    table = FleetTable(radius_m=0.22)
+    updates = [("b", Odometry(0.0, 3.0, 1.0, 0.0)), ("b", Odometry(0.02, 3.0, 1.0, 0.0))]
+    for name, odom in updates:
+        table.update(name, odom)
+    assert len(table.neighbours_of("a", 0.02)) == 1  # b's step 0 is older than 0.02
+    updates.append(("b", Odometry(0.04, 3.0, 1.0, 0.0)))  # now b's newest but one is 0.02: none older
+    table.update(*updates[-1])
+    assert len(table.neighbours_of("a", 0.02)) == len(_uncached(updates, "a", 0.02)) == 0
+
+
+def test_a_reach_query_keeps_every_robot_within_reach_in_the_table_s_order_with_the_same_bits():
+    rng = np.random.default_rng(5)
+    table = FleetTable(radius_m=0.22)
+    for i in range(200):
+        for k in (0, 1):
+            x, y = rng.uniform(0.0, 20.0, 2)
+            table.update(f"r{i:03d}", Odometry(k * 0.02, x, y, float(rng.uniform(-3, 3)), v=0.2))
+    every = table.neighbours_of("r007", 0.04)
+    for x, y, reach in [(3.0, 4.0, 1.22), (10.0, 10.0, 4.15), (19.0, 1.0, 0.3), (-50.0, 0.0, 2.0)]:
+        some = table.neighbours_of("r007", 0.04, x, y, reach)
+        within = np.hypot(every[:, 0] - x, every[:, 1] - y) <= reach + every[:, 4]
+        chosen = np.isin(every[:, :2], some[:, :2]).all(axis=1)
+        assert within.sum() <= len(some) < len(every) and chosen[within].all()  # none within reach missed
+        assert np.array_equal(some, every[chosen])  # the same rows, bit for bit, in the same order
+
+
 def test_keep_right_pushes_a_robot_to_its_right_past_one_ahead_and_not_past_one_behind():
     ahead = np.array([[1.0, 0.0, 0.0, 0.0, 0.22]])  # a robot 1 m ahead on the way to go (+x)
     fx, fy, nearest = neighbour_forces(0.0, 0.0, 1.0, 0.0, ahead, 0.22, 0.4, 1.0, 1.0, 1e-3)

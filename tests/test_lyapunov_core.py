@@ -184,7 +184,7 @@ def test_the_monitor_keeps_a_fleet_s_other_robot_out_of_the_stop_zone_from_the_m
     assert not monitor.blocks(x, 5.0, 0.0, 0.2)  # the map alone does not see it
     assert not monitor.blocks(x, 5.0, math.pi, 0.2, ahead)  # driving away
     assert not monitor.blocks(x - 0.03, 5.0, 0.0, 0.2, ahead)  # 6 cm: outside the stop zone
-    controller = Controller(monitor=monitor, neighbours=lambda _odom: ahead)
+    controller = Controller(monitor=monitor, neighbours=lambda _odom, _reach: ahead)
     controller.set_goal(Goal(x=9.0, y=5.0))
     o = odom(x, 5.0, theta=0.0)
     twist = controller.command(o, DesiredPose(stamp=0.0, x=o.x + 0.01, y=5.0, theta=0.0))

@@ -15,7 +15,6 @@ All obstacles are evaluated in one pass of numpy over preallocated buffers.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -37,6 +36,7 @@ from apfnav.common.field import (
     subgoal_pull,
     vortex_force,
 )
+from apfnav.common.fleet import Neighbours
 from apfnav.common.geometry import circle_clearances, inside_circles
 from apfnav.common.messages import (
     DesiredPose,
@@ -118,6 +118,8 @@ class ApfConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 #: A return this far outside another robot's body (where its last odometry puts it) is that robot's.
 ROBOT_RETURN_M = 0.08
+#: A scan is placed at its own odometry's pose, a few steps before the one it is placed at, at most this far.
+SCAN_POSE_SLACK_M = 1.0
 
 #: The smooth profile's pull far from the goal, N: (A2c) with ρ_c = 1 m.
 SMOOTH_CONIC_RADIUS_M = 1.0
@@ -366,6 +368,14 @@ class ApfPlanner:
         self._fade_since: float | None = None
         self._layer_changed = False
         self.obstacles = obstacles
+
+    def neighbour_reach_m(self, scan_reach_m: float) -> float:
+        """How far beyond its own radius another robot can lie from this one's centre and still count at a
+        step: (F1)-(F3) push within q_n + r_b, and the returns on a body are left out of a scan reaching
+        ``scan_reach_m`` from the centre of a pose up to :data:`SCAN_POSE_SLACK_M` from this one."""
+        cfg = self.config
+        scan = scan_reach_m + ROBOT_RETURN_M + SCAN_POSE_SLACK_M if scan_reach_m > 0.0 else 0.0
+        return max(cfg.neighbour_q_star_m + cfg.robot_radius_m, scan)
 
     def set_neighbours(self, neighbours: np.ndarray) -> None:
         """The other robots of a fleet as (x, y, vx, vy, radius) rows, at the time of the next :meth:`step`."""
@@ -759,7 +769,7 @@ class Planning:
         planner: ApfPlanner,
         source: ObstacleSource,
         workspace: Workspace | None = None,
-        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+        neighbours: Neighbours | None = None,
         zones: Zones | None = None,
     ) -> None:
         self.planner = planner
@@ -767,6 +777,7 @@ class Planning:
             planner.route.keepout = zones.keepout_walls()  # before any grid: routes never cross them
         self.feed = planner_feed(planner, source, zones)
         self._neighbours = neighbours
+        self._scan_reach_m = 0.0  # the farthest a scan's return has been able to lie from the body's centre
         planner.set_area(workspace)
 
     @property
@@ -777,6 +788,7 @@ class Planning:
         self.feed.on_map(obstacle_map)
 
     def on_scan(self, scan: LaserScan) -> None:
+        self._scan_reach_m = max(self._scan_reach_m, scan.range_max_m + abs(scan.offset_x_m))
         self.feed.on_scan(scan)
 
     def on_goal(self, goal: Goal) -> None:
@@ -787,7 +799,7 @@ class Planning:
         if not self.ready:
             return None
         if self._neighbours is not None:  # before the scan is placed: the robots' returns are theirs
-            self.planner.set_neighbours(self._neighbours(odom))
+            self.planner.set_neighbours(self._neighbours(odom, self.planner.neighbour_reach_m(self._scan_reach_m)))
         self.planner.set_area(None, odom)
         self.feed.on_odom(odom)
         desired = self.planner.step(odom)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -34,6 +33,7 @@ import numpy as np
 
 from apfnav.common.episode import AnswerCache, StampOrder, remember
 from apfnav.common.field import at_rest, check_goal, heading_error, period_from_stamps
+from apfnav.common.fleet import Neighbours
 from apfnav.common.geometry import approaching_bounds, arc_step, wrap_angle
 from apfnav.common.messages import DesiredPose, Goal, ObstacleMap, Odometry, Tracks, Twist, TwistState
 from apfnav.common.obstacles import Layer, ObstacleFeed, Obstacles, ObstacleSource
@@ -318,7 +318,7 @@ class Controller:
         config: LyapunovConfig | None = None,
         monitor: CollisionMonitor | None = None,
         zones: Zones | None = None,
-        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+        neighbours: Neighbours | None = None,
     ) -> None:
         self.config = config or LyapunovConfig()
         self.monitor = monitor or CollisionMonitor(stop_distance_m=0.0)
@@ -399,7 +399,9 @@ class Controller:
             omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * check.heading_error_rad))
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
-        others = self.neighbours(odom) if self.neighbours is not None else None
+        monitor = self.monitor
+        reach = monitor.stop_distance_m + monitor.robot_radius_m
+        others = self.neighbours(odom, reach) if self.neighbours is not None else None
         if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v, others, self._movers_at(odom.stamp)):
             omega = out.omega
             if cfg.spin_omega_max_rad_s is not None:  # (L5s) with v = 0: turn on the spot at ω_spin at most
@@ -544,7 +546,7 @@ class ControllerSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True
         self,
         robot_radius_m: float,
         zones: Zones | None = None,
-        neighbours: Callable[[Odometry], np.ndarray] | None = None,
+        neighbours: Neighbours | None = None,
     ) -> Controller:
         monitor = CollisionMonitor(stop_distance_m=self.stop_distance_m, robot_radius_m=robot_radius_m)
         return Controller(self.lyapunov_config(), monitor, zones, neighbours)
