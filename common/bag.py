@@ -23,11 +23,13 @@ file as the attachment ``scenario.toml``.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any, TypeVar
 
 import msgspec
 
@@ -65,19 +67,69 @@ class BagMessage:
     publish_time_ns: int
 
 
+#: A bag's samples are handed out in order through a buffer of at most this many: the recorder writes
+#: them as they arrive, so none lies this far from its place (one that does is a BagError).
+REORDER_LIMIT = 10_000
+
+T = TypeVar("T")
+
+
+def in_order(items: Iterable[T], key: Callable[[T], Any], limit: int = REORDER_LIMIT) -> Iterator[T]:
+    """``items`` as a stable sort by ``key`` puts them, holding ``limit`` of them at most: BagError when
+    one comes after an item of a greater key was handed out (it lay more than ``limit`` from its place)."""
+    heap: list[tuple[Any, int, T]] = []
+    last = None
+    for seq, item in enumerate(items):
+        k = key(item)
+        if last is not None and k < last:
+            raise BagError(f"a sample lies more than {limit} samples from its place in the bag's order")
+        heapq.heappush(heap, (k, seq, item))
+        if len(heap) > limit:
+            last, _, out = heapq.heappop(heap)
+            yield out
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
 @dataclasses.dataclass
 class Bag:
-    """What :func:`read_bag` found: the exact messages in log-time order, and the bag's facts."""
+    """What :func:`read_bag` found: the bag's facts, and its exact samples read again as they are wanted
+    (:meth:`messages`), so that a bag of any length is never held in memory whole."""
 
-    messages: list[BagMessage]
+    path: Path
     namespace: str | None
     scenario_toml: bytes | None
     channel_counts: dict[str, int]  # topic -> messages, every channel (exact, json, ros2)
     truncated: bool  # the file ended before its footer (the recorder was killed); messages up to the last chunk
     families: tuple[str, ...] = CHANNEL_FAMILIES
+    exact_counts: dict[str, int] = dataclasses.field(default_factory=dict)  # key -> samples on its exact channel
 
     def keys(self) -> list[str]:
-        return sorted({m.key for m in self.messages})
+        return sorted(self.exact_counts)
+
+    @property
+    def count(self) -> int:
+        """The exact samples: what :meth:`messages` hands out."""
+        return sum(self.exact_counts.values())
+
+    def messages(self) -> Iterator[BagMessage]:
+        """The exact samples in log-time order (one arrival time keeps the file's order), read from the file
+        a chunk at a time (:func:`in_order` holds :data:`REORDER_LIMIT` at most)."""
+        return in_order(self._in_file_order(), key=lambda m: m.log_time_ns)
+
+    def _in_file_order(self) -> Iterator[BagMessage]:
+        channels: dict[int, Channel] = {}
+        left = self.count  # a truncated file: what the first reading found, and no more
+        for record in _Records(self.path):
+            if left == 0:
+                return
+            if isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message) and record.channel_id in channels:
+                channel = channels[record.channel_id]
+                if channel.metadata.get("apfnav") == "exact":
+                    left -= 1
+                    yield BagMessage(channel.topic, record.data, record.log_time, record.publish_time)
 
 
 def ns_of_sim_time(stamp_s: float) -> int:
@@ -277,35 +329,48 @@ class BagWriter:
                 pass  # the disk that failed the write may fail the close too; nothing more to save
 
 
-def _records(path: Path) -> tuple[list[object], bool]:
-    """Every record of the file up to its end or its first damage; (records, truncated)."""
-    try:
-        stream = open(path, "rb")  # closed below
-    except OSError as exc:
-        raise BagError(f"{path}: cannot read ({exc.strerror})") from None
-    records: list[object] = []
-    with stream:
-        reader = StreamReader(stream, record_size_limit=1 << 30)
-        iterator = iter(reader.records)
+class _Records:
+    """The records of a file in its order, one at a time, up to its end or its first damage; after a
+    reading, ``truncated`` says whether the file ended before its footer."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.truncated = False
+
+    def __iter__(self) -> Iterator[object]:
         try:
-            records.append(next(iterator))
-        except (McapError, struct.error, ValueError, EOFError) as exc:
-            raise BagError(f"{path}: not an MCAP file ({type(exc).__name__}: {exc})") from None
-        try:
-            for record in iterator:
-                records.append(record)
-        except Exception:  # a cut-off record shows up as any of a dozen decode errors
-            return records, True
-    return records, not any(isinstance(r, Footer) for r in records)
+            stream = open(self.path, "rb")  # closed below
+        except OSError as exc:
+            raise BagError(f"{self.path}: cannot read ({exc.strerror})") from None
+        with stream:
+            iterator = iter(StreamReader(stream, record_size_limit=1 << 30).records)
+            try:
+                first = next(iterator)
+            except (McapError, struct.error, ValueError, EOFError) as exc:
+                raise BagError(f"{self.path}: not an MCAP file ({type(exc).__name__}: {exc})") from None
+            yield first
+            footer = False
+            while True:
+                try:
+                    record = next(iterator)
+                except StopIteration:
+                    break
+                except Exception:  # a cut-off record shows up as any of a dozen decode errors
+                    self.truncated = True
+                    return
+                footer = footer or isinstance(record, Footer)
+                yield record
+            self.truncated = not footer
 
 
 def read_bag(path: Path | str, *, allow_truncated: bool = False) -> Bag:
-    """Read a bag; :class:`BagError` for a file that is not one (or is truncated, unless allowed)."""
+    """A bag's facts, from one reading that keeps no sample; :class:`BagError` for a file that is not one
+    (or is truncated, unless allowed). Its samples are read again by :meth:`Bag.messages`."""
     path = Path(path)
-    records, truncated = _records(path)
+    records = _Records(path)
     channels: dict[int, Channel] = {}
     counts: dict[str, int] = {}
-    messages: list[BagMessage] = []
+    exact: dict[str, int] = {}
     namespace = scenario = None
     families = CHANNEL_FAMILIES
     for record in records:
@@ -315,28 +380,29 @@ def read_bag(path: Path | str, *, allow_truncated: bool = False) -> Bag:
             channel = channels[record.channel_id]
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.metadata.get("apfnav") == "exact":
-                messages.append(BagMessage(channel.topic, record.data, record.log_time, record.publish_time))
+                exact[channel.topic] = exact.get(channel.topic, 0) + 1
         elif isinstance(record, Metadata) and record.name == "apfnav":
             namespace = record.metadata.get("namespace")
             families = tuple(f for f in record.metadata.get("channels", "").split(",") if f in CHANNEL_FAMILIES)
         elif isinstance(record, Attachment) and record.name == SCENARIO_ATTACHMENT:
             scenario = record.data
-    if truncated and not allow_truncated:
+    bag = Bag(path, namespace, scenario, counts, records.truncated, families, exact)
+    if records.truncated and not allow_truncated:
         raise BagError(
-            f"{path}: the file ends before its footer (was the recorder killed?); {len(messages)} messages "
+            f"{path}: the file ends before its footer (was the recorder killed?); {bag.count} messages "
             f"are readable up to the last complete chunk: apfnav recover {path} FIXED.mcap"
         )
-    messages.sort(key=lambda m: m.log_time_ns)  # stable: samples of one arrival time keep file order
-    return Bag(messages, namespace, scenario, counts, truncated, families)
+    return bag
 
 
-def select(messages: Iterable[BagMessage], keys: list[str], exclude: list[str]) -> list[BagMessage]:
-    """The messages whose key matches one of ``keys`` (all when empty) and none of ``exclude``."""
-    return [
-        m
-        for m in messages
-        if (not keys or any(key_matches(k, m.key) for k in keys)) and not any(key_matches(x, m.key) for x in exclude)
-    ]
+def chosen(key: str, keys: list[str], exclude: list[str]) -> bool:
+    """Whether ``key`` matches one of ``keys`` (any when empty) and none of ``exclude``."""
+    return (not keys or any(key_matches(k, key) for k in keys)) and not any(key_matches(x, key) for x in exclude)
+
+
+def select(messages: Iterable[BagMessage], keys: list[str], exclude: list[str]) -> Iterator[BagMessage]:
+    """The messages whose key is :func:`chosen`, as they come."""
+    return (m for m in messages if chosen(m.key, keys, exclude))
 
 
 def remap(key: str, old_namespace: str | None, new_namespace: str | None) -> str:
@@ -352,7 +418,9 @@ def recover(source: Path | str, target: Path | str) -> int:
     if "exact" not in bag.families:
         raise BagError(f"{source}: a bag of only {', '.join(bag.families)} channels cannot be rebuilt")
     writer = BagWriter(target, bag.namespace or "robot", bag.families, bag.scenario_toml)
-    for message in bag.messages:
+    kept = 0
+    for message in bag.messages():
         writer.write(message.key, message.payload, message.log_time_ns)
+        kept += 1
     writer.close()
-    return len(bag.messages)
+    return kept

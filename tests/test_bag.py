@@ -7,6 +7,7 @@ import os
 import time
 
 import msgspec
+import numpy as np
 import pytest
 
 from apfnav.common.codec import codec_for_key, encode
@@ -53,15 +54,15 @@ def test_a_bag_reads_back_byte_for_byte_with_its_facts(tmp_path):
     messages = step_messages()
     writer = write_bag(tmp_path / "run.mcap", messages, garbage=2)
     read = bag.read_bag(tmp_path / "run.mcap")
-    assert [(m.key, m.payload) for m in read.messages[: len(messages)]] == [(k, encode(m)) for k, m in messages]
+    assert [(m.key, m.payload) for m in list(read.messages())[: len(messages)]] == [(k, encode(m)) for k, m in messages]
     assert writer.written == len(messages) + 2 and writer.undecodable == 2
     assert read.namespace == "robot" and read.scenario_toml == b'name = "x"\n' and not read.truncated
     counts = read.channel_counts
     assert counts["robot/odom"] == 32 and counts["json/robot/odom"] == 30  # garbage: exact channel only
     assert counts["/odom"] == counts["/tf"] == counts["/cmd_vel"] == 30 and counts["/scan"] == 3
-    odom = read.messages[2]
+    odom = list(read.messages())[2]
     assert odom.key == "robot/odom" and odom.publish_time_ns == 0  # the sim stamp, 0 s
-    assert read.messages[5].publish_time_ns == 20_000_000  # odom of step 1: 0.02 s of sim time
+    assert list(read.messages())[5].publish_time_ns == 20_000_000  # odom of step 1: 0.02 s of sim time
 
 
 def test_json_channels_validate_against_their_schemas(tmp_path):
@@ -125,7 +126,39 @@ def test_a_ros2_only_bag_is_a_rosbag2_bag_for_rosbags(tmp_path):
         }
         odoms = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages() if c.topic == "/odom"]
     assert [round(o.pose.pose.position.x, 6) for o in odoms] == [round(1.0 + 0.01 * k, 6) for k in range(10)]
-    assert bag.read_bag(tmp_path / "ros.mcap").messages == []  # nothing for replay: no exact channels
+    assert list(bag.read_bag(tmp_path / "ros.mcap").messages()) == []  # nothing for replay: no exact channels
+
+
+def test_a_long_bag_is_read_back_a_chunk_at_a_time_in_log_time_order(tmp_path):
+    """100,000 samples of 512 B (a 30-minute run's odometry is 90,000): reading them all back holds a small
+    part of that, and the order is a stable sort by arrival, though the file has some out of order."""
+    import tracemalloc
+
+    writer = bag.BagWriter(tmp_path / "long.mcap", "robot", ("exact",))
+    rng = np.random.default_rng(1)
+    jitter = rng.integers(0, 3_000_000, 100_000)  # arrivals a few ms out of the file's order, as threads do
+    for i in range(100_000):
+        writer.write(
+            KEYS.status("sim"), i.to_bytes(4, "big") + bytes(508), 1_000_000_000 + i * 1_000_000 + int(jitter[i])
+        )
+    writer.close()
+    read = bag.read_bag(tmp_path / "long.mcap")
+    assert read.count == 100_000 and read.keys() == ["robot/blob"]
+    tracemalloc.start()
+    previous, seen = (0, -1), 0
+    for message in read.messages():
+        order = (message.log_time_ns, int.from_bytes(message.payload[:4], "big"))
+        assert order > previous  # log time, then (a tie) the file's order
+        previous, seen = order, seen + 1
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert seen == 100_000 and peak < 0.3 * 100_000 * 512  # the whole would be 51 MB; a buffer is held
+
+
+def test_a_sample_too_far_from_its_place_is_a_clear_error_not_a_wrong_order():
+    assert list(bag.in_order([3, 1, 2, 5, 4], key=lambda x: x, limit=2)) == [1, 2, 3, 4, 5]
+    with pytest.raises(bag.BagError, match="more than 2 samples from its place"):
+        list(bag.in_order([5, 6, 7, 8, 1], key=lambda x: x, limit=2))
 
 
 def test_a_truncated_bag_is_refused_clearly_and_recovered_up_to_its_last_chunk(tmp_path):
@@ -142,13 +175,15 @@ def test_a_truncated_bag_is_refused_clearly_and_recovered_up_to_its_last_chunk(t
         bag.read_bag(path)
     partial = bag.read_bag(path, allow_truncated=True)
     flushed_count = 1 + 200 * 3 + 20 + 1  # map, 200 x (odom, desired, cmd), 20 scans, a status
-    assert partial.truncated and len(partial.messages) == flushed_count  # the unflushed 5 steps are lost
+    assert (
+        partial.truncated and partial.count == len(list(partial.messages())) == flushed_count
+    )  # the unflushed 5 steps are lost
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: flushed // 2])  # cut in the middle of a chunk
-    assert len(bag.read_bag(cut, allow_truncated=True).messages) < flushed_count
+    assert bag.read_bag(cut, allow_truncated=True).count < flushed_count
     assert bag.recover(path, tmp_path / "fixed.mcap") == flushed_count
     fixed = bag.read_bag(tmp_path / "fixed.mcap")
-    assert not fixed.truncated and [m.payload for m in fixed.messages] == [m.payload for m in partial.messages]
+    assert not fixed.truncated and [m.payload for m in fixed.messages()] == [m.payload for m in partial.messages()]
     assert fixed.channel_counts["/odom"] == 200 and fixed.scenario_toml is None
 
 
@@ -196,8 +231,8 @@ def test_the_recorder_shell_records_a_loopback_bus_and_fetches_a_map_put_before_
     recorder.close()
     read = bag.read_bag(tmp_path / "r.mcap")
     assert read.keys() == ["robot/obstacles", "robot/odom"]
-    assert [m.key for m in read.messages].count("robot/odom") == 5
-    obstacles = next(m for m in read.messages if m.key == "robot/obstacles")
+    assert [m.key for m in read.messages()].count("robot/odom") == 5
+    obstacles = next(m for m in read.messages() if m.key == "robot/obstacles")
     assert obstacles.payload == encode(load_scenario("paper_obstacle").obstacle_map())
 
 
@@ -219,7 +254,7 @@ def test_the_replay_schedule_scales_skips_and_runs_flat_out():
     assert [round(t, 6) for t, _ in schedule(messages, 2.0)] == [0.0, 0.01, 0.02, 0.03, 0.04, 0.05]
     assert [round(t, 6) for t, _ in schedule(messages, 1.0, start_offset_s=0.05)] == [0.01, 0.03, 0.05]
     assert [t for t, _ in schedule(messages, 0.0)] == [0.0] * 6
-    assert schedule([], 1.0) == []
+    assert list(schedule([], 1.0)) == []
 
 
 def test_the_answer_check_finds_the_first_difference_and_says_what_it_is(tmp_path):

@@ -25,13 +25,13 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import msgspec
 
 from apfnav.common.argtypes import float_in, renamed
-from apfnav.common.bag import Bag, BagError, BagMessage, read_bag, remap, select
+from apfnav.common.bag import Bag, BagError, BagMessage, chosen, in_order, read_bag, remap, select
 from apfnav.common.codec import DESIRED_POSE, GOAL, ODOMETRY, SCAN, TWIST, InvalidMessageError, codec_for_key, encode
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Twist
@@ -70,14 +70,16 @@ HEARD_EVERY = 200
 
 
 def schedule(
-    messages: Sequence[BagMessage], rate: float, start_offset_s: float = 0.0
-) -> list[tuple[float, BagMessage]]:
-    """(seconds after the replay starts, message) for the messages from ``start_offset_s`` on; rate 0: all at 0."""
-    if not messages:
-        return []
-    origin_ns = messages[0].log_time_ns + round(start_offset_s * 1e9)
-    kept = [m for m in messages if m.log_time_ns >= origin_ns]
-    return [((m.log_time_ns - origin_ns) / 1e9 / rate if rate > 0 else 0.0, m) for m in kept]
+    messages: Iterable[BagMessage], rate: float, start_offset_s: float = 0.0
+) -> Iterator[tuple[float, BagMessage]]:
+    """(seconds after the replay starts, message) for the messages from ``start_offset_s`` on (after the
+    first), as they come; rate 0: all at 0."""
+    origin_ns = None
+    for m in messages:
+        if origin_ns is None:
+            origin_ns = m.log_time_ns + round(start_offset_s * 1e9)
+        if m.log_time_ns >= origin_ns:
+            yield ((m.log_time_ns - origin_ns) / 1e9 / rate if rate > 0 else 0.0, m)
 
 
 #: What a regression replay feeds the fresh planner and controller, in recorded order.
@@ -140,16 +142,18 @@ class Bus:
             self.heard_any = self.heard
 
 
-def play(bus: Bus, plan: list[tuple[float, BagMessage]], bag: Bag, stop: threading.Event, bar: ProgressBar) -> int:
+def play(bus: Bus, plan: Iterable[tuple[float, BagMessage]], bag: Bag, stop: threading.Event, bar: ProgressBar) -> int:
     """Put every planned message at its time; the number put."""
     started = time.perf_counter()
-    for done, (due_s, message) in enumerate(plan, 1):
+    done = 0
+    for due_s, message in plan:
         delay = due_s - (time.perf_counter() - started)
         if delay > 0 and stop.wait(delay):
-            return done - 1
+            return done
         bus.put(remap(message.key, bag.namespace, bus.keys.namespace), message.payload)
+        done += 1
         bar.show(done, f"t={due_s:.1f} s")
-    return len(plan)
+    return done
 
 
 #: A message as the difference shows it: its fields (name → repr), or what stands in for it
@@ -200,7 +204,7 @@ class AnswerCheck:
     def __init__(self, bag: Bag) -> None:
         namespace = bag.namespace or "robot"
         self.expected: dict[str, dict[float, bytes]] = {topic: {} for topic in self.OUTPUTS}
-        for message in bag.messages:
+        for message in bag.messages():
             topic = message.key.removeprefix(namespace + "/")
             codec = codec_for_key(namespace, message.key)
             if topic in self.expected and codec is not None:
@@ -290,17 +294,24 @@ class Lockstep:
         self.check = AnswerCheck(bag)
         self.namespace = bag.namespace or "robot"
 
-    def inputs(self) -> tuple[list[BagMessage], list[BagMessage]]:
+    def inputs(self) -> tuple[list[BagMessage], Iterator[BagMessage]]:
         """(map messages, then the navigator's targets, scans and odometry in causal order: scan k,
         odometry k, then the targets decided at k, which are in force from odometry k + 1; the bag's order
-        among equals). A target is put as real time's (its ``lockstep`` off): no navigator answers the
-        replayed steps. The recorder hears the sim and the navigator over different links, so a target
-        decided at k may lie before odometry k in the bag; put so, odometry k would wait for a target
-        that never comes."""
+        among equals), the latter as they are read. A target is put as real time's (its ``lockstep`` off):
+        no navigator answers the replayed steps. The recorder hears the sim and the navigator over
+        different links, so a target decided at k may lie before odometry k in the bag; put so, odometry k
+        would wait for a target that never comes."""
         topic = lambda m: m.key.removeprefix(self.namespace + "/")  # noqa: E731
-        first = [m for m in self.bag.messages if topic(m) in self.INPUTS]
-        steps = [as_real_time(m) if topic(m) == "goal" else m for m in self.bag.messages if topic(m) in STEP_TOPICS]
-        return first, sorted(steps, key=lambda m: causal_order(topic(m), m.payload))
+        first = [m for m in self.bag.messages() if topic(m) in self.INPUTS]
+        steps = (as_real_time(m) if topic(m) == "goal" else m for m in self.bag.messages() if topic(m) in STEP_TOPICS)
+        return first, in_order(steps, key=lambda m: causal_order(topic(m), m.payload))
+
+    @property
+    def step_count(self) -> int:
+        """How many step messages :meth:`inputs` hands out."""
+        return sum(
+            n for key, n in self.bag.exact_counts.items() if key.removeprefix(self.namespace + "/") in STEP_TOPICS
+        )
 
     def run(self, group: ProcessGroup, options, scenario: Path) -> tuple[int, Difference | None]:  # noqa: ANN001
         keys = Keys(options.namespace)
@@ -318,8 +329,8 @@ class Lockstep:
                 bus.put(remap(message.key, self.namespace, keys.namespace), message.payload)
             return self.feed(bus, answers, steps)
 
-    def feed(self, bus: Bus, answers: Answers, steps: list[BagMessage]) -> tuple[int, Difference | None]:
-        bar = ProgressBar(len(steps))
+    def feed(self, bus: Bus, answers: Answers, steps: Iterable[BagMessage]) -> tuple[int, Difference | None]:
+        bar = ProgressBar(self.step_count)
         compared = 0
         for done, message in enumerate(steps, 1):
             key = remap(message.key, self.namespace, bus.keys.namespace)
@@ -368,10 +379,13 @@ def main(args: argparse.Namespace) -> int:
     try:
         bag = read_bag(args.file)
         options = options_from_args(args)
-        if not bag.messages:
+        if not bag.count:
             raise BagError(f"{args.file}: no apfnav samples to replay (no exact channels)")
-        plan = schedule(select(bag.messages, args.keys, args.exclude), args.speed, args.start_offset_s)
-        if not plan and not args.lockstep:
+
+        def plan() -> Iterator[tuple[float, BagMessage]]:  # read from the file anew for each pass
+            return schedule(select(bag.messages(), args.keys, args.exclude), args.speed, args.start_offset_s)
+
+        if not args.lockstep and next(plan(), None) is None:
             raise BagError("nothing to replay (check --keys, --exclude and --start-offset)")
         lockstep = Lockstep(bag, args) if args.lockstep else None  # its refusals before anything starts
     except (BagError, ConfigError, ValueError) as exc:
@@ -398,7 +412,7 @@ def _lockstep(lockstep: Lockstep, bag: Bag, group: ProcessGroup, options) -> int
         scenario.write_bytes(bag.scenario_toml or b"")
         try:
             compared, difference = lockstep.run(group, options, scenario)
-        except (RuntimeError, ConfigError) as exc:
+        except (RuntimeError, ConfigError, BagError) as exc:
             print(f"apfnav replay: {exc}", file=sys.stderr)
             return EXIT_DIFFERENT
     if difference is not None:
@@ -411,23 +425,26 @@ def _lockstep(lockstep: Lockstep, bag: Bag, group: ProcessGroup, options) -> int
 
 def _timed(
     bag: Bag,
-    plan: list[tuple[float, BagMessage]],
+    plan: Callable[[], Iterator[tuple[float, BagMessage]]],
     args: argparse.Namespace,
     options: ConnectionOptions,
     own_router: str | None,
 ) -> int:
-    """Play ``plan`` onto the bus; exit 1 when nobody subscribed to any replayed key all along
+    """Play ``plan()`` onto the bus; exit 1 when nobody subscribed to any replayed key all along
     (``own_router``: the endpoint of the router replay started itself, when none was named)."""
     signals = StopSignals().install()
     stop = signals.event
     total = 0
+    chosen_keys = [key for key in bag.keys() if chosen(key, args.keys, args.exclude)]
+    planned = sum(bag.exact_counts[key] for key in chosen_keys)
+    if args.start_offset_s > 0.0:  # a pass that only counts: the bar's length
+        planned = sum(1 for _ in plan())
     with open_session(options) as session:
         bus = Bus(ZenohTransport(session), Keys(options.namespace))
-        keys = {remap(m.key, bag.namespace, bus.keys.namespace) for _, m in plan}
-        bus.wait_matched(keys, MATCH_TIMEOUT_S)
+        bus.wait_matched({remap(key, bag.namespace, bus.keys.namespace) for key in chosen_keys}, MATCH_TIMEOUT_S)
         while not stop.is_set():
-            bar = ProgressBar(len(plan))
-            total += play(bus, plan, bag, stop, bar)
+            bar = ProgressBar(planned)
+            total += play(bus, plan(), bag, stop, bar)
             bar.end()
             if not args.loop:
                 break

@@ -369,7 +369,7 @@ def log_bag(bag_path: Path, sinks: list[object], robot_radius_m: float | None = 
     shell.log.setLevel(logging.WARNING)  # an offline conversion: its state changes are nobody's news
     radius = robot_radius_m or (world.robot_radius if world else WAFFLE_PI_RADIUS_M)
     bridge = RerunBridge.of_world(shell, world, radius)
-    for message in bag.messages:
+    for message in bag.messages():
         bus.put(message.key, message.payload)
     shell.stop_event.set()  # ends the map fetch: the bag's map, if any, came as a sample
     bridge.close()

@@ -96,7 +96,7 @@ def test_a_lockstep_run_recorded_with_bag_has_every_step_on_every_channel(lockst
     path, summary = lockstep_bag
     read = bag.read_bag(path)
     counts = read.channel_counts
-    stamps = odometry_stamps(read.messages)
+    stamps = odometry_stamps(read.messages())
     assert len(set(stamps)) == summary.steps + 1 and stamps[0] == 0.0  # step 0 on, every step
     assert max(stamps) == pytest.approx(summary.sim_time_s)
     for key in ("robot/odom", "robot/desired_pose", "robot/cmd_vel"):
@@ -171,7 +171,7 @@ def test_report_and_the_rerun_bridge_read_a_bag(lockstep_bag, tmp_path):
     assert bridged.returncode == 0, bridged.stderr
     recording = read_recording(tmp_path / "bag.rrd")
     times, positions = recording.positions["world/robot"]
-    odoms = [ODOMETRY.decode(m.payload) for m in bag.read_bag(path).messages if m.key == "robot/odom"]
+    odoms = [ODOMETRY.decode(m.payload) for m in bag.read_bag(path).messages() if m.key == "robot/odom"]
     assert len(times) == len(odoms)  # one row per odometry sample, as from the live bus
     assert positions[-1] == pytest.approx([odoms[-1].x, odoms[-1].y])
 
@@ -186,8 +186,8 @@ def test_after_kill_9_the_bag_is_refused_clearly_and_recovered_up_to_its_last_ch
     fixed = tmp_path / "fixed.mcap"
     recovered = apfnav("recover", str(killed), str(fixed))
     assert recovered.returncode == 0, recovered.stderr
-    stamps = odometry_stamps(bag.read_bag(fixed).messages)
-    assert stamps == odometry_stamps(bag.read_bag(finished).messages)  # nothing of the run lost
+    stamps = odometry_stamps(bag.read_bag(fixed).messages())
+    assert stamps == odometry_stamps(bag.read_bag(finished).messages())  # nothing of the run lost
     assert stamps[-1] == pytest.approx(summary.sim_time_s)
     with capsys.disabled():
         print(f"\n[kill -9] {recovered.stderr.strip()}; {len(stamps)} odometry samples, the last at {stamps[-1]} s")
@@ -198,8 +198,8 @@ def test_replay_at_rate_2_keeps_the_recorded_timing(realtime_bags, tmp_path, cap
     finished, _, _ = realtime_bags
     replayed_path = tmp_path / "replayed.mcap"
     replay_onto_a_recorder(finished, replayed_path, "--speed", "2", "--keys", "robot/odom")
-    recorded = [m for m in bag.read_bag(finished).messages if m.key == "robot/odom"]
-    replayed = [m for m in bag.read_bag(replayed_path).messages if m.key == "replayed/odom"]
+    recorded = [m for m in bag.read_bag(finished).messages() if m.key == "robot/odom"]
+    replayed = [m for m in bag.read_bag(replayed_path).messages() if m.key == "replayed/odom"]
     assert [m.payload for m in replayed] == [m.payload for m in recorded]  # every sample, in order, unchanged
     errors_ms = [
         abs((b.log_time_ns - a.log_time_ns) * 2 - (d.log_time_ns - c.log_time_ns)) / 2 / 1e6
@@ -289,15 +289,15 @@ def test_a_fleet_recorded_with_bag_has_every_robot_s_channels_and_replays_onto_a
     counts = read.channel_counts
     assert read.namespace == "fleet" and b"fleet_swap2" in read.scenario_toml
     for name, robot in summary.robots.items():
-        stamps = [ODOMETRY.decode(m.payload).stamp for m in read.messages if m.key == f"fleet/{name}/odom"]
+        stamps = [ODOMETRY.decode(m.payload).stamp for m in read.messages() if m.key == f"fleet/{name}/odom"]
         assert len(set(stamps)) == robot.steps + 1 and stamps[0] == 0.0  # every step of every robot
         assert counts[f"/{name}/odom"] == counts[f"/{name}/tf"] == counts[f"fleet/{name}/odom"]  # ROS: /r1/odom
         assert counts[f"fleet/{name}/obstacles"] == 1 and counts[f"fleet/{name}/run/summary"] == 1
     assert counts["fleet/run/summary"] == 1
     replay_onto_a_recorder(path, replayed_path, "--speed", "0", "--keys", "fleet/*/odom")
-    replayed = bag.read_bag(replayed_path).messages
+    replayed = list(bag.read_bag(replayed_path).messages())
     for name in summary.robots:
-        recorded = [m.payload for m in read.messages if m.key == f"fleet/{name}/odom"]
+        recorded = [m.payload for m in read.messages() if m.key == f"fleet/{name}/odom"]
         assert [m.payload for m in replayed if m.key == f"replayed/{name}/odom"] == recorded
     refused = apfnav("replay", str(path), "--lockstep")  # the regression replay runs one robot: said in a line
     assert refused.returncode == 2 and "this bag is a fleet's (2 robots)" in refused.stderr
