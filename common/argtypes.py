@@ -97,6 +97,16 @@ def renamed(
     home.add_argument(old, dest=target.dest, action=_Renamed, target=target, default=default)
 
 
+def add_time_limit_argument(parser: argparse.ArgumentParser) -> None:
+    """``--time-limit-s S``: the episode's sim time, one spelling wherever a command runs a world."""
+    parser.add_argument(
+        "--time-limit-s",
+        type=positive_float,
+        metavar="S",
+        help="end the episode after this much sim time (default: the scenario's)",
+    )
+
+
 def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
     """The sim's clock, one spelling wherever a command paces a world: ``--lockstep`` or ``--speed X``."""
     clock = parser.add_mutually_exclusive_group()

@@ -13,7 +13,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, TypeVar
 
 import msgspec
 
@@ -497,8 +497,16 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     return _one_robot(load_world(path_or_name), str(scenario_path(path_or_name)))
 
 
-def load_world(path_or_name: str | Path) -> Scenario | Fleet:
-    """Load a scenario file or shipped name, one robot or a fleet."""
+W = TypeVar("W", "Scenario", "Fleet")
+
+
+def with_time_limit(world: W, time_limit_s: float | None) -> W:
+    """``world`` with its time limit replaced (None: as it is)."""
+    return world if time_limit_s is None else msgspec.structs.replace(world, time_limit_s=time_limit_s)
+
+
+def load_world(path_or_name: str | Path, time_limit_s: float | None = None) -> Scenario | Fleet:
+    """Load a scenario file or shipped name, one robot or a fleet (``time_limit_s``: instead of its own)."""
     path = scenario_path(path_or_name)
     try:
         data = path.read_bytes()
@@ -506,4 +514,4 @@ def load_world(path_or_name: str | Path) -> Scenario | Fleet:
         names = ", ".join(bundled_world_names())
         raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror}); shipped scenarios: {names}") from None
     fmt: Literal["toml", "json"] = "json" if path.suffix.lower() == ".json" else "toml"
-    return parse_world(data, str(path), fmt)
+    return with_time_limit(parse_world(data, str(path), fmt), time_limit_s)

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
+from apfnav.common.argtypes import add_time_limit_argument
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys, NavigateKeys
 from apfnav.common.messages import DesiredPose, Goal, Odometry, RunSummary, Twist, write_summary
@@ -115,13 +116,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--wait-for", action="append", default=[], metavar="SERVICE", help="start once this subscriber is alive"
     )
+    add_time_limit_argument(parser)
     add_settings_arguments(parser, sim=True)
     add_connection_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     try:
-        scenario = load_world(args.scenario)
+        scenario = load_world(args.scenario, args.time_limit_s)
         settings = settings_from_args(args, sim=True)
         args.ns = world_namespace(scenario, args.ns)
         options = options_from_args(args, identity=SERVICE)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import msgspec
 
-from apfnav.common.argtypes import add_clock_arguments, positive_float, renamed
+from apfnav.common.argtypes import add_clock_arguments, add_time_limit_argument, positive_float, renamed
 from apfnav.common.codec import NAVIGATION_FEEDBACK, ODOMETRY, InvalidMessageError
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys, NavigateKeys
@@ -72,6 +72,7 @@ class _NoRemedies(argparse.Action):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_argument(parser, default=DEFAULT_SCENARIO)
     add_clock_arguments(parser)
+    add_time_limit_argument(parser)
     parser.add_argument(
         "--composed", action="store_true", help="sim, planner and controller in one process (lockstep; bus unchanged)"
     )
@@ -85,9 +86,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     renamed(parser, "--wall-timeout-s", "--timeout-s")
     add_settings_arguments(parser.add_argument_group("graph settings (as sim, apf and lyapunov take them)"), sim=True)
-    parser.add_argument(
-        "--no-remedies", action=_NoRemedies, nargs=0, default=argparse.SUPPRESS, help=argparse.SUPPRESS
-    )
+    parser.add_argument("--no-remedies", action=_NoRemedies, nargs=0, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     parser.add_argument("--record", type=Path, metavar="FILE.rrd", help="record the run to a Rerun file")
     parser.add_argument("--bag", type=Path, metavar="FILE.mcap", help="record the bus to an MCAP bag, from step 0")
     parser.add_argument("--view", action="store_true", help="watch it in Rerun's native viewer (needs a display)")
@@ -290,11 +289,12 @@ class Launch:
             self.group.start("recorder", apfnav_argv("record", str(args.bag), scenario, *connection))
             wait_for += self._wait_alive("recorder", "the bag recorder")
         settings = settings_from_args(args, sim=True)
+        limit = ["--time-limit-s", repr(args.time_limit_s)] if args.time_limit_s is not None else []
         if args.composed:  # one process; the launcher watches it under the sim's name
-            argv = member_argv("composed", scenario, connection, settings, *wait_for, "--summary", str(summary_path))
-            return self.group.start("sim", argv)
+            extra = [*wait_for, *limit, "--summary", str(summary_path)]
+            return self.group.start("sim", member_argv("composed", scenario, connection, settings, *extra))
         clock = ["--lockstep"] if args.lockstep else ["--speed", str(args.speed)]
-        sim_args = [*clock, *wait_for, "--summary", str(summary_path)]
+        sim_args = [*clock, *limit, *wait_for, "--summary", str(summary_path)]
         return start_graph(self.group, scenario, connection, settings, sim_args=sim_args)["sim"]
 
     def _wait_alive(self, service: str, what: str) -> list[str]:
@@ -385,7 +385,7 @@ def missing_extra(args: argparse.Namespace) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        scenario = load_world(args.scenario)
+        scenario = load_world(args.scenario, args.time_limit_s)
         args.ns = world_namespace(scenario, args.ns)  # a fleet's robots under <ns>/<name>/, "fleet" by default
         options = options_from_args(args)
         if options.mode == "router":

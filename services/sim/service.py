@@ -37,14 +37,14 @@ from pathlib import Path
 
 import msgspec
 
-from apfnav.common.argtypes import add_clock_arguments, float_in, positive_float
+from apfnav.common.argtypes import add_clock_arguments, add_time_limit_argument, float_in, positive_float
 from apfnav.common.clock import RealTimePacer
 from apfnav.common.codec import GOAL, ODOMETRY, TWIST, InvalidMessageError, encode
 from apfnav.common.episode import remember
 from apfnav.common.fleet import FleetKeys
 from apfnav.common.keys import Keys
 from apfnav.common.messages import Goal, Odometry, RunSummary, Twist, summary_to_json, write_summary
-from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world
+from apfnav.common.scenario import DEFAULT_SCENARIO, Fleet, Scenario, ScenarioError, load_world, with_time_limit
 from apfnav.common.service import CountingPublisher, ServiceShell, add_scenario_argument
 from apfnav.common.settings import add_struct_arguments, struct_from_args
 from apfnav.common.stats import LatencySketch
@@ -196,8 +196,7 @@ class SimService:
         self, shell: ServiceShell, world: Scenario | Fleet, config: SimConfig, episode: EpisodeSettings
     ) -> None:
         self.shell = shell
-        if episode.time_limit_s is not None:
-            world = msgspec.structs.replace(world, time_limit_s=episode.time_limit_s)
+        world = with_time_limit(world, episode.time_limit_s)
         self.sim = WorldSim(world, config)
         self.episode = episode
         self.keys = FleetKeys(shell.keys.namespace, solo=self.sim.solo)
@@ -447,12 +446,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SERVICE",
         help="service whose liveliness the robot's motion depends on (default lyapunov)",
     )
-    parser.add_argument(
-        "--time-limit-s",
-        type=positive_float,
-        metavar="S",
-        help="end the episode after this much sim time (default: the scenario's)",
-    )
+    add_time_limit_argument(parser)
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the run summary JSON here")
     add_connection_args(parser)
 

@@ -22,9 +22,10 @@ ORIGINAL_FIVE = ["paper_no_obstacle", "paper_obstacle", "goal_near_obstacle", "n
 #: every mode); the processes are checked equal to it on one scenario per obstacle source (below). Real
 #: time is about pacing, which neither the source nor the obstacles change: the five original scenarios
 #: from the map (a route engaged in u_trap) and crossing_mover layered, the default; one runs by default.
-REALTIME = [
-    pytest.param(name, "map", marks=pytest.mark.slow) for name in ORIGINAL_FIVE
-] + [pytest.param("crossing_mover", "scan", marks=pytest.mark.slow), ("crossing_mover", "layered")]
+REALTIME = [pytest.param(name, "map", marks=pytest.mark.slow) for name in ORIGINAL_FIVE] + [
+    pytest.param("crossing_mover", "scan", marks=pytest.mark.slow),
+    ("crossing_mover", "layered"),
+]
 
 
 @pytest.mark.parametrize(("name", "mode"), REALTIME)
@@ -211,3 +212,10 @@ def test_json_output_pipes_into_a_reader_and_a_closed_pipe_is_no_traceback(env):
         stdin=subprocess.DEVNULL,
     )
     assert piped.returncode == 141 and "Traceback" not in piped.stderr and "BrokenPipe" not in piped.stderr
+
+
+@pytest.mark.parametrize("graph", [[], ["--composed"]])
+def test_run_s_time_limit_ends_the_episode_at_that_sim_time(env, graph):
+    rc, summary, stderr = run_launcher(env, "paper_obstacle", "--lockstep", *graph, "--time-limit-s", "1.5")
+    assert summary is not None, stderr[-2000:]
+    assert rc == 1 and summary.outcome == "timeout" and summary.sim_time_s == pytest.approx(1.5, abs=0.03), summary
