@@ -286,12 +286,15 @@ class Scenario(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
 RobotName = Annotated[str, msgspec.Meta(pattern="^[a-z0-9_]+$", min_length=1, max_length=32)]
 
 
-class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One robot of a fleet (docs/contract/scenarios.md, "Fleets"): its name (its key namespace), start and goal."""
+class RobotSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """One robot of a fleet (docs/contract/scenarios.md, "Fleets"): its name (its key namespace), start, and
+    its goal or its own mission (``waypoints`` with an optional ``mission``), as a one-robot scenario has."""
 
     name: RobotName
     start: Pose2D
-    goal: GoalSpec
+    goal: GoalSpec | None = None
+    mission: MissionSpec | None = None
+    waypoints: Annotated[list[WaypointSpec], msgspec.Meta(max_length=10_000)] = []
 
 
 class Fleet(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -318,7 +321,8 @@ class Fleet(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
         for robot in self.robots:
             if robot.name == name:
                 world = {f: getattr(self, f) for f in World.__struct_fields__}
-                return Scenario(**world, start=robot.start, goal=robot.goal)
+                mission = {"mission": robot.mission, "waypoints": robot.waypoints}
+                return Scenario(**world, start=robot.start, goal=robot.goal, **mission)  # type: ignore[arg-type]
         raise KeyError(f"{self.name} has no robot {name!r} (robots: {', '.join(self.names)})")
 
     def members(self) -> dict[str, Scenario]:
@@ -333,14 +337,16 @@ def _check_fleet(fleet: Fleet) -> None:
     for i, name in enumerate(names):
         if name in names[:i]:
             raise ValueError(f"robot name {name!r} is used twice - at `$.robots[{i}].name`")
-    for i, member in enumerate(fleet.members().values()):
+    members = []
+    for i, name in enumerate(names):
         try:
-            _check_geometry(member)
+            members.append(fleet.member(name))
+            _check_geometry(members[-1])
         except ValueError as exc:
             raise ValueError(str(exc).replace("`$.", f"`$.robots[{i}].", 1)) from None
     contact = 2.0 * fleet.robot_radius
-    for what in ("start", "goal"):
-        points = [(getattr(r, what).x, getattr(r, what).y) for r in fleet.robots]
+    for what in ("start", "goal"):  # a mission's goal: its last waypoint
+        points = [(getattr(m, what).x, getattr(m, what).y) for m in members]
         for i, (xi, yi) in enumerate(points):
             for j in range(i):
                 if math.hypot(xi - points[j][0], yi - points[j][1]) < contact:

@@ -4,6 +4,7 @@ mutual avoidance and the fleet summary (docs/contract/scenarios.md, "Fleets").""
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -60,6 +61,9 @@ def test_a_fleet_file_gives_each_robot_a_single_robot_scenario_in_the_same_world
         (("goal = { x = 1.0, y = 1.5 }", "goal = { x = 5.2, y = 1.6 }"), "'a' and 'b' overlap at their goals"),
         (("goal = { x = 5.0, y = 1.5 }", "goal = { x = 5.9, y = 1.5 }"), r"does not fit .*robots\[0\]"),
         (('name = "swap"', 'name = "swap"\nstart = { x = 1.0, y = 1.0 }'), "not `start`/`goal`"),
+        (("goal = { x = 1.0, y = 1.5 }", ""), r"needs \[goal\] or \[\[waypoints\]\] - at `\$.robots\[1\].goal`"),
+        (("goal = { x = 1.0, y = 1.5 }", "[robots.mission]\nloops = 2"), r"needs \[\[waypoints\]\].*robots\[1\]"),
+        (("goal = { x = 1.0, y = 1.5 }", "[[robots.waypoints]]\nx = 5.2\ny = 1.6"), "overlap at their goals"),
     ],
 )
 def test_a_bad_fleet_is_refused_naming_the_robot_and_the_field(change, message):
@@ -200,6 +204,25 @@ def test_the_fleet_suite_is_reached_without_a_robot_touching_another(name, capsy
     with capsys.disabled():
         clearance = summary.min_clearance_m
         print(f"\n[fleet] {fleet.name}: all in at {summary.time_to_goal_s} s, min clearance {clearance:.3f} m")
+
+
+def test_each_robot_of_a_fleet_may_have_a_mission_of_its_own_and_a_waypoint_reached_is_progress():
+    """Two robots shuttle between their start and goal: their targets move away from the last ones, and
+    the run goes on to its time limit (a fleet deadlock once watched the distance to the final goal)."""
+    from apfnav.tools.bench.fleets import fleet_toml, shuttling
+
+    lanes = SWAP.replace("x = 1.0, y = 1.5, theta = 0.0", "x = 1.0, y = 0.6, theta = 0.0")
+    lanes = lanes.replace("goal = { x = 5.0, y = 1.5 }", "goal = { x = 5.0, y = 0.6 }")
+    lanes = lanes.replace("x = 5.0, y = 1.5, theta = 3.1416", "x = 5.0, y = 2.4, theta = 3.1416")
+    fleet = shuttling(swap(lanes.replace("goal = { x = 1.0, y = 1.5 }", "goal = { x = 1.0, y = 2.4 }")), 5)
+    fleet = parse_world(fleet_toml(msgspec.structs.replace(fleet, time_limit_s=40.0)), "shuttle.toml", "toml")
+    b = fleet.member("b")
+    assert [(w.x, w.y) for w in b.waypoints] == [(1.0, 2.4), (5.0, 2.4)] and (b.goal.x, b.goal.y) == (5.0, 2.4)
+    assert b.mission.loops == 5
+    summary = run_in_process(fleet)
+    assert summary.outcome == "timeout" and summary.robot_collisions == 0, summary.detail
+    for robot in summary.robots.values():
+        assert sum(w.reached_at_s is not None for w in robot.waypoints) >= 2  # out and back at least
 
 
 def test_two_robots_that_cannot_pass_in_a_corridor_end_as_a_fleet_deadlock():

@@ -15,7 +15,7 @@ One step:
    and the others' proposals are checked again against where it stayed;
 4. the steps are committed and recorded; the episode ends when every robot's run is over (a step
    whose commands ended every run is not taken: nothing is left to move), on a fleet deadlock (two
-   robots or more, none of which got 2 cm nearer its goal for ``deadlock_window_s``), or at the
+   robots or more, none of which got 2 cm nearer its target, goal or waypoint, for ``deadlock_window_s``), or at the
    time limit. Robots whose planners reported stalls within reach of each other are a fleet
    deadlock too, and the summary's detail says so.
 
@@ -42,19 +42,22 @@ DEADLOCK_REACH_M = 1.0
 
 @dataclass
 class DeadlockWatch:
-    """Fleet deadlock: no running robot has come ``progress_m`` nearer its goal for ``window_s`` of sim time."""
+    """Fleet deadlock: no running robot has come ``progress_m`` nearer its target for ``window_s`` of sim
+    time. A robot's target is its goal, or its mission's waypoint: a new one (the last was reached) is progress."""
 
     window_s: float = 15.0
     progress_m: float = 0.02
-    _best: dict[str, float] | None = None
+    _best: dict[str, tuple[object, float]] | None = None
     _progress_at_s: float = 0.0
 
-    def update(self, stamp_s: float, distances: dict[str, float]) -> bool:
+    def update(self, stamp_s: float, distances: dict[str, tuple[object, float]]) -> bool:
+        """``distances``: each running robot's (target, distance to it)."""
         best = self._best if self._best is not None else {}
         progressed = False
-        for name, distance in distances.items():
-            if distance < best.get(name, math.inf) - self.progress_m:
-                best[name] = distance
+        for name, (target, distance) in distances.items():
+            was_target, was_best = best.get(name, (None, math.inf))
+            if target != was_target or distance < was_best - self.progress_m:
+                best[name] = (target, distance)
                 progressed = True
         self._best = best
         if progressed or not distances:
@@ -205,11 +208,11 @@ class WorldSim:
             return
         distances = {}
         for name in running:
-            state = self.robots[name].state
-            distances[name] = self.recorders[name].goal_distance(state.x, state.y)
+            state, recorder = self.robots[name].state, self.recorders[name]
+            distances[name] = (recorder.target, recorder.goal_distance(state.x, state.y))
         if len(self.names) > 1 and self.deadlock.update(self.stamp, distances):
             detail = (
-                f"fleet deadlock: no robot got {self.deadlock.progress_m * 100:.0f} cm nearer its goal for "
+                f"fleet deadlock: no robot got {self.deadlock.progress_m * 100:.0f} cm nearer its target for "
                 f"{self.deadlock.window_s:g} s ({', '.join(running)} still out)"
             )
             self.end_all("stalled", detail)
@@ -279,7 +282,11 @@ class WorldSim:
         latencies = latencies or {}
         timing = {"lockstep_timeouts": lockstep_timeouts, "overruns": overruns, "pacing_lateness": pacing_lateness}
         robots = self.robot_summaries(
-            wall_time_s=wall_time_s, clock=clock, speed=speed, latencies=latencies, **timing  # type: ignore[arg-type]
+            wall_time_s=wall_time_s,
+            clock=clock,
+            speed=speed,
+            latencies=latencies,
+            **timing,  # type: ignore[arg-type]
         )
         if self.solo:
             return robots[SOLO]
@@ -324,5 +331,3 @@ class WorldSim:
             keepout_violations=sum(s.keepout_violations for s in each),
             max_speed_in_zones_mps=[max(z) for z in zip(*zoned, strict=True)] if zoned else None,
         )
-
-

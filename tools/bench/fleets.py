@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 
 from apfnav.common.messages import Workspace
-from apfnav.common.scenario import Expected, Fleet, GoalSpec, Pose2D, RobotSpec
+from apfnav.common.scenario import Expected, Fleet, GoalSpec, MissionSpec, Pose2D, RobotSpec, WaypointSpec
 
 AREA_PER_ROBOT_M2 = 5.0
 
@@ -64,6 +64,22 @@ def random_fleet(count: int, seed: int, *, spacing_m: float = 1.0, min_travel_m:
     )
 
 
+def shuttling(fleet: Fleet, loops: int) -> Fleet:
+    """``fleet`` with each robot driving to its goal and back to its start, ``loops`` times (a mission of
+    its own): a fleet that keeps moving until the time limit."""
+    robots = [
+        msgspec.structs.replace(
+            robot,
+            goal=None,
+            mission=MissionSpec(loops=loops),
+            waypoints=[WaypointSpec(robot.goal.x, robot.goal.y), WaypointSpec(robot.start.x, robot.start.y)],
+        )
+        for robot in fleet.robots
+        if robot.goal is not None
+    ]
+    return msgspec.structs.replace(fleet, name=f"{fleet.name}_shuttling", robots=robots)
+
+
 def fleet_toml(fleet: Fleet) -> str:
     """The fleet as a scenario file (what ``apfnav run FILE`` reads back to the same :class:`Fleet`)."""
     ws = fleet.workspace
@@ -78,13 +94,13 @@ def fleet_toml(fleet: Fleet) -> str:
     ]
     for robot in fleet.robots:
         s, g = robot.start, robot.goal
-        lines += [
-            "",
-            "[[robots]]",
-            f'name = "{robot.name}"',
-            f"start = {{ x = {s.x}, y = {s.y}, theta = {s.theta} }}",
-            f"goal = {{ x = {g.x}, y = {g.y} }}",
-        ]
+        lines += ["", "[[robots]]", f'name = "{robot.name}"', f"start = {{ x = {s.x}, y = {s.y}, theta = {s.theta} }}"]
+        if g is not None:
+            lines.append(f"goal = {{ x = {g.x}, y = {g.y} }}")
+        if robot.mission is not None:
+            lines += ["[robots.mission]", f'mode = "{robot.mission.mode}"', f"loops = {robot.mission.loops}"]
+        for w in robot.waypoints:
+            lines += ["[[robots.waypoints]]", f"x = {w.x}", f"y = {w.y}"]
     if fleet.expected is not None:
         e = fleet.expected
         lines += ["", "[expected]", f'outcome = "{e.outcome}"', f"min_clearance_m = {e.min_clearance_m}"]
@@ -92,15 +108,18 @@ def fleet_toml(fleet: Fleet) -> str:
     return "\n".join(lines) + "\n"
 
 
-def scale_fleet(count: int, seed: int = 7, spacing_m: float = 1.2, travel_m: float = 19.0) -> Fleet:
+def scale_fleet(
+    count: int, seed: int = 7, spacing_m: float = 1.2, travel_m: float = 19.0, crossing: bool = True
+) -> Fleet:
     """``count`` robots in a square block that drive ``travel_m`` across to a block of goals, each row's
-    goals shuffled so paths cross: at 0.26 m/s nobody arrives within a minute, so a 60 s run is all traffic."""
+    goals shuffled so paths cross (``crossing``; else each row drives straight across): at 0.26 m/s nobody
+    arrives within a minute, so a 60 s run is all traffic."""
     side = math.ceil(math.sqrt(count))
     rng = np.random.default_rng(seed)
     robots = []
     for i in range(count):
         row, col = divmod(i, side)
-        goal_row = row if count < 4 else int(rng.integers(0, math.ceil(count / side)))
+        goal_row = row if count < 4 or not crossing else int(rng.integers(0, math.ceil(count / side)))
         robots.append((row, col, goal_row))
     taken: set[tuple[int, int]] = set()
     specs = []

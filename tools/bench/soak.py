@@ -1,7 +1,8 @@
 """The bench's soak section (``--only soak``): long real-time runs, watched for memory and latency drift.
 
 - **one robot** on ``mission_square`` looping its four waypoints (goal after goal) at 50 Hz in real time;
-- **a fleet** of :func:`~apfnav.tools.bench.fleets.scale_fleet` robots at 50 Hz in real time.
+- **a fleet** of :func:`~apfnav.tools.bench.fleets.scale_fleet` robots at 50 Hz in real time, each
+  shuttling along its own lane between its start and its goal (:func:`~apfnav.tools.bench.fleets.shuttling`).
 
 Every process of the graph (router, sim, planner, controller, navigator) is sampled every few seconds for
 its resident memory (``VmRSS``); a listener on the bus times each step from odometry k to command k
@@ -24,7 +25,7 @@ from apfnav.common.processes import ProcessGroup
 from apfnav.common.scenario import bundled_scenario_dir
 from apfnav.common.stats import percentiles_us
 from apfnav.common.zenoh_session import ConnectionOptions, open_session
-from apfnav.tools.bench.fleets import fleet_toml, scale_fleet
+from apfnav.tools.bench.fleets import fleet_toml, scale_fleet, shuttling
 from apfnav.tools.launch import start_graph, start_router
 
 RSS_GROWTH_TARGET_MB = 5.0
@@ -174,7 +175,8 @@ def soak(quick: bool, env: dict | None = None) -> dict:
         text = (bundled_scenario_dir() / "mission_square.toml").read_text()
         mission.write_text(text.replace("loops = 1\n", "loops = 1000\n"))  # the sim's time limit ends it
         fleet = Path(folder) / f"soak{FLEET_ROBOTS}.toml"
-        fleet.write_text(fleet_toml(scale_fleet(FLEET_ROBOTS)))
+        # Each robot shuttles along its own lane, goal and back, until the time limit ends the run.
+        fleet.write_text(fleet_toml(shuttling(scale_fleet(FLEET_ROBOTS, crossing=False), loops=1000)))
         runs = [
             ("one robot, mission loop", str(mission), ("robot/odom", "robot/cmd_vel"), one_s),
             (f"{FLEET_ROBOTS} robots", str(fleet), ("fleet/r1/odom", "fleet/r1/cmd_vel"), fleet_s),
