@@ -138,9 +138,7 @@ def test_a_long_bag_is_read_back_a_chunk_at_a_time_in_log_time_order(tmp_path):
     rng = np.random.default_rng(1)
     jitter = rng.integers(0, 3_000_000, 100_000)  # arrivals a few ms out of the file's order, as threads do
     for i in range(100_000):
-        writer.write(
-            KEYS.status("sim"), i.to_bytes(4, "big") + bytes(508), 1_000_000_000 + i * 1_000_000 + int(jitter[i])
-        )
+        writer.write("robot/blob", i.to_bytes(4, "big") + bytes(508), 1_000_000_000 + i * 1_000_000 + int(jitter[i]))
     writer.close()
     read = bag.read_bag(tmp_path / "long.mcap")
     assert read.count == 100_000 and read.keys() == ["robot/blob"]
