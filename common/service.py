@@ -29,7 +29,7 @@ from .keys import Keys
 from .messages import LatencyPercentiles, ServiceState, Status
 from .scenario import WAFFLE_PI_RADIUS_M, Scenario, ScenarioError, load_scenario
 from .settings import add_obstacle_arguments, add_profile_argument, add_struct_arguments
-from .signals import StopSignals
+from .signals import StopSignals, wait_until_stopped
 from .stats import percentiles_us
 from .transport import Publisher, Transport, ZenohTransport
 from .zenoh_session import (
@@ -389,7 +389,6 @@ class ServiceSetup:
     goal_tolerance_m: float
 
 
-
 def zones_of(setup: ServiceSetup) -> Zones | None:
     """The keep-out and speed zones of the member's scenario (None without one)."""
     return Zones.of(setup.scenario) if setup.scenario is not None else None
@@ -469,7 +468,7 @@ def run_service(
         build(shell, setup)
         shell.start_status()
         threading.Thread(target=_warn_while_alone, args=(shell,), name=f"{name}-alone", daemon=True).start()
-        shell.stop_event.wait()
+        wait_until_stopped(shell.stop_event)
         if before_close is not None:
             before_close(shell)
     return shell.signals.exit_status()

@@ -9,6 +9,16 @@ import threading
 from collections.abc import Callable
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: How often a main thread waiting to be stopped wakes up to run the Python handler of a signal.
+WAKE_S = 0.2
+
+
+def wait_until_stopped(event: threading.Event) -> None:
+    """Wait in the main thread until ``event`` is set, waking every :data:`WAKE_S`. A signal that the kernel
+    hands to another thread (zenoh's runtime threads do not block them) runs its Python handler only once
+    the main thread runs Python again, which an untimed wait never lets it do."""
+    while not event.wait(WAKE_S):
+        pass
 
 
 class StopSignals:

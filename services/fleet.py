@@ -31,6 +31,7 @@ from apfnav.common.keys import DEFAULT_NAMESPACE, Keys
 from apfnav.common.messages import ServiceState
 from apfnav.common.scenario import WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world
 from apfnav.common.service import CountingPublisher, ServiceSetup, ServiceShell
+from apfnav.common.signals import wait_until_stopped
 from apfnav.common.transport import Transport
 from apfnav.common.zenoh_session import ConfigError, options_from_args
 
@@ -41,7 +42,9 @@ def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
     """``--robots`` and ``--shard``: which robots of a fleet this process serves."""
     group = parser.add_mutually_exclusive_group()
     group.add_argument(
-        "--robots", type=lambda text: [n.strip() for n in text.split(",") if n.strip()], metavar="R1,R2",
+        "--robots",
+        type=lambda text: [n.strip() for n in text.split(",") if n.strip()],
+        metavar="R1,R2",
         help="serve these robots of the fleet (a fleet scenario, or goals from fleet/<name>/goal)",
     )
     group.add_argument("--shard", type=parse_shard, metavar="K/N", help="serve every N-th robot from the K-th")
@@ -323,5 +326,5 @@ def run_fleet_member(
         dispatch.declare_robots(members.robots)
         shell.start_status()
         shell.log.info("serving %d robots: %s", len(members.robots), ", ".join(members.robots))
-        shell.stop_event.wait()
+        wait_until_stopped(shell.stop_event)
     return shell.signals.exit_status()

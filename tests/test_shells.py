@@ -424,3 +424,24 @@ def test_a_planner_that_joins_after_the_sim_primes_in_lockstep_still_gets_the_wh
     for shell in (apf_shell, lyap_shell, nav_shell, sim_shell):
         shell.close()
     assert summaries and motion_of(summaries[0]) == motion_of(run_in_process(scenario, settings))
+
+
+def test_a_stop_signal_handed_to_another_thread_still_stops_the_waiting_main_thread():
+    """The kernel may give a process's SIGTERM to any thread that does not block it (zenoh's runtime
+    threads do not); an untimed wait in the main thread then never ran the handler, and podman's stop
+    killed the planner after its 10 s grace (CI)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import signal, sys, threading
+        from apfnav.common.signals import StopSignals, wait_until_stopped
+        stops = StopSignals().install()
+        threading.Timer(0.3, lambda: signal.pthread_kill(threading.get_ident(), signal.SIGTERM)).start()
+        wait_until_stopped(stops.event)
+        sys.exit(stops.exit_status())
+        """
+    )
+    assert subprocess.run([sys.executable, "-c", code], timeout=30).returncode == 143

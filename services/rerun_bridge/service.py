@@ -59,7 +59,7 @@ from apfnav.common.processes import ProcessGroup, free_loopback_port, wait_for_p
 from apfnav.common.scenario import SOLO, WAFFLE_PI_RADIUS_M, Fleet, Scenario, ScenarioError, load_world, parse_world
 from apfnav.common.service import ServiceSetup, ServiceShell, add_scenario_arguments, heard_nothing, run_service
 from apfnav.common.settings import PROFILES
-from apfnav.common.signals import StopSignals
+from apfnav.common.signals import StopSignals, wait_until_stopped
 from apfnav.common.stats import percentiles_us
 from apfnav.common.transport import LoopbackBus, LoopbackTransport
 from apfnav.common.world import MoverPaths
@@ -495,7 +495,7 @@ def _from_bag(args: argparse.Namespace, servers: ProcessGroup) -> int:
             if args.serve:  # the server has the data; it serves until Ctrl-C
                 signals = StopSignals().install()
                 print("apfnav bridge: serving the bag until Ctrl-C", file=sys.stderr, flush=True)
-                signals.event.wait()
+                wait_until_stopped(signals.event)
                 return signals.exit_status()
     except (BagError, ScenarioError) as exc:
         print(f"apfnav bridge: {exc}", file=sys.stderr)

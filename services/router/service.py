@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from apfnav.common.service import setup_logging
-from apfnav.common.signals import StopSignals
+from apfnav.common.signals import StopSignals, wait_until_stopped
 from apfnav.common.zenoh_session import ConfigError, add_connection_args, open_session, options_from_args
 
 
@@ -40,5 +40,5 @@ def main(args: argparse.Namespace) -> int:
         log.info("router %s listening on %s", session.zid(), listen)
         # On stderr: a launcher's stdout is its result (apfnav run --json | jq), and children share it.
         print(f"apfnav router listening on {listen}", file=sys.stderr, flush=True)
-        signals.event.wait()
+        wait_until_stopped(signals.event)
     return signals.exit_status()
