@@ -118,18 +118,13 @@ class Bag:
         return in_order(self._in_file_order(), key=lambda m: m.log_time_ns)
 
     def _in_file_order(self) -> Iterator[BagMessage]:
-        channels: dict[int, Channel] = {}
         left = self.count  # a truncated file: what the first reading found, and no more
-        for record in _Records(self.path):
+        for channel, record in _with_channels(_Records(self.path)):
             if left == 0:
                 return
-            if isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message) and record.channel_id in channels:
-                channel = channels[record.channel_id]
-                if channel.metadata.get("apfnav") == "exact":
-                    left -= 1
-                    yield BagMessage(channel.topic, record.data, record.log_time, record.publish_time)
+            if channel is not None and channel.metadata.get("apfnav") == "exact":
+                left -= 1
+                yield BagMessage(channel.topic, record.data, record.log_time, record.publish_time)
 
 
 def ns_of_sim_time(stamp_s: float) -> int:
@@ -363,21 +358,31 @@ class _Records:
             self.truncated = not footer
 
 
+def _with_channels(records: Iterable[object]) -> Iterator[tuple[Channel | None, Any]]:
+    """(its channel, the message) for each message on a channel declared before it; (None, the record) for
+    every other record but a channel."""
+    channels: dict[int, Channel] = {}
+    for record in records:
+        if isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            if record.channel_id in channels:
+                yield channels[record.channel_id], record
+        else:
+            yield None, record
+
+
 def read_bag(path: Path | str, *, allow_truncated: bool = False) -> Bag:
     """A bag's facts, from one reading that keeps no sample; :class:`BagError` for a file that is not one
     (or is truncated, unless allowed). Its samples are read again by :meth:`Bag.messages`."""
     path = Path(path)
     records = _Records(path)
-    channels: dict[int, Channel] = {}
     counts: dict[str, int] = {}
     exact: dict[str, int] = {}
     namespace = scenario = None
     families = CHANNEL_FAMILIES
-    for record in records:
-        if isinstance(record, Channel):
-            channels[record.id] = record
-        elif isinstance(record, Message) and record.channel_id in channels:
-            channel = channels[record.channel_id]
+    for channel, record in _with_channels(records):
+        if channel is not None:
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.metadata.get("apfnav") == "exact":
                 exact[channel.topic] = exact.get(channel.topic, 0) + 1

@@ -321,8 +321,9 @@ class Fleet(World, frozen=True, forbid_unknown_fields=True, kw_only=True):
         for robot in self.robots:
             if robot.name == name:
                 world = {f: getattr(self, f) for f in World.__struct_fields__}
-                mission = {"mission": robot.mission, "waypoints": robot.waypoints}
-                return Scenario(**world, start=robot.start, goal=robot.goal, **mission)  # type: ignore[arg-type]
+                return Scenario(
+                    **world, start=robot.start, goal=robot.goal, mission=robot.mission, waypoints=robot.waypoints
+                )
         raise KeyError(f"{self.name} has no robot {name!r} (robots: {', '.join(self.names)})")
 
     def members(self) -> dict[str, Scenario]:

@@ -236,6 +236,11 @@ class CollisionMonitor:
         self.set_obstacles(Obstacles.of_map(obstacle_map, self.robot_radius_m))
 
     @property
+    def neighbour_reach_m(self) -> float:
+        """Another robot whose centre lies farther than this plus its radius cannot be in the stop zone."""
+        return self.stop_distance_m + self.robot_radius_m
+
+    @property
     def scan_reach_m(self) -> float:
         """Returns farther than this from the body's centre cannot be in the stop zone before the next scan."""
         return self.stop_distance_m + self.robot_radius_m + SCAN_MARGIN_M
@@ -399,9 +404,7 @@ class Controller:
             omega = max(-cfg.omega_max_rad_s, min(cfg.omega_max_rad_s, cfg.k_heading * check.heading_error_rad))
             return self._twist(odom, 0.0, omega, out, "tracking")
         self._aligning = False
-        monitor = self.monitor
-        reach = monitor.stop_distance_m + monitor.robot_radius_m
-        others = self.neighbours(odom, reach) if self.neighbours is not None else None
+        others = self.neighbours(odom, self.monitor.neighbour_reach_m) if self.neighbours is not None else None
         if self.monitor.blocks(odom.x, odom.y, odom.theta, out.v, others, self._movers_at(odom.stamp)):
             omega = out.omega
             if cfg.spin_omega_max_rad_s is not None:  # (L5s) with v = 0: turn on the spot at ω_spin at most

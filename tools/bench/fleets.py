@@ -67,16 +67,13 @@ def random_fleet(count: int, seed: int, *, spacing_m: float = 1.0, min_travel_m:
 def shuttling(fleet: Fleet, loops: int) -> Fleet:
     """``fleet`` with each robot driving to its goal and back to its start, ``loops`` times (a mission of
     its own): a fleet that keeps moving until the time limit."""
-    robots = [
-        msgspec.structs.replace(
-            robot,
-            goal=None,
-            mission=MissionSpec(loops=loops),
-            waypoints=[WaypointSpec(robot.goal.x, robot.goal.y), WaypointSpec(robot.start.x, robot.start.y)],
+    robots = []
+    for robot in fleet.robots:
+        goal = fleet.member(robot.name).goal  # a mission's: its last waypoint
+        there_and_back = [WaypointSpec(goal.x, goal.y), WaypointSpec(robot.start.x, robot.start.y)]
+        robots.append(
+            msgspec.structs.replace(robot, goal=None, mission=MissionSpec(loops=loops), waypoints=there_and_back)
         )
-        for robot in fleet.robots
-        if robot.goal is not None
-    ]
     return msgspec.structs.replace(fleet, name=f"{fleet.name}_shuttling", robots=robots)
 
 
