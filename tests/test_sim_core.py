@@ -73,6 +73,21 @@ def test_watchdog_stops_the_robot_after_half_a_second_without_commands():
     assert sim.state.v == 0.0
 
 
+def test_a_late_command_stops_the_robot_half_a_second_after_the_odometry_it_answers():
+    sim = sim_for(linear_accel_max_mps2=None)
+    for _ in range(15):  # 0.3 s of sim time
+        sim.step()
+    sim.accept_command(Twist(stamp=0.0, v=0.2, omega=0.0))  # answers odometry 0, arriving 0.3 s late
+    for _ in range(10):  # in force until 0.5 s, not until 0.8 s
+        sim.step()
+        assert sim.state.v == 0.2
+    sim.step()
+    assert sim.state.v == 0.0
+    sim.accept_command(Twist(stamp=sim.stamp, v=0.2, omega=0.0))  # a fresh one drives again
+    sim.step()
+    assert sim.state.v == 0.2
+
+
 def test_a_collision_stops_the_robot_at_contact_and_is_counted():
     scenario = load_scenario("paper_obstacle")
     start = msgspec.structs.replace(scenario.start, x=1.7, y=2.75, theta=0.0)  # facing the sphere

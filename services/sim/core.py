@@ -6,8 +6,9 @@ collisions and clearances are (G1)–(G3) of :mod:`apfnav.common.geometry`, to c
 walls, movers (placed at each sim time by :mod:`apfnav.common.world`) and the bounds. Commands
 are limited to the Waffle Pi's 0.26 m/s and 1.82 rad/s and, optionally, to an
 acceleration limit (1.0 m/s² linear, as in the TurtleBot3 Gazebo diff drive).
-A command older than ``cmd_timeout_s`` of sim time is replaced by a stop, like
-the firmware's 500 ms motor timeout.
+A command is in force for ``cmd_timeout_s`` of sim time from the odometry it answers, then replaced by
+a stop, like the firmware's 500 ms motor timeout: a controller that lags that far behind stops its robot
+(a command computed from where the robot was half a second ago is not driven as if it were fresh).
 
 (D1) Wheel odometry with ``[odometry]`` error: the odometry pose is integrated by the same arc step
      from its own pose with the measured speed v(1 + ε) (ε the scale error) and the true ω, then
@@ -259,9 +260,10 @@ class WaffleSim:
         return Odometry(stamp=self.stamp, x=st.x, y=st.y, theta=st.theta, v=st.v, omega=st.omega)
 
     def accept_command(self, command: Twist) -> None:
-        """Take a validated cmd_vel as the command in force from now (sim time)."""
+        """Take a validated cmd_vel (answering an odometry this sim published) as the command in force now,
+        until ``cmd_timeout_s`` after the odometry it answers (in lockstep that odometry is now's)."""
         self._last_command = command
-        self._last_command_at_s = self.stamp
+        self._last_command_at_s = min(command.stamp, self.stamp)
 
     def drop_command(self) -> None:
         """Forget the command in force (its controller is gone): the robot decelerates to a stop."""
