@@ -18,7 +18,8 @@ k, waits until every robot still running has answered k (re-sending the odometry
 that have not), then steps the world.
 
 Before the clock starts the sim primes the graph: it re-sends odom 0 until every robot's
-cmd_vel answers it, so sim time is not spent while the other processes start. The episode
+cmd_vel answers it (every 0.2 s, and at once when another service's token appears), so sim time is
+not spent while the other processes start, and the first step follows the last of them. The episode
 ends when every robot's run is over (its navigator's target says its goal ended: reached, stalled,
 unreachable, canceled once at rest; a collision), on a fleet deadlock, or at the time limit; the summary is put on
 ``<ns>/run/summary`` (a fleet's robots' own on ``<ns>/<name>/run/summary``) and written to
@@ -54,6 +55,9 @@ from apfnav.services.sim.core import SimConfig
 from apfnav.services.sim.world import WorldSim
 
 SERVICE = "sim"
+#: While priming: wall seconds between re-sends of odometry 0, and the slice its answers are awaited in.
+PRIME_RESEND_S = 0.2
+PRIME_POLL_S = 0.02
 
 
 class CommandInbox:
@@ -170,7 +174,7 @@ class EpisodeSettings:
     lockstep: bool = False
     speed: float = 1.0
     lockstep_timeout_s: float = 0.5
-    settle_s: float = 0.5
+    settle_s: float = 0.0
     wait_for: frozenset[str] = frozenset()
     controller: str = "lyapunov"
     time_limit_s: float | None = None
@@ -231,6 +235,7 @@ class SimService:
         self._gone: set[str] = set()  # robots whose controller's token was seen going down (until it is back)
         self._alive: set[str] = set()
         self._alive_lock = threading.Lock()
+        self._joined = threading.Event()  # a service's token appeared: while priming, re-send odometry 0 now
         shell.transport.watch_tokens(self.keys.every(f"alive/{episode.controller}"), self._on_controller)
         shell.watch_alive(self._on_alive)
         if not self.sim.solo:  # each robot's own token too, so a one-robot tool at --ns fleet/r1 finds its sim
@@ -275,7 +280,10 @@ class SimService:
 
     def _on_alive(self, service: str, alive: bool) -> None:
         with self._alive_lock:
+            joined = alive and service not in self._alive and service != SERVICE
             (self._alive.add if alive else self._alive.discard)(service)
+        if joined:
+            self._joined.set()
 
     # -- outputs -------------------------------------------------------------
     def _publish(self, names: list[str] | None = None) -> None:
@@ -338,7 +346,8 @@ class SimService:
         return {name: t for name, inbox in self.targets.items() if (t := inbox.take_latest()) is not None}
 
     def prime(self) -> dict[str, Twist | None] | None:
-        """Settle, wait for ``--wait-for`` services, re-send odometry 0 until every robot is answered."""
+        """Settle, wait for ``--wait-for`` services, re-send odometry 0 until every robot is answered: every
+        ``PRIME_RESEND_S``, and at once when a service's token appears (it has just subscribed)."""
         shell, episode = self.shell, self.episode
         shell.set_state("waiting", f"waiting for cmd_vel answering odom 0 of {len(self.names)} robots")
         if shell.stop_event.wait(episode.settle_s):
@@ -355,11 +364,15 @@ class SimService:
             late = [n for n, a in answers.items() if a is None]
             if not late:
                 return answers
+            self._joined.clear()
             self._publish(late)
-            if episode.lockstep:
-                answers.update(self._await(0.0, late, 0.2))
-            else:
-                answers.update({n: self.inboxes[n].wait_for(0.0, 0.2) for n in late})
+            resend_at = time.perf_counter() + PRIME_RESEND_S
+            while late and time.perf_counter() < resend_at and not self._joined.is_set():
+                if episode.lockstep:
+                    answers.update(self._await(0.0, late, PRIME_POLL_S))
+                else:
+                    answers.update({n: self.inboxes[n].wait_for(0.0, PRIME_POLL_S) for n in late})
+                late = [n for n in late if answers[n] is None]
         return None
 
     def run(self) -> RunSummary:
@@ -429,9 +442,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--settle-s",
         type=float_in(0.0, 60.0),
-        default=0.5,
+        default=0.0,
         metavar="S",
-        help="wall seconds to let the network settle before the first odometry (default 0.5)",
+        help="wall seconds to wait before the first odometry (default 0: it is re-sent until answered)",
     )
     parser.add_argument(
         "--wait-for",
