@@ -19,20 +19,28 @@ class Router:
     port: int
     argv: tuple[str, ...]
 
-    def start(self, group: ProcessGroup, timeout_s: float = 15.0) -> ManagedProcess:
+    def start(self, group: ProcessGroup, timeout_s: float = 15.0, *, wait: bool = True) -> ManagedProcess:
+        """Start the router process; with ``wait``, return once it listens (:meth:`wait_listening`)."""
         process = group.start("router", self.argv)
-        if not wait_for_port("127.0.0.1", self.port, timeout_s):
-            raise RuntimeError(f"the router did not start listening on {self.endpoint}")
+        if wait:
+            self.wait_listening(timeout_s)
         return process
 
+    def wait_listening(self, timeout_s: float = 15.0) -> None:
+        """Return once the router accepts connections (RuntimeError after ``timeout_s``)."""
+        if not wait_for_port("127.0.0.1", self.port, timeout_s):
+            raise RuntimeError(f"the router did not start listening on {self.endpoint}")
 
-def start_router(group: ProcessGroup, secure_dir: str | None = None) -> Router:
-    """Start ``apfnav router`` on a free loopback port (TLS with ``secure_dir``) and wait until it listens."""
+
+def start_router(group: ProcessGroup, secure_dir: str | None = None, *, wait: bool = True) -> Router:
+    """Start ``apfnav router`` on a free loopback port (TLS with ``secure_dir``); with ``wait``, return once it
+    listens. Without, the caller may start what connects to it at once (sessions retry until it is up) and
+    call :meth:`Router.wait_listening` later."""
     port = free_loopback_port()
     endpoint = f"{'tls' if secure_dir else 'tcp'}/127.0.0.1:{port}"
     secure = ["--secure", str(secure_dir)] if secure_dir else []
     router = Router(endpoint, port, tuple(apfnav_argv("router", "--listen", endpoint, *secure)))
-    router.start(group)
+    router.start(group, wait=wait)
     return router
 
 

@@ -56,7 +56,7 @@ from apfnav.services.fleet import world_namespace
 from apfnav.services.graph import add_settings_arguments, settings_from_args
 from apfnav.services.sim.world import WorldSim
 from apfnav.tools.goal import progress_line
-from apfnav.tools.launch import member_argv, start_graph, start_router
+from apfnav.tools.launch import Router, member_argv, start_graph, start_router
 
 EXIT_REACHED, EXIT_OTHER, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -256,6 +256,7 @@ class Launch:
         env = dict(os.environ)
         env.setdefault(LOG_LEVEL_ENV, "INFO" if args.verbose else "WARNING")
         self.group = ProcessGroup(env=env)
+        self.router: Router | None = None
         self.observer: Observer | None = None
 
     def on_signal(self, signum: int) -> None:
@@ -264,10 +265,17 @@ class Launch:
         self.stop.set()
 
     def connect(self) -> None:
-        """Start a router unless one was named; open the observer session on it."""
+        """Start a router unless one was named (not waiting for it to listen: see :meth:`observe`)."""
         if not given_router_endpoints(self.args):
-            router = start_router(self.group, str(self.options.secure_dir) if self.options.secure_dir else None)
-            self.options = dataclasses.replace(self.options, connect=(router.endpoint,))
+            self.router = start_router(
+                self.group, str(self.options.secure_dir) if self.options.secure_dir else None, wait=False
+            )
+            self.options = dataclasses.replace(self.options, connect=(self.router.endpoint,))
+
+    def observe(self) -> None:
+        """Wait for our router to listen, then open the observer session on it."""
+        if self.router is not None:
+            self.router.wait_listening()
         try:
             self.observer = Observer(ZenohTransport(open_session(self.options)), self.keys, self.scenario)
         except ConfigError as exc:
@@ -364,7 +372,13 @@ class Launch:
             summary_path = Path(tmp) / "summary.json"
             try:
                 self.connect()
-                self.monitor(self.start(summary_path))
+                if self.watching or self.args.bag:  # the bridge and the recorder are waited for on the bus
+                    self.observe()
+                    sim = self.start(summary_path)
+                else:  # the graph's imports overlap the router's start-up and the observer's session
+                    sim = self.start(summary_path)
+                    self.observe()
+                self.monitor(sim)
             except RuntimeError as exc:
                 self.stop_reason = str(exc)
             else:

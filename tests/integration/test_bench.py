@@ -67,7 +67,7 @@ def test_quick_bench_completes_with_every_section(env, tmp_path):
     assert len(big["ratios"]) == 8
     startup = sections["startup"]["rows"]
     assert [r["graph"] for r in startup] == ["separate processes", "composed (one process)"]
-    assert all(r["to first command, median s"] > 0 for r in startup)
+    assert all(r["to first step, median s"] > 0 and r["runs that did not end"] == 0 for r in startup)
     suite = [load_scenario(name) for name in bundled_scenario_names()]
     # Every mode of every scenario, both profiles, lockstep.
     assert len(sections["navigation"]["rows"]) == 2 * sum(len(s.expected.modes) for s in suite)

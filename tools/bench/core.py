@@ -247,7 +247,7 @@ SECTION_RENDERERS: dict[str, Callable] = {
         "ratios",
     ),
     "startup": lambda data: [
-        "## 4e. Start-up: `apfnav run --lockstep` from the command to its first command (target ≤ 1.5 s)",
+        "## 4e. Start-up: `apfnav run --lockstep` (its own router) from the command to its first step (target ≤ 1.5 s)",
         "",
         markdown_table(data["rows"]),
         "",

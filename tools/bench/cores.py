@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import json
+import re
 import statistics
 import subprocess
 import threading
@@ -27,11 +28,9 @@ import msgspec
 from apfnav.common.processes import ProcessGroup, apfnav_argv
 from apfnav.common.scenario import Scenario, load_scenario, parse_scenario
 from apfnav.common.settings import PROFILES
-from apfnav.common.zenoh_session import ConnectionOptions, open_session
 from apfnav.services.graph import GraphSettings, RobotLoop, run_in_process
 from apfnav.tools.bench.core import ratio
 from apfnav.tools.bench.routes import cluttered_world
-from apfnav.tools.launch import start_router
 
 #: Issue 24's budget: a step in the big world costs at most this many times the paper sphere's.
 BIG_WORLD_TARGET = 1.5
@@ -183,34 +182,41 @@ def big_worlds(quick: bool) -> dict:
     return {"rows": rows, "ratios": ratios, "sim_s": limit, "warm_up_s": WARM_UP_S}
 
 
-def _first_command_s(env: dict, extra: list[str], timeout_s: float) -> dict:
-    """One ``apfnav run paper_obstacle --lockstep`` on a router of its own: seconds to the router listening, to
-    the first command, and to its end (the router's start counted in both)."""
-    with ProcessGroup(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as group:
-        # apfnav run starts its router and waits for it to listen before anything else: timed here the same.
-        router_started = time.perf_counter()
-        endpoint = start_router(group).endpoint
-        router_s = time.perf_counter() - router_started
-        first = threading.Event()
-        with open_session(ConnectionOptions(mode="client", connect=(endpoint,))) as session:
-            session.declare_subscriber("robot/cmd_vel", lambda _sample: first.set())
-            time.sleep(0.3)  # the subscription reaches the router before anything is published
-            started = time.perf_counter()
-            run = group.start(
-                "run", apfnav_argv("run", "paper_obstacle", "--lockstep", "--quiet", "--connect", endpoint, *extra)
-            )
-            first.wait(timeout_s)
-            to_first = time.perf_counter() - started + router_s if first.is_set() else None
-            try:
-                run.popen.wait(timeout=timeout_s)
-                whole: float | None = time.perf_counter() - started + router_s
-            except subprocess.TimeoutExpired:  # counted as a run that did not end; the group stops it
-                whole = None
+def _first_step_s(env: dict, extra: list[str], timeout_s: float) -> dict:
+    """One ``apfnav run paper_obstacle --lockstep`` as a user types it (it starts its own router): seconds to
+    the first step (the sim's or the composed graph's log line saying it runs: priming is over, odometry 0
+    has its command) and to its end, read off its stderr as the lines come."""
+    marks: dict[str, float] = {}
+    argv = apfnav_argv("run", "paper_obstacle", "--lockstep", "--quiet", "--verbose", *extra)
+    with ProcessGroup(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) as group:
+        started = time.perf_counter()
+        run = group.start("run", argv)
+
+        def read() -> None:
+            for line in run.popen.stderr:  # type: ignore[union-attr]
+                if _FIRST_STEP.search(line.decode(errors="replace")):
+                    marks.setdefault("first", time.perf_counter() - started)
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        try:
+            run.popen.wait(timeout=timeout_s)
+            marks["whole"] = time.perf_counter() - started
+        except subprocess.TimeoutExpired:  # counted as a run that did not end; the group stops it
+            pass
+        reader.join(timeout=5.0)
     return {
-        "router_s": round(router_s, 3),
-        "to_first_command_s": None if to_first is None else round(to_first, 3),
-        "whole_run_s": None if whole is None else round(whole, 2),
+        "to_first_step_s": _rounded(marks.get("first"), 3),
+        "whole_run_s": _rounded(marks.get("whole"), 2),
     }
+
+
+#: The sim's (or the composed graph's) log line as priming ends: odometry 0 has its command, steps begin.
+_FIRST_STEP = re.compile(r" (sim|composed) INFO state running")
+
+
+def _rounded(value: float | None, digits: int) -> float | None:
+    return None if value is None else round(value, digits)
 
 
 def startup(env: dict, quick: bool) -> dict:
@@ -218,16 +224,15 @@ def startup(env: dict, quick: bool) -> dict:
     repeats = 2 if quick else 5
     rows = []
     for label, extra in (("separate processes", []), ("composed (one process)", ["--composed"])):
-        runs = [_first_command_s(env, extra, 120.0) for _ in range(repeats)]
-        firsts = [r["to_first_command_s"] for r in runs if r["to_first_command_s"] is not None]
+        runs = [_first_step_s(env, extra, 120.0) for _ in range(repeats)]
+        firsts = [r["to_first_step_s"] for r in runs if r["to_first_step_s"] is not None]
         ended = [r["whole_run_s"] for r in runs if r["whole_run_s"] is not None]
         median = round(statistics.median(firsts), 3) if firsts else None
         rows.append(
             {
                 "graph": label,
                 "runs": repeats,
-                "router up, median s": round(statistics.median(r["router_s"] for r in runs), 3),
-                "to first command, median s": median,
+                "to first step, median s": median,
                 "max s": max(firsts) if firsts else None,
                 "whole run, median s": round(statistics.median(ended), 2) if ended else None,
                 "runs that did not end": repeats - len(ended),
