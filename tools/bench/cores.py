@@ -27,6 +27,7 @@ import msgspec
 
 from apfnav.common.processes import ProcessGroup, apfnav_argv
 from apfnav.common.scenario import Scenario, load_scenario, parse_scenario
+from apfnav.common.service import LOG_LEVEL_ENV
 from apfnav.common.settings import PROFILES
 from apfnav.services.graph import GraphSettings, RobotLoop, run_in_process
 from apfnav.tools.bench.core import ratio
@@ -187,7 +188,8 @@ def _first_step_s(env: dict, extra: list[str], timeout_s: float) -> dict:
     the first step (the sim's or the composed graph's log line saying it runs: priming is over, odometry 0
     has its command) and to its end, read off its stderr as the lines come."""
     marks: dict[str, float] = {}
-    argv = apfnav_argv("run", "paper_obstacle", "--lockstep", "--quiet", "--verbose", *extra)
+    argv = apfnav_argv("run", "paper_obstacle", "--lockstep", "--quiet", *extra)
+    env = env | {LOG_LEVEL_ENV: "INFO"}  # for the line that says the sim runs
     with ProcessGroup(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) as group:
         started = time.perf_counter()
         run = group.start("run", argv)
