@@ -182,6 +182,18 @@ def test_robots_driven_into_each_other_touch_once_and_stop_and_each_lidar_sees_t
     assert b.x - a.x >= 0.44 and a.v == b.v == 0.0  # stopped at the last free pose, not inside each other
 
 
+def test_a_fleet_whose_commands_all_come_too_late_stands_still_and_its_deadlock_says_why():
+    sim = WorldSim(swap(SWAP))
+    while sim.outcome is None:  # every command answers odometry 0.6 s old: out of force as it arrives
+        late = max(0.0, sim.stamp - 0.6)
+        sim.step({"a": Twist(late, 0.26, 0.0), "b": Twist(late, 0.26, 0.0)})
+    summary = sim.summary(wall_time_s=1.0, clock="realtime", speed=1.0)
+    assert summary.outcome == "stalled" and summary.detail.startswith("fleet deadlock")
+    assert "came too late to be in force" in summary.detail
+    # Each drove only on the commands of its first half second (answering odometry 0, still in force).
+    assert all(robot.path_length_m < 0.15 for robot in summary.robots.values())
+
+
 FLEET_SUITE = [  # the larger fleets run with the slow set (the default set keeps two of the shipped three)
     "fleet_swap2",
     "fleet_cross4",

@@ -82,7 +82,10 @@ def test_a_late_command_stops_the_robot_half_a_second_after_the_odometry_it_answ
         sim.step()
         assert sim.state.v == 0.2
     sim.step()
-    assert sim.state.v == 0.0
+    assert sim.state.v == 0.0 and sim.expired_commands == 0
+    sim.accept_command(Twist(stamp=0.0, v=0.2, omega=0.0))  # 0.52 s late: out of force on arrival
+    sim.step()
+    assert sim.state.v == 0.0 and sim.expired_commands == 1
     sim.accept_command(Twist(stamp=sim.stamp, v=0.2, omega=0.0))  # a fresh one drives again
     sim.step()
     assert sim.state.v == 0.2

@@ -209,6 +209,8 @@ class WaffleSim:
         self.movers = MoverPaths.of(scenario)
         self._last_command: Twist | None = None
         self._last_command_at_s = -math.inf
+        #: Commands that arrived already out of force (``cmd_timeout_s`` after their odometry): a lagging graph.
+        self.expired_commands = 0
         #: (D1) the wheel odometry when the scenario gives it error (None: odometry is the truth) ...
         self.wheels = None if scenario.odometry is None else WheelOdometry(scenario.odometry, s.x, s.y, s.theta)
         #: ... and how far the poses the robot was given lay from the truth.
@@ -264,6 +266,8 @@ class WaffleSim:
         until ``cmd_timeout_s`` after the odometry it answers (in lockstep that odometry is now's)."""
         self._last_command = command
         self._last_command_at_s = min(command.stamp, self.stamp)
+        if self.stamp - self._last_command_at_s >= self.config.cmd_timeout_s - 1e-9:
+            self.expired_commands += 1  # it came too late to move the robot at all
 
     def drop_command(self) -> None:
         """Forget the command in force (its controller is gone): the robot decelerates to a stop."""

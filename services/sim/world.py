@@ -215,6 +215,9 @@ class WorldSim:
                 f"fleet deadlock: no robot got {self.deadlock.progress_m * 100:.0f} cm nearer its target for "
                 f"{self.deadlock.window_s:g} s ({', '.join(running)} still out)"
             )
+            expired = sum(self.robots[name].expired_commands for name in running)
+            if expired:  # not robots in each other's way: a graph too slow to drive them
+                detail += f"; {expired} commands came too late to be in force (the graph lags its odometry)"
             self.end_all("stalled", detail)
         elif self.stamp >= self.world.time_limit_s - 1e-9:
             self.end_all("timeout", f"time limit of {self.world.time_limit_s} s of sim time")
