@@ -246,3 +246,30 @@ def test_a_localizer_s_pose_on_the_map_is_tf_map_to_odom():
     (stamped,) = tf.transforms
     assert (stamped.header.frame_id, stamped.child_frame_id) == ("map", "odom")
     assert stamped.transform.translation.x == pytest.approx(correction.x)
+
+
+def test_the_robot_bridge_takes_its_time_origin_from_the_first_odometry_not_a_scan_before_it():
+    """Its subscriptions come up one by one: a scan seen before any odometry must not shift the origin."""
+    from apfnav.common.codec import ODOMETRY, InvalidMessageError
+    from apfnav.common.keys import Keys
+    from apfnav.common.messages import LaserScan
+    from apfnav.common.service import ServiceShell
+    from apfnav.common.transport import LoopbackBus
+    from apfnav.services.ros2_bridge.service import RobotBridge, RosNode
+
+    bus = LoopbackBus()
+    shell = ServiceShell("ros2_bridge", bus.endpoint(), Keys())
+    odoms = []
+    bus.endpoint().subscribe("robot/odom", lambda _key, payload: odoms.append(ODOMETRY.decode(payload)))
+    topics = {"odom": "odom", "scan": "scan", "cmd_vel": "cmd_vel"}
+    bridge = RobotBridge(shell, RosNode(shell, 0, "/"), topics, True, "lyapunov", None, 0.0)
+    t0 = 1700000000.0
+    scan = mapping.scan_to_ros(LaserScan(0.0, 0.0, 0.0, 1.0, 0.1, 3.5, [1.0]))
+    scan.header.stamp = mapping.ros_time(t0)
+    with pytest.raises(InvalidMessageError, match="before any odometry"):
+        bridge.on_ros_scan(scan)
+    for k in (1, 2):
+        bridge.on_ros_odom(
+            mapping.odometry_to_ros(Odometry(stamp=0.0, x=0.0, y=0.0, theta=0.0), header_time_s=t0 + k / 30)
+        )
+    assert [o.stamp for o in odoms] == [0.0, pytest.approx(1 / 30)]

@@ -286,3 +286,7 @@ class StampRebaser:
         if self.origin_s is None:
             self.origin_s = seconds
         return max(0.0, seconds - self.origin_s)
+
+    def of(self, stamp: Any) -> float | None:
+        """The apfnav stamp of ``stamp`` without making it the origin (None before the first one)."""
+        return None if self.origin_s is None else max(0.0, seconds_of(stamp) - self.origin_s)

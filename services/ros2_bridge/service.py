@@ -176,10 +176,7 @@ class RosNode:
         if token is not None:
             self.shell.transport.declare_token(token)
 
-
-    def service_server(
-        self, name: str, entity: ActionEntity, handler: Callable[[object, ServiceReply], None]
-    ) -> None:
+    def service_server(self, name: str, entity: ActionEntity, handler: Callable[[object, ServiceReply], None]) -> None:
         """A ROS 2 service server on ``name`` (relative to the node's namespace), rmw_zenoh's way: a
         query without a valid attachment, empty, or not the request type is counted and never answered;
         ``handler(request, reply)`` may call ``reply(response)`` at once or later (get_result), once.
@@ -313,11 +310,11 @@ class RobotBridge:
     """A ROS 2 robot driven by apfnav (``--role robot``).
 
     ROS ``odom`` → ``robot/odom`` and ``scan`` → ``robot/scan``, with the robot's epoch stamps rebased
-    to its first one; a scan is stamped with the newest odometry at or before it (the pose it was
-    taken from, as apfnav's contract wants). ``robot/cmd_vel`` → ROS ``cmd_vel``. Safety, stricter
-    than the firmware: a stop at once when the controller's liveliness token vanishes, a stop when no
-    command came for 0.5 s, a stop on shutdown; a command answering odometry older than 0.5 s is
-    never sent. Given a scenario, it serves that scenario's obstacles (the map layer).
+    to its first odometry's (a scan before it is refused); a scan is stamped with the newest odometry
+    at or before it (the pose it was taken from, as apfnav's contract wants). ``robot/cmd_vel`` → ROS
+    ``cmd_vel``. Safety, stricter than the firmware: a stop at once when the controller's liveliness
+    token vanishes, a stop when no command came for 0.5 s, a stop on shutdown; a command answering
+    odometry older than 0.5 s is never sent. Given a scenario, it serves that scenario's obstacles (the map layer).
     """
 
     def __init__(
@@ -365,7 +362,10 @@ class RobotBridge:
         self.shell.note_stamp(stamp)
 
     def on_ros_scan(self, message: object) -> None:
-        taken = self._rebase(message.header.stamp)  # type: ignore[attr-defined]
+        # Only odometry sets the origin: a scan seen first would make the first odometry's stamp nonzero.
+        taken = self._rebase.of(message.header.stamp)  # type: ignore[attr-defined]
+        if taken is None:
+            raise InvalidMessageError("scan before any odometry: no pose to place it with")
         with self._lock:
             poses = [s for s in self._poses if s <= taken + 1e-6]
         if not poses:
