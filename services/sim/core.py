@@ -266,16 +266,20 @@ class WaffleSim:
         until ``cmd_timeout_s`` after the odometry it answers (in lockstep that odometry is now's)."""
         self._last_command = command
         self._last_command_at_s = min(command.stamp, self.stamp)
-        if self.stamp - self._last_command_at_s >= self.config.cmd_timeout_s - 1e-9:
+        if self._command_expired():
             self.expired_commands += 1  # it came too late to move the robot at all
 
     def drop_command(self) -> None:
         """Forget the command in force (its controller is gone): the robot decelerates to a stop."""
         self._last_command = None
 
+    def _command_expired(self) -> bool:
+        """Whether ``cmd_timeout_s`` of sim time has passed since the odometry the last command answers."""
+        return self.stamp - self._last_command_at_s >= self.config.cmd_timeout_s - 1e-9
+
     def command_in_force(self) -> tuple[float, float]:
         """(v, ω) to apply this step: the last command, or a stop once it is older than the timeout."""
-        if self._last_command is None or self.stamp - self._last_command_at_s >= self.config.cmd_timeout_s - 1e-9:
+        if self._last_command is None or self._command_expired():
             return 0.0, 0.0
         return self._last_command.v, self._last_command.omega
 
