@@ -126,6 +126,12 @@ class FleetTable:
     only after all answered k − 1, so when any odometry k arrives, all of k − 1 have, whatever the
     order within step k. (At step 0 nothing is older: no neighbours yet.)
 
+    In real time a planner that lags (its robot's odometry is older than the others' newest) is asked
+    for a time that the others' odometry has passed: each robot keeps its last :attr:`depth` odometries,
+    so the one strictly older is still there; a robot all of whose kept odometries are newer than the
+    time asked is carried *back* from its oldest one. A lagging planner never loses a neighbour. (In
+    lockstep no odometry is ever newer than one step past the time asked, so this never happens.)
+
     The carried rows are computed once per sim time (a :class:`_View`, kept while no odometry changes
     what is strictly older than it), so a fleet's step costs one pass over the robots, not one per robot;
     a reach query picks its candidates from the view's KD-tree. Either way a row is computed as it
@@ -135,15 +141,16 @@ class FleetTable:
 
     #: Odometry older than this (sim s) is not carried forward: that robot is off the network.
     max_age_s = 1.0
+    #: Odometries kept per robot: 0.32 s at 50 Hz, a lag the sim's motor timeout (0.5 s) lets drive.
+    depth = 16
 
     def __init__(self, radius_m: float) -> None:
         self.radius_m = radius_m
         self._index: dict[str, int] = {}
         self._names: list[str] = []
         # Per robot, sorted by name (the rows' order, whatever the arrival order: the field's sums come
-        # out the same on every host): (x, y, vx, vy, stamp) now and one odometry before; NaN: none.
-        self._current = np.empty((0, 5))
-        self._previous = np.empty((0, 5))
+        # out the same on every host): its last odometries as (x, y, vx, vy, stamp), newest first; NaN: none.
+        self._history = np.empty((0, self.depth, 5))
         self._view: _View | None = None
         # One robot's update never interleaves with another's read (they run on different threads).
         self._lock = threading.Lock()
@@ -152,9 +159,8 @@ class FleetTable:
         if name not in self._index:
             names = sorted([*self._names, name])
             order = [self._index.get(n, -1) for n in names]
-            blank = np.full((1, 5), np.nan)
-            self._current = np.vstack([self._current, blank])[order]
-            self._previous = np.vstack([self._previous, blank])[order]
+            blank = np.full((1, self.depth, 5), np.nan)
+            self._history = np.concatenate([self._history, blank])[order]
             self._names = names
             self._index = {n: i for i, n in enumerate(names)}
             self._view = None
@@ -167,20 +173,21 @@ class FleetTable:
 
     def _update(self, name: str, odom: Odometry) -> None:
         i = self._slot(name)
-        stamp = self._current[i, 4]
+        history = self._history[i]
+        stamp = history[0, 4]
         row = (odom.x, odom.y, odom.v * math.cos(odom.theta), odom.v * math.sin(odom.theta), odom.stamp)
         view = self._view
         # The view stands when its row of this robot does: the odometry it used stays, now as the previous.
         if view is not None and not (odom.stamp > stamp and stamp < view.stamp - 1e-9 <= odom.stamp):
             self._view = None
         if stamp == odom.stamp:
-            self._current[i] = row
+            history[0] = row
             return
         if odom.stamp < stamp:  # a restarted sim: history starts again
-            self._previous[i] = np.nan
+            history[1:] = np.nan
         else:
-            self._previous[i] = self._current[i]
-        self._current[i] = row
+            history[1:] = history[:-1].copy()
+        history[0] = row
 
     def neighbours(self, name: str) -> Neighbours:
         """Robot ``name``'s view of the others at the time of each of its odometries (:data:`Neighbours`)."""
@@ -202,11 +209,15 @@ class FleetTable:
         return view.rows[view.slots != mine]
 
     def _make_view(self, stamp: float) -> _View:
-        current, previous = self._current, self._previous
-        use_previous = ~(current[:, 4] < stamp - 1e-9)  # NaN compares False: no current, use previous
-        rows = np.where(use_previous[:, None], previous, current)
+        history = self._history
+        stamps = history[:, :, 4]
+        older = stamps < stamp - 1e-9  # NaN compares False: no odometry
+        has_older = older.any(axis=1)
+        oldest = np.maximum((~np.isnan(stamps)).sum(axis=1) - 1, 0)  # kept rows are newest first, no gaps
+        rows = history[np.arange(len(history)), np.where(has_older, older.argmax(axis=1), oldest)]
         ahead = stamp - rows[:, 4]
-        keep = (ahead > 1e-9) & (ahead <= self.max_age_s)  # NaN: no odometry old enough
+        # The newest strictly older, else the oldest kept if strictly newer (carried back); NaN: none.
+        keep = (has_older | (ahead < -1e-9)) & (np.abs(ahead) <= self.max_age_s)
         rows, ahead = rows[keep], ahead[keep]
         out = np.empty((len(rows), 5))
         out[:, 0] = rows[:, 0] + rows[:, 2] * ahead

@@ -130,15 +130,23 @@ def test_the_view_kept_per_sim_time_answers_as_a_fresh_table_whatever_came_betwe
             assert np.array_equal(got, _uncached(updates, asker, stamp), equal_nan=True)
 
 
-def test_a_robot_two_odometries_ahead_of_the_time_asked_drops_out_of_its_kept_view():
+def test_a_lagging_planner_sees_a_robot_whose_odometry_has_passed_the_time_it_asks_for():
+    """Real time: b's odometry runs ahead of a's. a still sees b, from b's odometry strictly older than
+    a's time while it is kept, and carried back from the oldest kept one once all are newer."""
     table = FleetTable(radius_m=0.22)
-    updates = [("b", Odometry(0.0, 3.0, 1.0, 0.0)), ("b", Odometry(0.02, 3.0, 1.0, 0.0))]
-    for name, odom in updates:
-        table.update(name, odom)
-    assert len(table.neighbours_of("a", 0.02)) == 1  # b's step 0 is older than 0.02
-    updates.append(("b", Odometry(0.04, 3.0, 1.0, 0.0)))  # now b's newest but one is 0.02: none older
-    table.update(*updates[-1])
-    assert len(table.neighbours_of("a", 0.02)) == len(_uncached(updates, "a", 0.02)) == 0
+    updates = []
+    for k in range(table.depth + 10):  # b drives +x at 0.2 m/s, x = 3 + 0.004 k
+        updates.append(("b", Odometry(k * 0.02, 3.0 + 0.004 * k, 1.0, 0.0, v=0.2)))
+        table.update(*updates[-1])
+    newest = table.depth + 9
+    for k_asked in (newest - 2, newest - table.depth + 2):  # b's k − 1 is still kept: the lockstep row
+        rows = table.neighbours_of("a", k_asked * 0.02)
+        assert rows[:, 0] == pytest.approx([3.0 + 0.004 * (k_asked - 1) + 0.2 * 0.02])
+    oldest = newest - table.depth + 1
+    rows = table.neighbours_of("a", (oldest - 3) * 0.02)  # older than all kept: carried back 3 steps
+    assert rows[:, 0] == pytest.approx([3.0 + 0.004 * oldest - 0.2 * 3 * 0.02])
+    assert np.array_equal(rows, _uncached(updates, "a", (oldest - 3) * 0.02))
+    assert len(table.neighbours_of("a", oldest * 0.02 - table.max_age_s - 0.1)) == 0  # too far back
 
 
 def test_a_reach_query_keeps_every_robot_within_reach_in_the_table_s_order_with_the_same_bits():
