@@ -109,12 +109,14 @@ REACH_SLACK_M = 1e-6
 @dataclass(frozen=True)
 class _View:
     """The fleet at one sim time: every robot's row carried forward to it (those with an odometry old
-    enough), their slots in the table, and a KD-tree over their positions when there are many."""
+    enough), their slots in the table, a KD-tree over their positions when there are many, and per
+    table slot where in its history the newest odometry strictly older than the time is (−1: none)."""
 
     stamp: float
     rows: np.ndarray  # (m, 5): x, y, vx, vy, radius
     slots: np.ndarray  # (m,) table slots, ascending
     tree: object | None  # scipy.spatial.cKDTree over rows[:, :2]
+    older_at: np.ndarray  # (n,) history index per table slot
 
 
 class FleetTable:
@@ -141,11 +143,12 @@ class FleetTable:
 
     #: Odometry older than this (sim s) is not carried forward: that robot is off the network.
     max_age_s = 1.0
-    #: Odometries kept per robot: 0.32 s at 50 Hz, a lag the sim's motor timeout (0.5 s) lets drive.
-    depth = 16
 
-    def __init__(self, radius_m: float) -> None:
+    def __init__(self, radius_m: float, depth: int = 16) -> None:
+        """``depth``: odometries kept per robot (16: 0.32 s at 50 Hz, a lag the sim's motor timeout of
+        0.5 s still lets drive)."""
         self.radius_m = radius_m
+        self.depth = depth
         self._index: dict[str, int] = {}
         self._names: list[str] = []
         # Per robot, sorted by name (the rows' order, whatever the arrival order: the field's sums come
@@ -177,8 +180,11 @@ class FleetTable:
         stamp = history[0, 4]
         row = (odom.x, odom.y, odom.v * math.cos(odom.theta), odom.v * math.sin(odom.theta), odom.stamp)
         view = self._view
-        # The view stands when its row of this robot does: the odometry it used stays, now as the previous.
-        if view is not None and not (odom.stamp > stamp and stamp < view.stamp - 1e-9 <= odom.stamp):
+        # The view stands when its row of this robot does: a newer odometry not older than the view's time
+        # goes in front of the one it used, which stays kept one place further back.
+        if view is not None and not (
+            odom.stamp > stamp and odom.stamp >= view.stamp - 1e-9 and 0 <= view.older_at[i] < self.depth - 1
+        ):
             self._view = None
         if stamp == odom.stamp:
             history[0] = row
@@ -214,7 +220,8 @@ class FleetTable:
         older = stamps < stamp - 1e-9  # NaN compares False: no odometry
         has_older = older.any(axis=1)
         oldest = np.maximum((~np.isnan(stamps)).sum(axis=1) - 1, 0)  # kept rows are newest first, no gaps
-        rows = history[np.arange(len(history)), np.where(has_older, older.argmax(axis=1), oldest)]
+        older_at = np.where(has_older, older.argmax(axis=1), -1)
+        rows = history[np.arange(len(history)), np.where(has_older, older_at, oldest)]
         ahead = stamp - rows[:, 4]
         # The newest strictly older, else the oldest kept if strictly newer (carried back); NaN: none.
         keep = (has_older | (ahead < -1e-9)) & (np.abs(ahead) <= self.max_age_s)
@@ -229,5 +236,5 @@ class FleetTable:
             from scipy.spatial import cKDTree
 
             tree = cKDTree(out[:, :2])
-        self._view = _View(stamp, out, np.flatnonzero(keep), tree)
+        self._view = _View(stamp, out, np.flatnonzero(keep), tree, older_at)
         return self._view

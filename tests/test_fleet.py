@@ -101,20 +101,22 @@ def test_a_planner_sees_the_others_from_their_odometry_strictly_older_than_its_o
     assert table.neighbours_of("a", 0.04)[0, 0] == pytest.approx(2.996 - 0.2 * 0.02)  # now step 1 is older
 
 
-def _uncached(updates, name, stamp):
+def _uncached(updates, name, stamp, depth=16):
     """What a table that never kept a view says: one fed the same odometry, asked once."""
-    fresh = FleetTable(radius_m=0.22)
+    fresh = FleetTable(radius_m=0.22, depth=depth)
     for robot, odom in updates:
         fresh.update(robot, odom)
     return fresh.neighbours_of(name, stamp)
 
 
-def test_the_view_kept_per_sim_time_answers_as_a_fresh_table_whatever_came_between():
+@pytest.mark.parametrize("depth", [16, 3])  # 3: histories fill, and views use their oldest rows
+def test_the_view_kept_per_sim_time_answers_as_a_fresh_table_whatever_came_between(depth):
     """Lockstep steps, real-time interleavings, re-sends with new values, a late odometry, a restart:
     after every update each robot's neighbours equal those of a table fed the same and asked once."""
     rng = np.random.default_rng(3)
     names = [f"r{i}" for i in range(30)]  # above TREE_FROM: the view has its KD-tree
-    table, updates, stamps = FleetTable(radius_m=0.22), [], dict.fromkeys(names, -1)
+    table, updates, stamps = FleetTable(radius_m=0.22, depth=depth), [], dict.fromkeys(names, -1)
+    last_asked = 0.0
     for event in range(400):
         name = names[int(rng.integers(len(names)))]
         k = stamps[name] + int(rng.choice([1, 1, 1, 0, 2, -1])) if event != 250 else 0  # 250: a restart
@@ -125,9 +127,12 @@ def test_the_view_kept_per_sim_time_answers_as_a_fresh_table_whatever_came_betwe
         updates.append((name, odom))
         asker = names[int(rng.integers(len(names)))]
         newest = max(stamps.values()) * 0.02  # asked again and again while the laggards' odometry comes
-        for stamp in (newest, odom.stamp, newest):
+        asked = [newest, odom.stamp, max(newest - 0.1, 0.0)]  # the last: a planner that lags
+        asked = asked[event % 3 :] + asked[: event % 3]
+        for stamp in (last_asked, *asked):  # the first: the kept view, after one more update
             got = table.neighbours_of(asker, stamp)
-            assert np.array_equal(got, _uncached(updates, asker, stamp), equal_nan=True)
+            assert np.array_equal(got, _uncached(updates, asker, stamp, depth), equal_nan=True)
+        last_asked = asked[-1]
 
 
 def test_a_lagging_planner_sees_a_robot_whose_odometry_has_passed_the_time_it_asks_for():
