@@ -74,7 +74,8 @@ class DesiredPose(msgspec.Struct, tag=True, frozen=True):
 
 
 #: ``holding``: the controller stops the robot because its planner is gone (or the
-#: collision monitor vetoed the motion, with the reason in its status).
+#: collision monitor vetoed the motion, with the reason in its status, or the planner's
+#: answer came too late to be safe, with the lag in ``detail``).
 #: ``stopping``: no goal is being driven (it ended, or was canceled): the robot is brought to rest.
 TwistState = Literal["tracking", "goal_reached", "stalled", "unreachable", "waiting", "holding", "stopping"]
 #: Command states that mean the graph is not whole yet (:attr:`Twist.answers`).
@@ -98,7 +99,8 @@ class Twist(msgspec.Struct, tag=True, frozen=True):
     state: TwistState = "tracking"
     #: The collision monitor zeroed v: something closer than the stop distance lies ahead.
     safety_stop: bool = False
-    #: Why the robot stopped for good (state ``unreachable``: the planner's reason).
+    #: Why the robot stopped for good (state ``unreachable``: the planner's reason), or (``holding``)
+    #: how far behind its odometry the answer came.
     detail: ShortText = ""
 
     @property

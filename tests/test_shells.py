@@ -18,7 +18,7 @@ from apfnav.common.zones import Zones
 from apfnav.services.apf.core import Planning
 from apfnav.services.apf.service import ApfService
 from apfnav.services.graph import GraphSettings, run_in_process
-from apfnav.services.lyapunov.core import CommandMatcher, Controller
+from apfnav.services.lyapunov.core import CollisionMonitor, CommandMatcher, Controller
 from apfnav.services.lyapunov.service import LyapunovService
 from apfnav.services.navigator.service import NavigatorService
 from apfnav.services.sim.lidar import LidarModel
@@ -234,6 +234,27 @@ def test_a_resent_odometry_gets_the_same_command_object_and_no_planner_means_hol
     first = m.on_desired(DESIRED)
     assert m.on_desired(DESIRED) is first
     assert m.on_odom(Odometry(stamp=0.04, x=1.0, y=1.0, theta=0.0)) is None  # planner alive now: wait for it
+
+
+def test_an_answer_that_comes_more_than_the_stop_distance_s_time_behind_the_odometry_is_a_stop():
+    """(M2) a lagging graph: a desired pose for odometry k arrives once the controller has seen k + 12 and
+    k + 8 (0.24 s and 0.16 s later; the limit is 0.05 m / 0.26 m/s = 0.19 s)."""
+    m = CommandMatcher(Controller(monitor=CollisionMonitor(stop_distance_m=0.05)))
+    m.set_goal(Goal(x=4.0, y=1.0))
+    m.planner_alive = True
+    assert m.controller.input_age_limit_s == pytest.approx(0.05 / 0.26)
+    for k in range(13):
+        assert m.on_odom(Odometry(stamp=k * 0.02, x=1.0, y=1.0, theta=0.0)) is None
+    late = m.on_desired(DesiredPose(stamp=0.0, x=1.01, y=1.0, theta=0.0))
+    assert (late.v, late.omega, late.state, m.late) == (0.0, 0.0, "holding", 1)
+    assert "0.24 s behind" in late.detail
+    in_time = m.on_desired(DesiredPose(stamp=0.08, x=1.01, y=1.0, theta=0.0))
+    assert in_time.state == "tracking" and in_time.v > 0 and m.late == 1
+    no_monitor = matcher()  # no stop distance: no limit
+    no_monitor.planner_alive = True
+    no_monitor.on_odom(ODOM)
+    no_monitor.on_odom(Odometry(stamp=5.0, x=1.0, y=1.0, theta=0.0))
+    assert no_monitor.on_desired(DESIRED).v > 0
 
 
 def test_a_stamp_back_to_zero_starts_a_new_episode_and_forgets_a_reached_goal():

@@ -412,9 +412,17 @@ class Controller:
             return self._twist(odom, 0.0, omega, out, "tracking", safety_stop=True)
         return self._twist(odom, out.v, out.omega, out, "tracking")
 
-    def hold(self, odom: Odometry) -> Twist:
-        """A stop answering ``odom`` while there is no planner to follow."""
-        return Twist(stamp=odom.stamp, v=0.0, omega=0.0, state="holding")
+    def hold(self, odom: Odometry, detail: str = "") -> Twist:
+        """A stop answering ``odom`` while there is no planner to follow (or its answer came too late)."""
+        return Twist(stamp=odom.stamp, v=0.0, omega=0.0, state="holding", detail=detail)
+
+    @property
+    def input_age_limit_s(self) -> float:
+        """(M2) the oldest odometry a command may answer, behind the newest one: the time the robot takes
+        at top speed to cross the monitor's stop distance (inf with no stop distance). Older, the robot
+        may already be that much nearer what the monitor checked the command against."""
+        stop_m = self.monitor.stop_distance_m
+        return stop_m / self.config.v_max_mps if stop_m > 0.0 else math.inf
 
     @staticmethod
     def _twist(
@@ -451,7 +459,10 @@ class CommandMatcher:
     answering k, so the result does not depend on arrival order (lockstep stays
     deterministic). A re-sent odometry gets the same command again; a stamp back
     to 0 starts a new episode; while the planner is not alive every odometry is
-    answered with a stop. Each ``on_*`` returns the command to publish, or None.
+    answered with a stop, and so is a pair that comes more than
+    :attr:`Controller.input_age_limit_s` behind the newest odometry (M2: in real
+    time, a graph that lags; in lockstep the newest is always the one answered).
+    Each ``on_*`` returns the command to publish, or None.
     """
 
     def __init__(self, controller: Controller, buffer: int = MATCH_BUFFER) -> None:
@@ -463,6 +474,9 @@ class CommandMatcher:
         self._stamps = StampOrder()
         self._answers: AnswerCache[Twist] = AnswerCache()
         self._stop_state: TwistState = "waiting"
+        self._newest_s = -math.inf
+        #: Pairs answered with a stop because they came too late (M2).
+        self.late = 0
 
     def set_goal(self, goal: Goal) -> None:
         """The navigator's target: track it, or (it holds still) answer every odometry with a stop:
@@ -479,6 +493,8 @@ class CommandMatcher:
             self._odoms.clear()
             self._pending.clear()
             self._answers.clear()
+            self._newest_s = -math.inf
+        self._newest_s = max(self._newest_s, odom.stamp)
         if self.controller.goal is None:  # nothing to drive to: the planner has nothing to say
             cached = self._answers.get(odom.stamp)
             stop = Twist(stamp=odom.stamp, v=0.0, omega=0.0, state=self._stop_state)
@@ -503,7 +519,13 @@ class CommandMatcher:
 
     def _answer(self, odom: Odometry, desired: DesiredPose) -> Twist:
         cached = self._answers.get(odom.stamp)
-        return cached if cached is not None else self._answers.put(self.controller.command(odom, desired))
+        if cached is not None:
+            return cached
+        behind_s = self._newest_s - odom.stamp
+        if behind_s > self.controller.input_age_limit_s:
+            self.late += 1
+            return self._answers.put(self.controller.hold(odom, f"answer {behind_s:.2f} s behind the odometry"))
+        return self._answers.put(self.controller.command(odom, desired))
 
 
 def monitor_feed(monitor: CollisionMonitor, source: ObstacleSource) -> ObstacleFeed:
