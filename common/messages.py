@@ -74,8 +74,7 @@ class DesiredPose(msgspec.Struct, tag=True, frozen=True):
 
 
 #: ``holding``: the controller stops the robot because its planner is gone (or the
-#: collision monitor vetoed the motion, with the reason in its status, or the planner's
-#: answer came too late to be safe, with the lag in ``detail``).
+#: collision monitor vetoed the motion, with the reason in its status).
 #: ``stopping``: no goal is being driven (it ended, or was canceled): the robot is brought to rest.
 TwistState = Literal["tracking", "goal_reached", "stalled", "unreachable", "waiting", "holding", "stopping"]
 #: Command states that mean the graph is not whole yet (:attr:`Twist.answers`).
@@ -99,8 +98,8 @@ class Twist(msgspec.Struct, tag=True, frozen=True):
     state: TwistState = "tracking"
     #: The collision monitor zeroed v: something closer than the stop distance lies ahead.
     safety_stop: bool = False
-    #: Why the robot stopped for good (state ``unreachable``: the planner's reason), or (``holding``)
-    #: how far behind its odometry the answer came.
+    #: Why the robot stopped for good (state ``unreachable``: the planner's reason), or (``tracking``)
+    #: why it was slowed (an answer late behind the odometry: (M2)).
     detail: ShortText = ""
 
     @property

@@ -236,25 +236,27 @@ def test_a_resent_odometry_gets_the_same_command_object_and_no_planner_means_hol
     assert m.on_odom(Odometry(stamp=0.04, x=1.0, y=1.0, theta=0.0)) is None  # planner alive now: wait for it
 
 
-def test_an_answer_that_comes_more_than_the_stop_distance_s_time_behind_the_odometry_is_a_stop():
-    """(M2) a lagging graph: a desired pose for odometry k arrives once the controller has seen k + 12 and
-    k + 8 (0.24 s and 0.16 s later; the limit is 0.05 m / 0.26 m/s = 0.19 s)."""
+def test_an_answer_late_by_more_than_the_stop_distance_s_time_drives_no_farther_than_it_in_that_time():
+    """(M2) a lagging graph: desired poses for odometry k arrive once the controller has seen odometry
+    0.24 s and 0.5 s newer (the limit is 0.05 m / 0.26 m/s = 0.19 s) and 0.16 s newer."""
     m = CommandMatcher(Controller(monitor=CollisionMonitor(stop_distance_m=0.05)))
     m.set_goal(Goal(x=4.0, y=1.0))
     m.planner_alive = True
     assert m.controller.input_age_limit_s == pytest.approx(0.05 / 0.26)
-    for k in range(13):
+    for k in range(26):
         assert m.on_odom(Odometry(stamp=k * 0.02, x=1.0, y=1.0, theta=0.0)) is None
-    late = m.on_desired(DesiredPose(stamp=0.0, x=1.01, y=1.0, theta=0.0))
-    assert (late.v, late.omega, late.state, m.late) == (0.0, 0.0, "holding", 1)
-    assert "0.24 s behind" in late.detail
-    in_time = m.on_desired(DesiredPose(stamp=0.08, x=1.01, y=1.0, theta=0.0))
-    assert in_time.state == "tracking" and in_time.v > 0 and m.late == 1
+    far = DesiredPose(stamp=0.0, x=2.0, y=1.0, theta=0.0)  # 1 m ahead: v saturates at v_max
+    late = m.on_desired(far)  # 0.5 s behind: 0.05 / 0.5 = 0.1 m/s
+    assert late.state == "tracking" and late.v == pytest.approx(0.10) and "0.50 s behind" in late.detail
+    later = m.on_desired(msgspec.structs.replace(far, stamp=0.26))  # 0.24 s: 0.208 → 0.20 m/s
+    assert later.v == pytest.approx(0.20) and m.late == 2
+    in_time = m.on_desired(msgspec.structs.replace(far, stamp=0.34))  # 0.16 s: within the limit
+    assert in_time.v == pytest.approx(0.26) and in_time.detail == "" and m.late == 2
     no_monitor = matcher()  # no stop distance: no limit
     no_monitor.planner_alive = True
     no_monitor.on_odom(ODOM)
     no_monitor.on_odom(Odometry(stamp=5.0, x=1.0, y=1.0, theta=0.0))
-    assert no_monitor.on_desired(DESIRED).v > 0
+    assert no_monitor.on_desired(DESIRED) == matcher().controller.command(ODOM, DESIRED)
 
 
 def test_a_stamp_back_to_zero_starts_a_new_episode_and_forgets_a_reached_goal():

@@ -360,10 +360,14 @@ class Controller:
         self.state = "tracking" if self.goal is not None else "waiting"
         self._aligning = False
 
-    def command(self, odom: Odometry, desired: DesiredPose) -> Twist:
-        """The Twist answering ``odom`` (whose stamp ``desired`` answers too)."""
+    def command(self, odom: Odometry, desired: DesiredPose, behind_s: float = 0.0) -> Twist:
+        """The Twist answering ``odom`` (whose stamp ``desired`` answers too); ``behind_s``: how far the
+        newest odometry is ahead of ``odom`` (M2)."""
         cfg = self.config
-        if self.zones is not None and (cap := self.zones.speed_cap(odom.x, odom.y, SPEED_ZONE_REACH_M)) is not None:
+        cap = self.lag_speed_cap(behind_s)
+        if self.zones is not None and (zone := self.zones.speed_cap(odom.x, odom.y, SPEED_ZONE_REACH_M)) is not None:
+            cap = zone if cap is None else min(cap, zone)
+        if cap is not None:
             if cap not in self._capped:
                 self._capped[cap] = msgspec.structs.replace(cfg, v_max_mps=min(cfg.v_max_mps, cap))
             cfg = self._capped[cap]
@@ -412,17 +416,25 @@ class Controller:
             return self._twist(odom, 0.0, omega, out, "tracking", safety_stop=True)
         return self._twist(odom, out.v, out.omega, out, "tracking")
 
-    def hold(self, odom: Odometry, detail: str = "") -> Twist:
-        """A stop answering ``odom`` while there is no planner to follow (or its answer came too late)."""
-        return Twist(stamp=odom.stamp, v=0.0, omega=0.0, state="holding", detail=detail)
+    def hold(self, odom: Odometry) -> Twist:
+        """A stop answering ``odom`` while there is no planner to follow."""
+        return Twist(stamp=odom.stamp, v=0.0, omega=0.0, state="holding")
 
     @property
     def input_age_limit_s(self) -> float:
-        """(M2) the oldest odometry a command may answer, behind the newest one: the time the robot takes
-        at top speed to cross the monitor's stop distance (inf with no stop distance). Older, the robot
-        may already be that much nearer what the monitor checked the command against."""
+        """(M2) how far behind the newest odometry a command may answer at full speed: the time the robot
+        takes at top speed to cross the monitor's stop distance (inf with no stop distance)."""
         stop_m = self.monitor.stop_distance_m
         return stop_m / self.config.v_max_mps if stop_m > 0.0 else math.inf
+
+    def lag_speed_cap(self, behind_s: float) -> float | None:
+        """(M2) v_max for a command answering odometry ``behind_s`` older than the newest: beyond
+        :attr:`input_age_limit_s`, the speed that covers the stop distance in that time (rounded down to
+        1 cm/s, so the capped configs stay few), so a robot driving on late answers is never farther from
+        where the monitor checked it than the stop distance; None: no cap."""
+        if behind_s <= self.input_age_limit_s:
+            return None
+        return math.floor(self.monitor.stop_distance_m / behind_s * 100.0) / 100.0
 
     @staticmethod
     def _twist(
@@ -459,10 +471,11 @@ class CommandMatcher:
     answering k, so the result does not depend on arrival order (lockstep stays
     deterministic). A re-sent odometry gets the same command again; a stamp back
     to 0 starts a new episode; while the planner is not alive every odometry is
-    answered with a stop, and so is a pair that comes more than
-    :attr:`Controller.input_age_limit_s` behind the newest odometry (M2: in real
-    time, a graph that lags; in lockstep the newest is always the one answered).
-    Each ``on_*`` returns the command to publish, or None.
+    answered with a stop. A pair that comes more than
+    :attr:`Controller.input_age_limit_s` behind the newest odometry is driven slower
+    (M2, :meth:`Controller.lag_speed_cap`: in real time, a graph that lags; in
+    lockstep the newest is always the one answered). Each ``on_*`` returns the
+    command to publish, or None.
     """
 
     def __init__(self, controller: Controller, buffer: int = MATCH_BUFFER) -> None:
@@ -475,7 +488,7 @@ class CommandMatcher:
         self._answers: AnswerCache[Twist] = AnswerCache()
         self._stop_state: TwistState = "waiting"
         self._newest_s = -math.inf
-        #: Pairs answered with a stop because they came too late (M2).
+        #: Pairs answered slower because they came late (M2).
         self.late = 0
 
     def set_goal(self, goal: Goal) -> None:
@@ -522,10 +535,12 @@ class CommandMatcher:
         if cached is not None:
             return cached
         behind_s = self._newest_s - odom.stamp
+        command = self.controller.command(odom, desired, behind_s)
         if behind_s > self.controller.input_age_limit_s:
             self.late += 1
-            return self._answers.put(self.controller.hold(odom, f"answer {behind_s:.2f} s behind the odometry"))
-        return self._answers.put(self.controller.command(odom, desired))
+            if command.state == "tracking":
+                command = msgspec.structs.replace(command, detail=f"slowed: {behind_s:.2f} s behind the odometry")
+        return self._answers.put(command)
 
 
 def monitor_feed(monitor: CollisionMonitor, source: ObstacleSource) -> ObstacleFeed:
