@@ -262,11 +262,13 @@ class ScanGrid(Grid):
         res = self.resolution_m
         ranges = np.asarray(scan.ranges_m, dtype=float)
         angles = pose.theta + scan.angle_min_rad + np.arange(ranges.size) * scan.angle_increment_rad
+        # Per beam, not per point along it: the same values, 360 evaluations instead of thousands.
+        cos_a, sin_a = np.cos(angles), np.sin(angles)
         ox, oy = sensor_at(scan, pose)
         if exclude is not None and exclude.size:
             finite = np.isfinite(ranges)
-            hx = ox + np.where(finite, ranges, 0.0) * np.cos(angles)
-            hy = oy + np.where(finite, ranges, 0.0) * np.sin(angles)
+            hx = ox + np.where(finite, ranges, 0.0) * cos_a
+            hy = oy + np.where(finite, ranges, 0.0) * sin_a
             on_body = finite & inside_circles(hx, hy, exclude)
             ranges = np.where(on_body, -np.inf, ranges)
         hit = np.isfinite(ranges)
@@ -275,18 +277,18 @@ class ScanGrid(Grid):
         steps = np.arange(0.0, scan.range_max_m, res)
         along = steps[None, :] < (free_to[:, None] - res)  # stop a cell short of the return
         r = np.broadcast_to(steps[None, :], along.shape)[along]
-        a = np.broadcast_to(angles[:, None], along.shape)[along]
+        c, s = (np.broadcast_to(f[:, None], along.shape)[along] for f in (cos_a, sin_a))
         # Every cell this scan touches lies within its range of the sensor: only that window changes.
         reach = scan.range_max_m + res
         (i0, j0), (i1, j1) = self.cell(ox - reach, oy - reach), self.cell(ox + reach, oy + reach)
         window = (slice(i0, i1 + 1), slice(j0, j1 + 1))
         shape = (i1 + 1 - i0, j1 + 1 - j0)
         log_odds = self.log_odds[window]
-        passed = _touched(shape, *self.cells(ox + r * np.cos(a), oy + r * np.sin(a)), i0, j0)
+        passed = _touched(shape, *self.cells(ox + r * c, oy + r * s), i0, j0)
         log_odds[passed] -= MISS
         self.seen_free[window] |= passed
         near = np.maximum(ranges[hit], scan.range_min_m)
-        returns = self.cells(ox + near * np.cos(angles[hit]), oy + near * np.sin(angles[hit]))
+        returns = self.cells(ox + near * cos_a[hit], oy + near * sin_a[hit])
         returned = _touched(shape, *returns, i0, j0)
         if self.static_near is not None:  # (O1): a return on the map's surface is the map's, which is exact
             returned &= ~self.static_near[window]
