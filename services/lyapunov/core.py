@@ -536,7 +536,7 @@ class CommandMatcher:
             return cached
         behind_s = self._newest_s - odom.stamp
         command = self.controller.command(odom, desired, behind_s)
-        if behind_s > self.controller.input_age_limit_s:
+        if self.controller.lag_speed_cap(behind_s) is not None:  # the command's own test of lateness
             self.late += 1
             if command.state == "tracking":
                 command = msgspec.structs.replace(command, detail=f"slowed: {behind_s:.2f} s behind the odometry")
